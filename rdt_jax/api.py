@@ -1,0 +1,217 @@
+"""The Python API: ``Tracker`` (got10k-style ``init``/``update``/``track``).
+
+    from rdt_jax import Tracker
+    t = Tracker.from_pretrained()          # best validated matcher and variant
+    t.init(image, (x, y, w, h))            # image: (H, W, 3) uint8 RGB (color="bgr" for OpenCV)
+    x, y, w, h = t.update(next_image)
+"""
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+from pathlib import Path
+from typing import Iterable, Optional, Sequence, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rdt_jax import matchers, policy, tracker, weights
+from rdt_jax.config import TrackerConfig
+from rdt_jax.errors import InputError
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
+    """Validate an image and return it as ``(H, W, 3)`` uint8 RGB.
+
+    Accepts ``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` and ``(H, W, 4)`` arrays of uint8,
+    uint16 (scaled by 1/257), bool, or float (values in [0, 1] are scaled to [0, 255];
+    NaN becomes 0). Anything else raises ``InputError``.
+    """
+    if not isinstance(image, np.ndarray):
+        raise InputError(f"image must be a numpy array, got {type(image).__name__}")
+    a = image
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)):
+        raise InputError(f"image must have shape (H, W), (H, W, 1), (H, W, 3) or (H, W, 4); got {image.shape}")
+    if a.shape[0] < 1 or a.shape[1] < 1:
+        raise InputError(f"image is empty: shape {image.shape}")
+    if a.dtype == np.uint8:
+        pass
+    elif a.dtype == np.uint16:
+        a = (a.astype(np.uint32) // 257).astype(np.uint8)
+    elif a.dtype == np.bool_:
+        a = a.astype(np.uint8) * 255
+    elif a.dtype.kind == "f":
+        f = np.nan_to_num(a.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        if f.size and f.max() <= 1.0:
+            f = f * 255.0
+        a = np.clip(f, 0, 255).astype(np.uint8)
+    elif a.dtype.kind in "iu":
+        a = np.clip(a, 0, 255).astype(np.uint8)
+    else:
+        raise InputError(f"unsupported image dtype {image.dtype}")
+    if a.ndim == 2:
+        a = np.repeat(a[:, :, None], 3, axis=2)
+    elif a.shape[2] == 4:
+        a = a[:, :, :3]
+    if color == "bgr":
+        a = a[:, :, ::-1]
+    elif color != "rgb":
+        raise InputError(f"color must be 'rgb' or 'bgr', got {color!r}")
+    return np.ascontiguousarray(a)
+
+
+def check_box(box, image_hw) -> np.ndarray:
+    """Validate an ``(x, y, w, h)`` box: 4 finite numbers, positive size, overlapping the image."""
+    try:
+        b = np.asarray(box, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"box must be 4 numbers (x, y, w, h), got {box!r}") from None
+    if b.shape != (4,):
+        raise InputError(f"box must be 4 numbers (x, y, w, h), got {len(b)} values")
+    if not np.all(np.isfinite(b)):
+        raise InputError(f"box has NaN or infinite values: {tuple(b)}")
+    x, y, w, h = b
+    if w <= 0 or h <= 0:
+        raise InputError(f"box must have positive width and height, got w={w:g}, h={h:g}")
+    hh, ww = image_hw
+    if x >= ww or y >= hh or x + w <= 0 or y + h <= 0:
+        raise InputError(f"box {tuple(np.round(b, 2))} lies outside the {ww}x{hh} image")
+    return b.astype(np.float32)
+
+
+def default_weights(matcher: str) -> Optional[Path]:
+    """The shipped weights file for a matcher, if any."""
+    p = WEIGHTS_DIR / f"{matcher}.npz"
+    return p if p.is_file() else None
+
+
+def _default_matcher() -> str:
+    """Best validated matcher shipped with the package (see README)."""
+    for name in ("nanotrack", "xcorr", "ycnn"):
+        if name in matchers.names():
+            m = matchers.get(name)
+            if hasattr(m, "pretrained_params") or default_weights(name):
+                return name
+    return "ncc"
+
+
+class Tracker:
+    """RDT tracker over any registered matcher.
+
+    Args:
+      matcher: registry name (``ncc``, ``ycnn``, ``xcorr``, ``nanotrack``) or instance.
+      variant: ``rdt`` (policy), ``ml`` (highest peak), ``rand``, ``single``; ``oracle``
+        needs ground truth (``update(image, gt_box=...)``) and is a diagnostic only.
+      config: a ``TrackerConfig``; keyword overrides go to ``config.replace``.
+      weights: path of a weights file (matcher and/or policy parameters).
+      color: channel order of the images you pass: ``rgb`` (default) or ``bgr`` (OpenCV).
+      seed: PRNG seed (random init of unshipped networks, ``rand``/``sample``).
+    """
+
+    def __init__(self, matcher="ncc", variant: Optional[str] = None,
+                 config: Optional[TrackerConfig] = None, weights: Optional[str] = None,
+                 color: str = "rgb", seed: int = 0, params: Optional[tracker.Params] = None,
+                 **overrides):
+        cfg = config or TrackerConfig()
+        if variant is not None:
+            overrides["variant"] = variant
+        try:
+            cfg = cfg.replace(**overrides) if overrides else cfg
+        except (TypeError, ValueError) as e:
+            raise InputError(str(e)) from None
+        self.config = cfg
+        self.matcher = matchers.get(matcher) if not isinstance(matcher, matchers.Matcher) else matcher
+        self.color = color
+        self.weights_note = ""
+        rng = jax.random.PRNGKey(seed)
+        self._rng, k_m, k_p = jax.random.split(rng, 3)
+        self.params = params or self._load_params(weights, k_m, k_p)
+        self.state: Optional[tracker.TrackerState] = None
+        self.info: Optional[tracker.StepInfo] = None
+
+    # ----- construction -------------------------------------------------------------
+    @classmethod
+    def from_pretrained(cls, matcher: Optional[str] = None, variant: Optional[str] = None,
+                        **kw) -> "Tracker":
+        """The shipped weights; the default matcher is the best validated one."""
+        name = matcher or _default_matcher()
+        if variant is None:
+            w = default_weights(name)
+            has_policy = w is not None and weights.load(w)[2] is not None
+            variant = "rdt" if has_policy else "single" if name == "nanotrack" else "ml"
+        return cls(matcher=name, variant=variant, **kw)
+
+    def _load_params(self, path, k_m, k_p) -> tracker.Params:
+        m = self.matcher
+        m_params, p_params = None, None
+        path = Path(path) if path else default_weights(m.name)
+        if path is not None:
+            meta, m_params, p_params = weights.load(path)
+            if meta.get("matcher") not in (None, m.name):
+                raise InputError(f"weights file {path} is for matcher {meta['matcher']!r}, not {m.name!r}")
+            self.weights_note = f"weights {path}"
+        if m_params is None:
+            if hasattr(m, "pretrained_params"):
+                m_params = m.pretrained_params()
+                self.weights_note = self.weights_note or f"{m.name} pretrained weights"
+            else:
+                ref = m.init_params(k_m)
+                m_params = ref
+                if m.learned:
+                    self.weights_note = f"{m.name} with RANDOM weights (none shipped)"
+        elif m.learned:
+            weights.check_like(path, m.init_params(k_m), m_params, "matcher")
+        ref_p = policy.init_policy(k_p)
+        if p_params is not None:
+            weights.check_like(path, ref_p, p_params, "policy")
+        elif self.config.variant == "rdt":
+            p_params = ref_p
+            self.weights_note += "; policy with RANDOM weights (none shipped)"
+        to_j = lambda t: jax.tree_util.tree_map(jnp.asarray, t) if t is not None else None
+        return tracker.Params(to_j(m_params), to_j(p_params))
+
+    # ----- tracking -----------------------------------------------------------------
+    def init(self, image, box: Sequence[float]) -> None:
+        """Start tracking ``box`` = ``(x, y, w, h)`` (pixels, top-left) in ``image``."""
+        img = as_rgb_uint8(image, self.color)
+        b = check_box(box, img.shape[:2])
+        self._rng, k = jax.random.split(self._rng)
+        self.state = tracker.init_state(self.params, jnp.asarray(img), jnp.asarray(b), k,
+                                        self.matcher, self.config)
+        self.info = None
+
+    def update(self, image, gt_box: Optional[Sequence[float]] = None) -> Tuple[float, float, float, float]:
+        """Track one frame; returns ``(x, y, w, h)`` floats. ``gt_box`` only for ``oracle``."""
+        if self.state is None:
+            raise RuntimeError("call init(image, box) before update(image)")
+        img = as_rgb_uint8(image, self.color)
+        gt = None
+        if self.config.variant == "oracle":
+            if gt_box is None:
+                raise InputError("variant 'oracle' picks templates by ground truth: pass gt_box")
+            gt = jnp.asarray(np.nan_to_num(np.asarray(gt_box, np.float32)))
+        self.state, box, self.info = tracker.step(self.params, self.state, jnp.asarray(img),
+                                                  self.matcher, self.config, gt)
+        return tuple(float(v) for v in np.asarray(box))
+
+    def track(self, frames: Iterable, box: Sequence[float], gt: Optional[np.ndarray] = None) -> np.ndarray:
+        """Track a whole sequence; returns ``(N, 4)`` boxes, the first being ``box``."""
+        out = []
+        for i, frame in enumerate(frames):
+            if i == 0:
+                self.init(frame, box)
+                out.append(np.asarray(box, np.float64))
+            else:
+                g = gt[i] if gt is not None else None
+                out.append(np.asarray(self.update(frame, g), np.float64))
+        return np.stack(out) if out else np.zeros((0, 4))
+
+    @property
+    def description(self) -> str:
+        return f"matcher={self.matcher.name} variant={self.config.variant}" + (
+            f" ({self.weights_note})" if self.weights_note else "")

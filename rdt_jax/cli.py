@@ -1,0 +1,221 @@
+"""Command line: ``rdt track``, ``rdt eval``, ``rdt demo``.
+
+Every error is one line on stderr and exit code 2 (no traceback); Ctrl-C exits 130
+after keeping what was finished.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import warnings
+from pathlib import Path
+from typing import List, Optional
+
+DEMO_CLIP = Path(__file__).resolve().parent / "assets" / "demo"
+
+
+class CLIError(Exception):
+    pass
+
+
+def _parse_box(text: str):
+    try:
+        vals = [float(v) for v in text.replace(" ", "").split(",")]
+    except ValueError:
+        raise CLIError(f"--init must be x,y,w,h numbers, got {text!r}") from None
+    if len(vals) != 4:
+        raise CLIError(f"--init must be 4 numbers x,y,w,h, got {len(vals)}")
+    return vals
+
+
+def _add_tracker_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--matcher", default=None,
+                   help="ncc | ycnn | xcorr | nanotrack (default: the best shipped one)")
+    p.add_argument("--variant", default=None,
+                   help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
+    p.add_argument("--weights", default=None, help="weights file (.npz) for the matcher/policy")
+    p.add_argument("--interval", type=int, default=None, help="template update interval K (frames)")
+    p.add_argument("--pool-size", type=int, default=None, help="templates in the pool (N)")
+    p.add_argument("--scale-lr", type=float, default=None, help="scale damping (1 = paper)")
+    p.add_argument("--scale-penalty", type=float, default=None, help="peak penalty for non-unit scales (1 = paper)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _make_tracker(args):
+    from rdt_jax.api import Tracker
+    over = {}
+    for k in ("interval", "pool_size", "scale_lr", "scale_penalty"):
+        v = getattr(args, k, None)
+        if v is not None:
+            over[k] = v
+    if args.weights:
+        return Tracker(matcher=args.matcher or "ycnn", variant=args.variant or "ml",
+                       weights=args.weights, seed=args.seed, **over)
+    return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed, **over)
+
+
+def _progress(total, desc):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="frame", leave=False,
+                disable=not sys.stderr.isatty() and os.environ.get("RDT_PROGRESS") != "1")
+
+
+def cmd_track(args) -> int:
+    import numpy as np
+    from rdt_jax import datasets, evaluation
+    src = Path(args.source)
+    if not src.exists():
+        raise CLIError(f"no such file or folder: {src}")
+    init = _parse_box(args.init) if args.init else None
+    seq = None
+    if src.is_dir() and datasets.detect_layout(src):
+        seq = datasets.load_sequence(src)
+    else:
+        seq = datasets.load_frames_only(src)
+        if init is None:
+            raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
+    if init is None:
+        init = evaluation.first_valid_box(seq)
+    trk = _make_tracker(args)
+    print(f"rdt: {trk.description}", file=sys.stderr)
+    use_gt = trk.config.variant == "oracle"
+    if use_gt and getattr(seq, "gt", None) is None:
+        raise CLIError("variant oracle needs ground truth")
+    bar = _progress(len(seq) - 1, seq.name)
+    try:
+        res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init), use_gt=use_gt,
+                                      on_frame=lambda i: bar.update(1))
+    finally:
+        bar.close()
+    out = Path(args.output)
+    evaluation.write_boxes(out, res.boxes)
+    msg = f"{seq.name}: {len(res.boxes)} frames, {res.fps:.1f} fps -> {out}"
+    if getattr(seq, "gt", None) is not None and seq.valid.any():
+        from rdt_jax import metrics
+        sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
+        msg += f" (AUC {sc.auc:.3f}, P@20 {sc.precision20:.3f})"
+    print(msg)
+    if args.save_video:
+        from rdt_jax import visualize
+        visualize.write_video(seq, res.boxes, Path(args.save_video),
+                              gt=getattr(seq, "gt", None), label=trk.description)
+        print(f"video -> {args.save_video}")
+    return 0
+
+
+def machine_string() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {platform.system()}"
+
+
+def cmd_eval(args) -> int:
+    from rdt_jax import datasets, evaluation
+    paths: List[Path] = []
+    for r in args.roots:
+        if not Path(r).exists():
+            raise CLIError(f"no such folder: {r}")
+        paths += datasets.find_sequences(r)
+    if not paths:
+        raise CLIError(f"no sequences found under {' '.join(args.roots)}")
+    if args.limit:
+        paths = paths[: args.limit]
+    trk = _make_tracker(args)
+    print(f"rdt: {trk.description}", file=sys.stderr)
+    variant = trk.config.variant
+    outdir = Path(args.output_dir) / (args.name or variant)
+    seqs, results = [], []
+    from tqdm import tqdm
+    try:
+        for p in tqdm(paths, desc=f"eval {variant}", unit="seq", leave=False,
+                      disable=not sys.stderr.isatty()):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", datasets.DatasetWarning)
+                seq = datasets.load_sequence(p)
+            res = evaluation.run_sequence(trk, seq, init_box=evaluation.first_valid_box(seq),
+                                          use_gt=variant == "oracle")
+            evaluation.write_boxes(outdir / f"{seq.name}.txt", res.boxes)
+            seqs.append(seq)
+            results.append(res)
+    except KeyboardInterrupt:
+        print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
+    summary = evaluation.summarize(results, seqs, machine_string())
+    summary.update(matcher=trk.matcher.name, variant=variant, config=trk.config.to_dict())
+    evaluation.write_json(outdir / "summary.json", summary)
+    print(f"{'sequence':<16} {'AUC':>6} {'P@20':>6} {'fps':>7}")
+    for name, v in summary["sequences"].items():
+        print(f"{name:<16} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
+    print(f"{'mean':<16} {summary['auc']:6.3f} {summary['precision20']:6.3f} {summary['fps']:7.1f}")
+    print(f"-> {outdir}/summary.json")
+    return 130 if len(results) < len(paths) else 0
+
+
+def cmd_demo(args) -> int:
+    from rdt_jax import datasets, evaluation, visualize
+    src = Path(args.seq) if args.seq else DEMO_CLIP
+    if not src.exists():
+        raise CLIError(f"no such sequence: {src}")
+    seq = datasets.load_sequence(src)
+    trk = _make_tracker(args)
+    print(f"rdt demo: tracking {seq.name} ({len(seq)} frames) with {trk.description}")
+    res = evaluation.run_sequence(trk, seq, init_box=evaluation.first_valid_box(seq))
+    out = Path(args.output_dir)
+    evaluation.write_boxes(out / f"{seq.name}_boxes.txt", res.boxes)
+    strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.jpg", gt=seq.gt,
+                                  label=trk.description)
+    video = visualize.write_video(seq, res.boxes, out / f"{seq.name}.mp4", gt=seq.gt,
+                                  label=trk.description)
+    from rdt_jax import metrics
+    sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
+    print(f"AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  {res.fps:.1f} fps")
+    print(f"boxes -> {out / (seq.name + '_boxes.txt')}\nstrip -> {strip}\nvideo -> {video}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rdt", description="RDT visual tracker (JAX)")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("track", help="track one sequence, video file or image folder")
+    t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")
+    t.add_argument("--output", required=True, help="boxes file: one x,y,w,h line per frame")
+    t.add_argument("--init", default=None, help="first box x,y,w,h (needed without ground truth)")
+    t.add_argument("--save-video", default=None, help="write an annotated .mp4")
+    _add_tracker_args(t)
+    t.set_defaults(func=cmd_track)
+    e = sub.add_parser("eval", help="one-pass evaluation over sequences")
+    e.add_argument("roots", nargs="+", help="dataset roots or sequence folders")
+    e.add_argument("--output-dir", required=True)
+    e.add_argument("--name", default=None, help="results subfolder (default: the variant)")
+    e.add_argument("--limit", type=int, default=None, help="only the first N sequences")
+    _add_tracker_args(e)
+    e.set_defaults(func=cmd_eval)
+    d = sub.add_parser("demo", help="track the shipped clip (or --seq) and write a strip and video")
+    d.add_argument("--seq", default=None)
+    d.add_argument("--output-dir", default="outputs/demo")
+    _add_tracker_args(d)
+    d.set_defaults(func=cmd_demo)
+    return ap
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        from rdt_jax.datasets import DatasetError, FrameError
+        from rdt_jax.errors import InputError
+        try:
+            return args.func(args)
+        except (CLIError, InputError, DatasetError, FrameError, FileNotFoundError,
+                NotADirectoryError, PermissionError) as e:
+            print(f"rdt: error: {e}", file=sys.stderr)
+            return 2
+        except ValueError as e:
+            print(f"rdt: error: {e}", file=sys.stderr)
+            return 2
+    except KeyboardInterrupt:
+        print("rdt: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""Static tracker configuration (hashable, so it can be a ``jax.jit`` static argument)."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from typing import Tuple
+
+VARIANTS = ("rdt", "ml", "rand", "single", "oracle")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackerConfig:
+    """Every number of the paper's Algorithm 1, plus the options we add (documented).
+
+    Paper values (SPEC.md): pool of 4 templates including the initial one, a template
+    added every K = 50 frames, scales {1.05, 1, 1/1.05}, four shifted crops at 20 % of
+    the target's w/h, search crop = 2 × the target.
+    """
+
+    pool_size: int = 4
+    interval: int = 50                      # K, frames between template additions
+    scales: Tuple[float, ...] = (1.05, 1.0, 1.0 / 1.05)
+    shift: float = 0.2                      # fraction of target w (x shifts) / h (y shifts)
+    # The paper's final text averages the four shifted crops; its earlier draft also
+    # averaged the unshifted one. We follow the final text (4 crops) by default.
+    shift_include_center: bool = False
+    keep_initial: bool = True               # the initial template is never discarded
+    variant: str = "rdt"                    # rdt | ml | rand | single | oracle
+    sample: bool = False                    # rdt: sample a ~ pi (training) instead of argmax
+    # Scale rule. The paper: the scale with the highest response wins, size jumps to it.
+    # ``scale_penalty`` < 1 multiplies the peak of non-unit scales (SiamFC-style) and
+    # ``scale_lr`` < 1 damps the size update; 1.0 / 1.0 is the paper's rule.
+    scale_penalty: float = 1.0
+    scale_lr: float = 1.0
+    subcell: bool = False                   # parabolic sub-cell peak (off in the paper)
+    min_size: float = 4.0                   # pixels; boxes never shrink below this
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
+        if self.pool_size < 1:
+            raise ValueError("pool_size must be >= 1")
+        if self.interval < 1:
+            raise ValueError("interval must be >= 1")
+        if not self.scales:
+            raise ValueError("scales must not be empty")
+        object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
+
+    def replace(self, **kw) -> "TrackerConfig":
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def digest(self) -> str:
+        """Short stable hash (for result caches)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha1(blob).hexdigest()[:12]

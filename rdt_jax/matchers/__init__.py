@@ -1,0 +1,33 @@
+"""Matcher plug-ins behind one interface (``base.Matcher``); pick one by name."""
+from __future__ import annotations
+
+from rdt_jax.matchers.base import Matcher, PoolOut
+from rdt_jax.matchers.ncc import NCCMatcher
+from rdt_jax.matchers.ycnn import YCNNMatcher
+
+_REGISTRY = {"ncc": NCCMatcher, "ycnn": YCNNMatcher}
+
+try:  # optional until its weights are generated
+    from rdt_jax.matchers.nanotrack import NanoTrackMatcher  # noqa: F401
+    _REGISTRY["nanotrack"] = NanoTrackMatcher
+except ImportError:  # pragma: no cover
+    pass
+
+try:
+    from rdt_jax.matchers.xcorr import XCorrMatcher  # noqa: F401
+    _REGISTRY["xcorr"] = XCorrMatcher
+except ImportError:  # pragma: no cover
+    pass
+
+
+def names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def get(name: str, **kw) -> Matcher:
+    """Matcher instance by registry name (``ncc``, ``ycnn``, ``xcorr``, ``nanotrack``)."""
+    if isinstance(name, Matcher):
+        return name
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown matcher {name!r}; choose from {', '.join(names())}")
+    return _REGISTRY[name](**kw)

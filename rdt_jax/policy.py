@@ -1,0 +1,66 @@
+"""The policy network: one 31×31 prediction map -> a score in (0, 1) (SPEC.md).
+
+conv 5×5/3, 4 → ReLU → maxpool 2 → conv 3×3/1, 8 → ReLU → fc 128 → fc 1 → sigmoid,
+dropout keep 0.7 on the fc layers in training, every weight from N(0, variance 0.1)
+(biases start at zero). The spec lists no nonlinearity between fc 128 and fc 1; we keep
+it that way (``fc_relu=False``) and offer the ReLU as an option.
+
+pi(a = i | s) = sigma_i / sum_j sigma_j over the valid templates of the pool.
+"""
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+INIT_STD = 0.1 ** 0.5
+
+
+class PolicyNet(nn.Module):
+    """``(31, 31)`` map -> scalar logit (apply ``sigmoid`` for the score)."""
+
+    keep_prob: float = 0.7
+    fc_relu: bool = False
+
+    @nn.compact
+    def __call__(self, m: jax.Array, train: bool = False) -> jax.Array:
+        init = nn.initializers.normal(INIT_STD)
+        x = m[None, :, :, None]
+        x = nn.relu(nn.Conv(4, (5, 5), strides=(3, 3), padding="SAME", kernel_init=init)(x))
+        x = nn.max_pool(x, (2, 2), (2, 2))
+        x = nn.relu(nn.Conv(8, (3, 3), padding="SAME", kernel_init=init)(x))
+        x = x.reshape(-1)
+        x = nn.Dropout(1.0 - self.keep_prob, deterministic=not train)(x)
+        x = nn.Dense(128, kernel_init=init)(x)
+        if self.fc_relu:
+            x = nn.relu(x)
+        x = nn.Dropout(1.0 - self.keep_prob, deterministic=not train)(x)
+        return nn.Dense(1, kernel_init=init)(x)[0]
+
+
+def init_policy(rng: jax.Array, net: PolicyNet = PolicyNet()):
+    return net.init(rng, jnp.zeros((31, 31)))["params"]
+
+
+def scores(params, maps: jax.Array, net: PolicyNet = PolicyNet(), train: bool = False,
+           rng: jax.Array | None = None) -> jax.Array:
+    """Sigmoid scores ``(N,)`` of a pool's maps ``(N, 31, 31)``."""
+    if train and rng is not None:
+        keys = jax.random.split(rng, maps.shape[0])
+        logit = jax.vmap(lambda m, k: net.apply({"params": params}, m, True,
+                                                rngs={"dropout": k}))(maps, keys)
+    else:
+        logit = jax.vmap(lambda m: net.apply({"params": params}, m, False))(maps)
+    return jax.nn.sigmoid(logit)
+
+
+def probabilities(sc: jax.Array, valid: jax.Array) -> jax.Array:
+    """pi = sigma_i / sum_j sigma_j over valid templates; ``(N,)``, zero where invalid."""
+    s = jnp.where(valid, sc, 0.0)
+    return s / jnp.maximum(s.sum(), 1e-12)
+
+
+def log_prob(params, maps, valid, action, net: PolicyNet = PolicyNet(), train=False, rng=None):
+    """log pi(action | maps) for one decision."""
+    p = probabilities(scores(params, maps, net, train, rng), valid)
+    return jnp.log(jnp.maximum(p[action], 1e-12))

@@ -1,0 +1,191 @@
+"""Algorithm 1 as pure functions: ``init_state`` and a jit-compiled ``step``.
+
+A ``TrackerState`` pytree is carried frame to frame; ``step(params, state, frame)``
+returns the new state, the box and an ``info`` record. The matcher and the
+``TrackerConfig`` are static (hashable) arguments, so one compiled step serves a whole
+sequence (it recompiles only for a new frame size).
+"""
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from rdt_jax import crops, policy
+from rdt_jax.config import TrackerConfig
+from rdt_jax.matchers.base import Matcher
+
+
+class Params(NamedTuple):
+    """Network parameters: the matcher's and the policy's (either may be empty)."""
+
+    matcher: Any
+    policy: Any
+
+
+@flax.struct.dataclass
+class TrackerState:
+    """Everything the tracker carries between frames.
+
+    pool: stacked template embeddings, leading axis N (pool size).
+    crops: ``(N, T, T, 3)`` float32 template crops (for display and policy training).
+    valid: ``(N,)`` bool, slots holding a template.
+    ages: ``(N,)`` int32 frames since each template was added.
+    box: ``(4,)`` float32 ``(cx, cy, w, h)`` in pixels.
+    frame_index: () int32, index of the last frame tracked (0 = the initial frame).
+    rng: PRNG key (``rand`` and ``sample`` modes).
+    """
+
+    pool: Any
+    crops: jax.Array
+    valid: jax.Array
+    ages: jax.Array
+    box: jax.Array
+    frame_index: jax.Array
+    rng: jax.Array
+
+
+class StepInfo(NamedTuple):
+    """What ``step`` reports each frame (all arrays)."""
+
+    chosen: jax.Array    # () int32 template index used
+    scores: jax.Array    # (N,) policy sigmoid scores (0 for empty slots)
+    probs: jax.Array     # (N,) normalised scores pi
+    peaks: jax.Array     # (N,) map maxima (the ml criterion)
+    boxes: jax.Array     # (N, 4) the box each template would give (cx, cy, w, h)
+    maps: jax.Array      # (N, 31, 31) the maps the policy saw
+    valid: jax.Array     # (N,) bool
+
+
+def effective_pool_size(cfg: TrackerConfig) -> int:
+    """``single`` uses only the initial template, so its pool has one slot."""
+    return 1 if cfg.variant == "single" else cfg.pool_size
+
+
+def to_float_frame(frame: jax.Array) -> jax.Array:
+    """uint8/float ``(H, W, 3)`` -> float32 in [0, 255] with NaN/inf replaced by 0."""
+    f = frame.astype(jnp.float32)
+    return jnp.clip(jnp.nan_to_num(f, nan=0.0, posinf=255.0, neginf=0.0), 0.0, 255.0)
+
+
+def sanitize_box(box: jax.Array, prev: jax.Array, frame_hw, min_size: float) -> jax.Array:
+    """Never NaN, never smaller than ``min_size``, always overlapping the frame.
+
+    A non-finite box falls back to ``prev``. The centre is clipped into the frame and the
+    size to ``[min_size, frame side]``.
+    """
+    h_img, w_img = frame_hw
+    box = jnp.where(jnp.all(jnp.isfinite(box)), box, prev)
+    w = jnp.clip(box[2], min_size, max(float(w_img), min_size))
+    h = jnp.clip(box[3], min_size, max(float(h_img), min_size))
+    cx = jnp.clip(box[0], 0.0, float(w_img))
+    cy = jnp.clip(box[1], 0.0, float(h_img))
+    return jnp.stack([cx, cy, w, h]).astype(jnp.float32)
+
+
+def xywh_to_cxcywh(b):
+    return jnp.stack([b[0] + b[2] / 2, b[1] + b[3] / 2, b[2], b[3]])
+
+
+def cxcywh_to_xywh(b):
+    return jnp.stack([b[..., 0] - b[..., 2] / 2, b[..., 1] - b[..., 3] / 2, b[..., 2], b[..., 3]], -1)
+
+
+def box_iou(a: jax.Array, b: jax.Array) -> jax.Array:
+    """IoU of centre-form boxes, broadcasting over leading axes."""
+    ax0, ay0 = a[..., 0] - a[..., 2] / 2, a[..., 1] - a[..., 3] / 2
+    bx0, by0 = b[..., 0] - b[..., 2] / 2, b[..., 1] - b[..., 3] / 2
+    iw = jnp.maximum(0.0, jnp.minimum(ax0 + a[..., 2], bx0 + b[..., 2]) - jnp.maximum(ax0, bx0))
+    ih = jnp.maximum(0.0, jnp.minimum(ay0 + a[..., 3], by0 + b[..., 3]) - jnp.maximum(ay0, by0))
+    inter = iw * ih
+    return inter / jnp.maximum(a[..., 2] * a[..., 3] + b[..., 2] * b[..., 3] - inter, 1e-12)
+
+
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg"))
+def init_state(params: Params, frame: jax.Array, box_xywh: jax.Array, rng: jax.Array,
+               matcher: Matcher, cfg: TrackerConfig) -> TrackerState:
+    """State after the initial frame: the pool holds the initial template only."""
+    f = to_float_frame(frame)
+    fill = crops.mean_colour(f)
+    box = xywh_to_cxcywh(jnp.asarray(box_xywh, jnp.float32))
+    box = sanitize_box(box, box, f.shape[:2], cfg.min_size)
+    crop = matcher.crop_template(f, box, fill)
+    emb = matcher.embed_template(params.matcher, crop)
+    n = effective_pool_size(cfg)
+    pool = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), emb)
+    return TrackerState(
+        pool=pool,
+        crops=jnp.broadcast_to(crop, (n,) + crop.shape),
+        valid=jnp.arange(n) == 0,
+        ages=jnp.zeros((n,), jnp.int32),
+        box=box,
+        frame_index=jnp.zeros((), jnp.int32),
+        rng=rng,
+    )
+
+
+def select(cfg: TrackerConfig, out, sc, valid, rng, gt_box):
+    """The template index for this frame, by variant (Algorithm 1, line 10)."""
+    neg = jnp.float32(-jnp.inf)
+    if cfg.variant == "rdt":
+        if cfg.sample:
+            p = policy.probabilities(sc, valid)
+            return jax.random.choice(rng, p.shape[0], p=p)
+        return jnp.argmax(jnp.where(valid, sc, neg))
+    if cfg.variant == "ml":
+        return jnp.argmax(jnp.where(valid, out.peaks, neg))
+    if cfg.variant == "rand":
+        logits = jnp.where(valid, 0.0, neg)
+        return jax.random.categorical(rng, logits)
+    if cfg.variant == "single":
+        return jnp.zeros((), jnp.int32)
+    if cfg.variant == "oracle":  # diagnostic only: uses the ground truth
+        iou = box_iou(out.boxes, gt_box[None])
+        return jnp.argmax(jnp.where(valid, iou, neg))
+    raise ValueError(cfg.variant)
+
+
+def add_template(state: TrackerState, emb, crop, cfg: TrackerConfig):
+    """Put a new template in the first empty slot, else over the oldest replaceable one."""
+    n = state.valid.shape[0]
+    replaceable = jnp.ones((n,), bool).at[0].set(not cfg.keep_initial) if n > 1 else jnp.ones((n,), bool)
+    age_key = jnp.where(replaceable, state.ages, -1)
+    slot = jnp.where(jnp.any(~state.valid), jnp.argmax(~state.valid), jnp.argmax(age_key))
+    pool = jax.tree_util.tree_map(lambda p, e: p.at[slot].set(e), state.pool, emb)
+    return state.replace(pool=pool, crops=state.crops.at[slot].set(crop),
+                         valid=state.valid.at[slot].set(True), ages=state.ages.at[slot].set(0))
+
+
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "policy_net"))
+def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher,
+         cfg: TrackerConfig, gt_box: jax.Array | None = None,
+         policy_net: policy.PolicyNet = policy.PolicyNet()):
+    """Track one frame. Returns ``(state, box_xywh (4,), StepInfo)``.
+
+    ``gt_box`` (``(x, y, w, h)``) is read only by the ``oracle`` variant.
+    """
+    f = to_float_frame(frame)
+    fill = crops.mean_colour(f)
+    rng, k_sel = jax.random.split(state.rng)
+    out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)
+    if params.policy is not None and cfg.variant == "rdt":
+        sc = policy.scores(params.policy, out.maps, policy_net)
+    else:
+        sc = out.peaks
+    sc = jnp.where(state.valid, sc, 0.0)
+    gt = xywh_to_cxcywh(jnp.asarray(gt_box, jnp.float32)) if gt_box is not None else state.box
+    a = select(cfg, out, sc, state.valid, k_sel, gt).astype(jnp.int32)
+    box = sanitize_box(out.boxes[a], state.box, f.shape[:2], cfg.min_size)
+    idx = state.frame_index + 1
+    new = state.replace(box=box, frame_index=idx, ages=state.ages + 1, rng=rng)
+    if effective_pool_size(cfg) > 1:
+        def do_add(s):
+            crop = matcher.crop_template(f, box, fill)
+            return add_template(s, matcher.embed_template(params.matcher, crop), crop, cfg)
+        new = jax.lax.cond(idx % cfg.interval == 0, do_add, lambda s: s, new)
+    info = StepInfo(a, sc, policy.probabilities(sc, state.valid), out.peaks, out.boxes,
+                    out.maps, state.valid)
+    return new, cxcywh_to_xywh(box), info

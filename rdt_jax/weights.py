@@ -1,0 +1,101 @@
+"""Weight files: one ``.npz`` with the network's constructor arguments beside its weights.
+
+Layout: arrays under ``"<group>/<path/to/leaf>"`` (groups ``matcher`` and ``policy``) and
+a JSON string under ``"__meta__"`` holding ``matcher`` (registry name), ``matcher_kwargs``
+(constructor arguments), ``format`` and free-form provenance. Saves are atomic (write a
+temporary file, then rename), so an interrupted save never leaves a half-written file.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+import jax
+import numpy as np
+
+from rdt_jax.errors import InputError
+
+FORMAT = "rdt-jax-weights-1"
+
+
+def _flatten(tree, prefix: str) -> Dict[str, np.ndarray]:
+    out = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        key = "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+        out[f"{prefix}/{key}"] = np.asarray(leaf)
+    return out
+
+
+def _unflatten(flat: Dict[str, np.ndarray]) -> Dict[str, Any]:
+    root: Dict[str, Any] = {}
+    for key, val in flat.items():
+        node = root
+        parts = key.split("/")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = val
+    return root
+
+
+def save(path, matcher: str, matcher_kwargs: dict, matcher_params, policy_params=None,
+         dtype: Optional[str] = None, **meta) -> Path:
+    """Write a weights file atomically. ``dtype="float16"`` stores compactly."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = _flatten(matcher_params, "matcher") if matcher_params is not None else {}
+    if policy_params is not None:
+        arrays.update(_flatten(policy_params, "policy"))
+    if dtype:
+        arrays = {k: v.astype(dtype) if v.dtype.kind == "f" else v for k, v in arrays.items()}
+    info = {"format": FORMAT, "matcher": matcher, "matcher_kwargs": matcher_kwargs, **meta}
+    arrays["__meta__"] = np.asarray(json.dumps(info))
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def load(path):
+    """``(meta, matcher_params or None, policy_params or None)`` as float32 numpy trees."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"weights file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            flat = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+        raise InputError(f"weights file {path} is corrupt or not an .npz file ({e})") from None
+    if "__meta__" not in flat:
+        raise InputError(f"weights file {path} has no __meta__ record (not an rdt-jax weights file)")
+    meta = json.loads(str(flat.pop("__meta__")))
+    if meta.get("format") != FORMAT:
+        raise InputError(f"weights file {path} has format {meta.get('format')!r}, expected {FORMAT!r}")
+    flat = {k: (v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in flat.items()}
+    tree = _unflatten(flat)
+    return meta, tree.get("matcher"), tree.get("policy")
+
+
+def check_like(path, reference, loaded, what: str) -> None:
+    """Raise ``InputError`` naming the file and the first mismatched leaf."""
+    ref = _flatten(reference, what)
+    got = _flatten(loaded, what) if loaded is not None else {}
+    missing = sorted(set(ref) - set(got))
+    extra = sorted(set(got) - set(ref))
+    if missing or extra:
+        raise InputError(f"weights file {path}: {what} parameters do not match the network "
+                         f"(missing {missing[:3]}, unexpected {extra[:3]})")
+    for k in ref:
+        if ref[k].shape != got[k].shape:
+            raise InputError(f"weights file {path}: {k} has shape {got[k].shape}, "
+                             f"the network expects {ref[k].shape}")
+        if not np.all(np.isfinite(got[k])):
+            raise InputError(f"weights file {path}: {k} contains NaN or inf")

@@ -1,0 +1,39 @@
+import jax.numpy as jnp
+import numpy as np
+
+from rdt_jax import crops
+
+
+def test_crop_of_whole_image_at_same_size_is_identity():
+    img = jnp.asarray(np.random.RandomState(0).rand(16, 16, 3) * 255, jnp.float32)
+    out = crops.crop(img, jnp.array([8.0, 8.0, 16.0, 16.0]), 16, jnp.zeros(3))
+    np.testing.assert_allclose(np.asarray(out), np.asarray(img), atol=1e-3)
+
+
+def test_crop_outside_uses_fill_and_shape():
+    img = jnp.ones((10, 20, 3)) * 100
+    fill = jnp.array([1.0, 2.0, 3.0])
+    out = crops.crop(img, jnp.array([-50.0, -50.0, 10.0, 10.0]), 7, fill)
+    assert out.shape == (7, 7, 3)
+    np.testing.assert_allclose(np.asarray(out), np.broadcast_to(fill, (7, 7, 3)))
+
+
+def test_crop_half_inside_and_aspect():
+    img = jnp.zeros((10, 10, 3)).at[:, 5:].set(200.0)
+    # window 20 wide x 10 high centred at (5, 5): left half is off-frame columns -5..5
+    out = crops.crop(img, jnp.array([5.0, 5.0, 20.0, 10.0]), 20, jnp.full(3, 7.0))
+    assert out.shape == (20, 20, 3)
+    assert float(out[10, 0, 0]) == 7.0         # outside: fill
+    assert float(out[10, 19, 0]) == 7.0        # right of the frame: fill
+    assert float(out[10, 12, 0]) == 200.0      # frame column 7
+
+
+def test_crop_shift_direction():
+    img = jnp.zeros((21, 21, 3)).at[10, 15].set(255.0)
+    out = crops.crop(img, jnp.array([15.5, 10.5, 5.0, 5.0]), 5, jnp.zeros(3))
+    assert np.unravel_index(np.argmax(np.asarray(out[..., 0])), (5, 5)) == (2, 2)
+
+
+def test_mean_colour():
+    img = jnp.stack([jnp.full((4, 4), 1.0), jnp.full((4, 4), 2.0), jnp.full((4, 4), 3.0)], -1)
+    np.testing.assert_allclose(np.asarray(crops.mean_colour(img)), [1, 2, 3])

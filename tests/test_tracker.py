@@ -1,0 +1,176 @@
+"""Algorithm 1: config numbers, state shapes, selection by variant, pool updates, boxes."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rdt_jax import matchers, policy, tracker
+from rdt_jax.config import TrackerConfig
+from rdt_jax.matchers.base import PoolOut
+
+
+def test_paper_numbers():
+    c = TrackerConfig()
+    assert c.pool_size == 4
+    assert c.interval == 50
+    assert c.scales == pytest.approx((1.05, 1.0, 1 / 1.05))
+    assert c.shift == 0.2
+    assert c.keep_initial is True
+    assert c.variant == "rdt"
+    assert c.scale_lr == 1.0 and c.scale_penalty == 1.0 and c.subcell is False
+    assert matchers.get("ycnn").search_factor == 2.0
+    assert matchers.get("ycnn").template_size == 48 and matchers.get("ycnn").search_size == 120
+    hash(c)
+    assert c.digest() == TrackerConfig().digest() != c.replace(interval=20).digest()
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="unknown variant"):
+        TrackerConfig(variant="best")
+    with pytest.raises(ValueError):
+        TrackerConfig(interval=0)
+
+
+def _setup(variant="ml", name="ncc", **kw):
+    m = matchers.get(name)
+    cfg = TrackerConfig(variant=variant, **kw)
+    p = tracker.Params(m.init_params(jax.random.PRNGKey(0)), policy.init_policy(jax.random.PRNGKey(1)))
+    rs = np.random.RandomState(0)
+    frame = (rs.rand(120, 160, 3) * 255).astype(np.uint8)
+    st = tracker.init_state(p, frame, jnp.array([60.0, 40.0, 30.0, 20.0]), jax.random.PRNGKey(2), m, cfg)
+    return m, cfg, p, frame, st
+
+
+def test_state_shapes_and_step():
+    m, cfg, p, frame, st = _setup("rdt")
+    assert st.valid.tolist() == [True, False, False, False]
+    assert st.crops.shape == (4, 32, 32, 3)
+    np.testing.assert_allclose(np.asarray(st.box), [75, 50, 30, 20])
+    st2, box, info = tracker.step(p, st, frame, m, cfg)
+    assert box.shape == (4,) and info.maps.shape == (4, 31, 31)
+    assert info.boxes.shape == (4, 4) and info.scores.shape == (4,) and info.probs.shape == (4,)
+    assert int(info.chosen) == 0          # the only valid template
+    assert int(st2.frame_index) == 1
+    # a static frame: the target stays where it is
+    np.testing.assert_allclose(np.asarray(box), [60, 40, 30, 20], atol=1.5)
+
+
+def test_pool_update_every_K_and_oldest_replaced_keep_initial():
+    m, cfg, p, frame, st = _setup("ml", interval=2)
+    added = []
+    for i in range(12):
+        st, _, _ = tracker.step(p, st, frame, m, cfg)
+        added.append(np.asarray(st.valid).sum())
+    assert added[:6] == [1, 2, 2, 3, 3, 4]        # frames 2, 4, 6 add templates
+    # the initial template (slot 0) is never replaced; the others rotate, oldest first
+    assert int(st.ages[0]) == 12
+    assert sorted(np.asarray(st.ages[1:]).tolist()) == [0, 2, 4]
+
+
+def test_pool_discards_initial_when_flag_off():
+    m, cfg, p, frame, st = _setup("ml", interval=1, keep_initial=False)
+    for _ in range(5):
+        st, _, _ = tracker.step(p, st, frame, m, cfg)
+    assert int(st.ages.max()) < 5
+
+
+def test_single_variant_has_one_slot_and_never_updates():
+    m, cfg, p, frame, st = _setup("single", interval=1)
+    for _ in range(3):
+        st, _, info = tracker.step(p, st, frame, m, cfg)
+    assert st.valid.shape == (1,) and int(info.chosen) == 0
+
+
+def _fake_out(peaks, boxes):
+    return PoolOut(jnp.zeros((len(peaks), 31, 31)), jnp.asarray(boxes, jnp.float32),
+                   jnp.asarray(peaks, jnp.float32))
+
+
+def test_select_by_variant():
+    boxes = [[10, 10, 4, 4], [50, 50, 4, 4], [30, 30, 4, 4], [0, 0, 4, 4]]
+    out = _fake_out([0.2, 0.9, 0.5, 0.99], boxes)
+    valid = jnp.array([True, True, True, False])
+    sc = jnp.array([0.1, 0.2, 0.8, 0.9])
+    k = jax.random.PRNGKey(0)
+    gt = jnp.array([30.0, 30.0, 4.0, 4.0])
+    assert int(tracker.select(TrackerConfig(variant="ml"), out, sc, valid, k, gt)) == 1
+    assert int(tracker.select(TrackerConfig(variant="rdt"), out, sc, valid, k, gt)) == 2
+    assert int(tracker.select(TrackerConfig(variant="single"), out, sc, valid, k, gt)) == 0
+    assert int(tracker.select(TrackerConfig(variant="oracle"), out, sc, valid, k, gt)) == 2
+    picks = {int(tracker.select(TrackerConfig(variant="rand"), out, sc, valid, jax.random.PRNGKey(i), gt))
+             for i in range(40)}
+    assert picks == {0, 1, 2}
+    # sampling follows pi = s / sum(s): template 2 about 0.8 / 1.1 of the time
+    cfg = TrackerConfig(variant="rdt", sample=True)
+    draws = [int(tracker.select(cfg, out, sc, valid, jax.random.PRNGKey(i), gt)) for i in range(300)]
+    assert 3 not in draws
+    assert 0.6 < np.mean(np.asarray(draws) == 2) < 0.85
+
+
+def test_sanitize_box_never_nan_or_empty():
+    prev = jnp.array([10.0, 10.0, 5.0, 5.0])
+    b = tracker.sanitize_box(jnp.array([jnp.nan, 1.0, 2.0, 3.0]), prev, (100, 100), 4.0)
+    np.testing.assert_allclose(np.asarray(b), np.asarray(prev))
+    b = tracker.sanitize_box(jnp.array([-500.0, 900.0, 0.0, 1e6]), prev, (100, 200), 4.0)
+    assert np.asarray(b).tolist() == [0.0, 100.0, 4.0, 100.0]
+
+
+def test_box_iou_and_conversions():
+    a = jnp.array([5.0, 5.0, 10.0, 10.0])
+    b = jnp.array([10.0, 5.0, 10.0, 10.0])
+    np.testing.assert_allclose(float(tracker.box_iou(a, b)), 50 / 150, rtol=1e-6)
+    xywh = jnp.array([1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_allclose(np.asarray(tracker.cxcywh_to_xywh(tracker.xywh_to_cxcywh(xywh))), xywh)
+
+
+def test_scale_pyramid_picks_larger_scale_for_growing_target():
+    """A target that grew 5 % is matched best at scale 1.05 (paper's rule: size jumps)."""
+    m = matchers.get("ncc")
+    rs = np.random.RandomState(3)
+    tex = (rs.rand(24, 24, 3) * 255).astype(np.float32)
+    import cv2
+    def frame_with(side):
+        f = np.full((160, 160, 3), 128, np.float32)
+        t = cv2.resize(tex, (side, side), interpolation=cv2.INTER_LINEAR)
+        o = 80 - side // 2
+        f[o:o + side, o:o + side] = t
+        return f.astype(np.uint8)
+    cfg = TrackerConfig(variant="single")
+    p = tracker.Params({}, None)
+    st = tracker.init_state(p, frame_with(40), jnp.array([60.0, 60.0, 40.0, 40.0]), jax.random.PRNGKey(0), m, cfg)
+    _, box, _ = tracker.step(p, st, frame_with(46), m, cfg)
+    assert float(box[2]) > 40.5
+    _, box, _ = tracker.step(p, st, frame_with(34), m, cfg)
+    assert float(box[2]) < 39.5
+    # damping: half the change
+    cfg2 = cfg.replace(scale_lr=0.5)
+    st = tracker.init_state(p, frame_with(40), jnp.array([60.0, 60.0, 40.0, 40.0]), jax.random.PRNGKey(0), m, cfg2)
+    _, box2, _ = tracker.step(p, st, frame_with(46), m, cfg2)
+    np.testing.assert_allclose(float(box2[2]), 41.0, atol=1e-3)
+
+
+def test_moving_target_is_followed_and_shift_direction():
+    m = matchers.get("ncc")
+    rs = np.random.RandomState(1)
+    bg = (rs.rand(200, 200, 3) * 60).astype(np.uint8)
+    tex = (rs.rand(20, 20, 3) * 255).astype(np.uint8)
+    def frame(x, y):
+        f = bg.copy()
+        f[y:y + 20, x:x + 20] = tex
+        return f
+    cfg = TrackerConfig(variant="single")
+    p = tracker.Params({}, None)
+    st = tracker.init_state(p, frame(80, 80), jnp.array([80.0, 80.0, 20.0, 20.0]), jax.random.PRNGKey(0), m, cfg)
+    st, box, _ = tracker.step(p, st, frame(86, 77), m, cfg)
+    np.testing.assert_allclose(np.asarray(box[:2]), [86, 77], atol=1.0)
+
+
+def test_step_is_jitted_once_per_frame_shape():
+    m, cfg, p, frame, st = _setup("ml")
+    tracker.step(p, st, frame, m, cfg)
+    n0 = tracker.step._cache_size()
+    for _ in range(3):
+        st, _, _ = tracker.step(p, st, frame, m, cfg)
+    assert tracker.step._cache_size() == n0
