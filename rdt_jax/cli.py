@@ -13,7 +13,7 @@ import warnings
 from pathlib import Path
 from typing import List, Optional
 
-DEMO_CLIP = Path(__file__).resolve().parent / "assets" / "demo"
+DEMO_CLIP = Path(__file__).resolve().parent / "assets" / "demo" / "Crossing"
 
 
 class CLIError(Exception):
@@ -161,7 +161,7 @@ def cmd_demo(args) -> int:
     res = evaluation.run_sequence(trk, seq, init_box=evaluation.first_valid_box(seq))
     out = Path(args.output_dir)
     evaluation.write_boxes(out / f"{seq.name}_boxes.txt", res.boxes)
-    strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.jpg", gt=seq.gt,
+    strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.png", gt=seq.gt,
                                   label=trk.description)
     video = visualize.write_video(seq, res.boxes, out / f"{seq.name}.mp4", gt=seq.gt,
                                   label=trk.description)

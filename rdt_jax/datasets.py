@@ -1,0 +1,598 @@
+"""Tracking sequences on disk: OTB, VOT, GOT-10k, LaSOT and UAV123 layouts, plus frames-only input.
+
+Pure numpy / OpenCV (no JAX), so data loading never touches the accelerator.
+
+Conventions
+-----------
+- ``Sequence.gt`` is ``(N, 4)`` float64 ``x, y, w, h`` (top-left corner, pixels), kept
+  exactly as the annotation file writes it (OTB files are 1-based; nothing is subtracted,
+  as the OTB toolkit subtracts nothing).
+- ``Sequence.valid`` is ``(N,)`` bool: finite box with ``w > 0`` and ``h > 0`` (and not
+  flagged absent by the dataset's own labels). Invalid frames are kept, never dropped,
+  so that frame ``i`` always pairs with annotation line ``i``; ``metrics`` excludes them
+  from scoring.
+- Frames are decoded lazily by ``Sequence.frame(i)`` to uint8 RGB ``(H, W, 3)``.
+- Frame order is the sorted order of file names (natural order: digit runs compare as
+  numbers, which equals plain sorted order for zero-padded names such as ``0001.jpg``).
+- When frame count and annotation count differ, the shorter length is used and one
+  ``DatasetWarning`` says so.
+"""
+from __future__ import annotations
+
+import os
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Optional, Protocol, Union
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "DatasetError", "FrameError", "DatasetWarning", "SequenceLike", "Sequence",
+    "VideoSequence", "read_frame", "parse_boxes", "load_otb", "load_vot", "load_got10k",
+    "load_lasot", "load_uav123", "load_sequence", "find_sequences", "load_frames_only",
+    "detect_layout", "IMAGE_EXTS", "VIDEO_EXTS",
+]
+
+IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
+PathLike = Union[str, os.PathLike]
+
+
+class DatasetError(ValueError):
+    """A sequence cannot be loaded (missing folder, no frames, no annotation file)."""
+
+
+class FrameError(RuntimeError):
+    """One frame cannot be decoded. ``path`` names the file; the caller decides what to do
+    (the tracker warns and keeps the last box)."""
+
+    def __init__(self, path: PathLike, reason: str = "cannot decode image"):
+        self.path = Path(path) if not isinstance(path, Path) else path
+        self.reason = reason
+        super().__init__(f"{reason}: {self.path}")
+
+
+class DatasetWarning(UserWarning):
+    """Recoverable oddities in a sequence (e.g. frame / annotation count mismatch)."""
+
+
+class SequenceLike(Protocol):
+    """What evaluators and trackers may rely on (``Sequence``, ``VideoSequence`` and
+    ``synthetic.SyntheticSequence`` all provide it)."""
+
+    name: str
+    gt: np.ndarray       # (N, 4) float64 x, y, w, h
+    valid: np.ndarray    # (N,) bool
+
+    def frame(self, i: int) -> np.ndarray: ...
+    def __len__(self) -> int: ...
+    def __iter__(self) -> Iterator[np.ndarray]: ...
+    @property
+    def size(self) -> tuple[int, int]: ...
+
+
+# --------------------------------------------------------------------------- decoding
+
+def _to_rgb8(img: np.ndarray) -> np.ndarray:
+    """OpenCV's unchanged decode (gray / BGR / BGRA, 8 or 16 bit or float) -> uint8 RGB."""
+    if img.dtype == np.uint16:
+        img = np.round(img.astype(np.float32) / 257.0).astype(np.uint8)  # 65535 -> 255
+    elif img.dtype in (np.float32, np.float64):
+        scale = 255.0 if float(np.nanmax(img, initial=0.0)) <= 1.0 else 1.0
+        img = np.clip(np.nan_to_num(img) * scale, 0, 255).round().astype(np.uint8)
+    elif img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    if img.ndim == 2:
+        return np.repeat(img[:, :, None], 3, axis=2)
+    c = img.shape[2]
+    if c == 1:
+        return np.repeat(img, 3, axis=2)
+    if c == 2:  # gray + alpha
+        return np.repeat(img[:, :, :1], 3, axis=2)
+    if c == 4:  # BGRA: drop alpha
+        img = img[:, :, :3]
+    return np.ascontiguousarray(img[:, :, ::-1])  # BGR -> RGB
+
+
+def read_frame(path: PathLike) -> np.ndarray:
+    """Decode one image file to uint8 RGB ``(H, W, 3)``.
+
+    Grayscale is replicated to 3 channels, alpha dropped, 16-bit scaled to 8-bit
+    (``round(v / 257)``). Raises ``FrameError(path)`` for a missing, empty, undecodable or
+    truncated (JPEG without end-of-image marker) file.
+    """
+    path = Path(path)
+    try:
+        data = np.fromfile(str(path), dtype=np.uint8)  # also handles non-ASCII paths
+    except OSError as e:
+        raise FrameError(path, f"cannot read frame ({e.strerror or e})") from None
+    if data.size == 0:
+        raise FrameError(path, "empty frame file")
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        # libjpeg fills a truncated file with grey and only prints a warning: catch it here.
+        if data.size < 4 or data[0] != 0xFF or data[1] != 0xD8:
+            raise FrameError(path, "corrupt JPEG (no start-of-image marker)")
+        tail = data[-64:].tobytes()
+        if b"\xff\xd9" not in tail:
+            raise FrameError(path, "truncated JPEG (no end-of-image marker)")
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        raise FrameError(path, "cannot decode image")
+    return _to_rgb8(img)
+
+
+_NUM_RE = re.compile(r"(\d+)")
+
+
+def _natural_key(p: Path):
+    return [int(t) if t.isdigit() else t.lower() for t in _NUM_RE.split(p.name)]
+
+
+def _list_images(d: Path) -> list[Path]:
+    if not d.is_dir():
+        return []
+    files = [p for p in d.iterdir()
+             if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith(".") and p.is_file()]
+    return sorted(files, key=_natural_key)
+
+
+# --------------------------------------------------------------------------- annotations
+
+_SPLIT_RE = re.compile(r"[,;\s]+")
+
+
+def _parse_line(line: str) -> np.ndarray:
+    """One annotation line -> ``(4,)`` x, y, w, h (NaN row when unusable)."""
+    toks = [t for t in _SPLIT_RE.split(line.strip()) if t]
+    try:
+        vals = np.array([float(t) for t in toks], dtype=np.float64)
+    except ValueError:
+        return np.full(4, np.nan)
+    if vals.size == 4:
+        return vals
+    if vals.size >= 6 and vals.size % 2 == 0:
+        # Polygon (VOT corners): axis-aligned bounding box, as SPEC/README ask.
+        xs, ys = vals[0::2], vals[1::2]
+        x0, y0 = xs.min(), ys.min()
+        return np.array([x0, y0, xs.max() - x0, ys.max() - y0])
+    return np.full(4, np.nan)
+
+
+def parse_boxes(path: PathLike) -> np.ndarray:
+    """Read an annotation file -> ``(M, 4)`` float64 ``x, y, w, h`` (pixels, as written).
+
+    Separators may be commas, tabs, semicolons or whitespace (mixed too). 8-value (or any
+    even count >= 6) polygon lines become their axis-aligned bounding box. Blank lines at
+    the end are ignored; any other unusable line (blank, NaN, non-numeric, wrong count)
+    becomes a NaN row so that line ``i`` stays frame ``i``.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise DatasetError(f"cannot read annotation file {path}: {e.strerror or e}") from None
+    lines = text.lstrip("\ufeff").splitlines()
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        return np.zeros((0, 4), dtype=np.float64)
+    return np.stack([_parse_line(ln) for ln in lines]).astype(np.float64)
+
+
+def _valid_mask(gt: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        return np.all(np.isfinite(gt), axis=1) & (gt[:, 2] > 0) & (gt[:, 3] > 0)
+
+
+def _read_flags(path: Path, n: int) -> np.ndarray:
+    """Per-frame 0/1 flags (GOT-10k ``absence.label``: one per line; LaSOT
+    ``full_occlusion.txt`` / ``out_of_view.txt``: one comma-separated line) -> ``(n,)`` bool.
+    Missing entries count as 0 (present)."""
+    flags = np.zeros(n, dtype=bool)
+    if not path.is_file():
+        return flags
+    toks = [t for t in _SPLIT_RE.split(path.read_text(errors="replace")) if t]
+    for i, t in enumerate(toks[:n]):
+        try:
+            flags[i] = float(t) != 0
+        except ValueError:
+            pass
+    return flags
+
+
+# --------------------------------------------------------------------------- sequences
+
+@dataclass
+class Sequence:
+    """One annotated image sequence; frames are decoded lazily.
+
+    Attributes:
+      name: sequence name (folder name, or annotation file stem for UAV123).
+      frames: ``N`` image paths in frame order.
+      gt: ``(N, 4)`` float64 ``x, y, w, h`` top-left boxes in pixels, as the file says.
+      valid: ``(N,)`` bool, False where the target is absent / the box is unusable.
+      layout: ``"otb"``, ``"vot"``, ``"got10k"``, ``"lasot"``, ``"uav123"`` or ``"frames"``.
+      root: the folder it was loaded from.
+    """
+
+    name: str
+    frames: list[Path]
+    gt: np.ndarray
+    valid: np.ndarray
+    layout: str = ""
+    root: Optional[Path] = None
+    _size: Optional[tuple[int, int]] = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        self.gt = np.asarray(self.gt, dtype=np.float64).reshape(-1, 4)
+        self.valid = np.asarray(self.valid, dtype=bool).reshape(-1)
+        if not (len(self.frames) == len(self.gt) == len(self.valid)):
+            raise ValueError(f"{self.name}: {len(self.frames)} frames, {len(self.gt)} boxes, "
+                             f"{len(self.valid)} valid flags")
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i`` (0-based; negative counts from the end) as uint8 RGB ``(H, W, 3)``.
+        Raises ``FrameError`` when the file cannot be decoded, ``IndexError`` out of range."""
+        n = len(self.frames)
+        if not -n <= i < n:
+            raise IndexError(f"{self.name}: frame {i} out of range 0..{n - 1}")
+        return read_frame(self.frames[i])
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        """Frames in order, decoded one at a time (uint8 RGB ``(H, W, 3)``)."""
+        for i in range(len(self.frames)):
+            yield self.frame(i)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(W, H)`` of the first frame, pixels (decoded once, then cached)."""
+        if self._size is None:
+            h, w = self.frame(0).shape[:2]
+            self._size = (int(w), int(h))
+        return self._size
+
+    @property
+    def init_box(self) -> np.ndarray:
+        """``(4,)`` ground truth of the first frame (the tracker's initialisation)."""
+        return self.gt[0].copy()
+
+
+def _assemble(name: str, frames: list[Path], gt: np.ndarray, layout: str, root: Path,
+              absent: Optional[np.ndarray] = None) -> Sequence:
+    """Align frames and boxes (shorter length wins, one warning) and build the Sequence."""
+    if not frames:
+        raise DatasetError(f"no frames found for sequence {name!r} in {root}")
+    if len(gt) == 0:
+        raise DatasetError(f"empty annotation file for sequence {name!r} in {root}")
+    n = min(len(frames), len(gt))
+    if len(frames) != len(gt):
+        warnings.warn(f"{name}: {len(frames)} frames but {len(gt)} ground-truth lines; "
+                      f"using the first {n}", DatasetWarning, stacklevel=3)
+    gt = gt[:n]
+    valid = _valid_mask(gt)
+    if absent is not None:
+        valid &= ~absent[:n]
+    return Sequence(name=name, frames=list(frames[:n]), gt=gt, valid=valid,
+                    layout=layout, root=root)
+
+
+def _require_dir(d: PathLike) -> Path:
+    d = Path(d)
+    if not d.exists():
+        raise DatasetError(f"sequence folder does not exist: {d}")
+    if not d.is_dir():
+        raise DatasetError(f"not a folder: {d}")
+    return d
+
+
+def load_otb(seq_dir: PathLike) -> Sequence:
+    """OTB layout: ``seq_dir/img/*.jpg`` (or ``*.png``) and ``seq_dir/groundtruth_rect.txt``
+    (falls back to ``groundtruth_rect.1.txt``, the first target of multi-target sequences).
+
+    Returns a ``Sequence`` with ``gt`` ``(N, 4)`` x, y, w, h pixels as written (1-based).
+    Raises ``DatasetError`` for a missing folder, no frames or no annotation file.
+    """
+    d = _require_dir(seq_dir)
+    for cand in ("groundtruth_rect.txt", "groundtruth_rect.1.txt"):
+        gt_file = d / cand
+        if gt_file.is_file():
+            break
+    else:
+        raise DatasetError(f"no groundtruth_rect.txt (or groundtruth_rect.1.txt) in {d}")
+    frames = _list_images(d / "img")
+    if not frames:
+        raise DatasetError(f"no frames (img/*.jpg or img/*.png) in {d}")
+    return _assemble(d.name, frames, parse_boxes(gt_file), "otb", d)
+
+
+def load_vot(seq_dir: PathLike) -> Sequence:
+    """VOT layout: ``seq_dir/*.jpg`` (or ``seq_dir/color/*.jpg``) and ``groundtruth.txt``
+    with 8-value polygons (-> axis-aligned bounding box of the 4 corners, pixels) or
+    4-value ``x, y, w, h`` rectangles.
+    """
+    d = _require_dir(seq_dir)
+    gt_file = d / "groundtruth.txt"
+    if not gt_file.is_file():
+        raise DatasetError(f"no groundtruth.txt in {d}")
+    frames = _list_images(d) or _list_images(d / "color")
+    if not frames:
+        raise DatasetError(f"no frames (*.jpg or color/*.jpg) in {d}")
+    return _assemble(d.name, frames, parse_boxes(gt_file), "vot", d)
+
+
+def load_got10k(seq_dir: PathLike) -> Sequence:
+    """GOT-10k layout: ``seq_dir/*.jpg`` and comma-separated ``groundtruth.txt`` (x, y, w, h);
+    optional ``absence.label`` (one 0/1 per frame, 1 = absent -> invalid).
+
+    A one-line ``groundtruth.txt`` with more frames (the test split's init-only
+    annotation) keeps every frame; frames after the first are invalid (warned).
+    """
+    d = _require_dir(seq_dir)
+    gt_file = d / "groundtruth.txt"
+    if not gt_file.is_file():
+        raise DatasetError(f"no groundtruth.txt in {d}")
+    frames = _list_images(d)
+    if not frames:
+        raise DatasetError(f"no frames (*.jpg) in {d}")
+    gt = parse_boxes(gt_file)
+    if len(gt) == 1 and len(frames) > 1:
+        warnings.warn(f"{d.name}: init-only annotation (1 line, {len(frames)} frames); "
+                      "frames after the first are unannotated (invalid)", DatasetWarning,
+                      stacklevel=2)
+        gt = np.concatenate([gt, np.full((len(frames) - 1, 4), np.nan)])
+    absent = _read_flags(d / "absence.label", len(gt))
+    return _assemble(d.name, frames, gt, "got10k", d, absent=absent)
+
+
+def load_lasot(seq_dir: PathLike) -> Sequence:
+    """LaSOT layout: ``seq_dir/img/*.jpg`` and comma-separated ``groundtruth.txt``; optional
+    ``full_occlusion.txt`` / ``out_of_view.txt`` (comma-separated 0/1 per frame, 1 ->
+    invalid)."""
+    d = _require_dir(seq_dir)
+    gt_file = d / "groundtruth.txt"
+    if not gt_file.is_file():
+        raise DatasetError(f"no groundtruth.txt in {d}")
+    frames = _list_images(d / "img")
+    if not frames:
+        raise DatasetError(f"no frames (img/*.jpg) in {d}")
+    gt = parse_boxes(gt_file)
+    absent = (_read_flags(d / "full_occlusion.txt", len(gt))
+              | _read_flags(d / "out_of_view.txt", len(gt)))
+    return _assemble(d.name, frames, gt, "lasot", d, absent=absent)
+
+
+def load_uav123(frames_dir: PathLike, anno_file: PathLike, start: int = 1,
+                end: Optional[int] = None, name: Optional[str] = None) -> Sequence:
+    """UAV123 layout: frames in ``frames_dir`` (``000001.jpg`` ...) and an annotation file
+    kept elsewhere (``anno/UAV123/NAME.txt``); ``NaN,NaN,NaN,NaN`` rows mark an absent
+    target -> invalid.
+
+    Args:
+      frames_dir: folder with the frames.
+      anno_file: the annotation file, one ``x,y,w,h`` line per frame of the range.
+      start, end: 1-based inclusive frame range inside ``frames_dir`` (UAV123 sub-sequences
+        such as ``bird1_2`` share one frame folder); ``end=None`` means the last frame.
+      name: sequence name; defaults to the annotation file's stem.
+    """
+    d = _require_dir(frames_dir)
+    anno = Path(anno_file)
+    if not anno.is_file():
+        raise DatasetError(f"no annotation file {anno}")
+    frames = _list_images(d)
+    if not frames:
+        raise DatasetError(f"no frames (*.jpg) in {d}")
+    frames = frames[max(start, 1) - 1:end]
+    return _assemble(name or anno.stem, frames, parse_boxes(anno), "uav123", d)
+
+
+# --------------------------------------------------------------------------- detection
+
+def detect_layout(d: PathLike) -> Optional[str]:
+    """Layout name of folder ``d`` (``otb``, ``lasot``, ``got10k``, ``vot``) or None."""
+    d = Path(d)
+    if not d.is_dir():
+        return None
+    has_img = (d / "img").is_dir()
+    if has_img and ((d / "groundtruth_rect.txt").is_file()
+                    or (d / "groundtruth_rect.1.txt").is_file()):
+        return "otb"
+    if not (d / "groundtruth.txt").is_file():
+        return None
+    if has_img:
+        return "lasot"
+    if any((d / f).exists() for f in ("absence.label", "cover.label", "meta_info.ini")):
+        return "got10k"
+    if (d / "color").is_dir() or _list_images(d):
+        return "vot"
+    return None
+
+
+_LOADERS = {"otb": load_otb, "vot": load_vot, "got10k": load_got10k, "lasot": load_lasot}
+
+
+def load_sequence(path: PathLike) -> Sequence:
+    """Load one annotated sequence folder, detecting its layout (OTB: ``img/`` +
+    ``groundtruth_rect.txt``; LaSOT: ``img/`` + ``groundtruth.txt``; GOT-10k: frames +
+    ``groundtruth.txt`` + ``absence.label``/``meta_info.ini``; VOT: frames or ``color/`` +
+    ``groundtruth.txt``). UAV123 keeps annotations apart: use ``load_uav123``.
+    Raises ``DatasetError`` when the folder is missing or matches no layout."""
+    d = Path(path)
+    if not d.exists():
+        raise DatasetError(f"sequence path does not exist: {d}")
+    if d.is_file():
+        raise DatasetError(f"{d} is a file, not a sequence folder "
+                           "(use load_frames_only for a video without ground truth)")
+    layout = detect_layout(d)
+    if layout is None:
+        raise DatasetError(f"no known sequence layout in {d} (expected img/ + "
+                           "groundtruth_rect.txt, or frames + groundtruth.txt)")
+    return _LOADERS[layout](d)
+
+
+def find_sequences(root: PathLike) -> list[Path]:
+    """Every sequence folder under ``root`` (``root`` itself if it is one), sorted by folder
+    name (ties by full path). Hidden folders are skipped; sequence folders are not searched
+    further. Raises ``DatasetError`` if ``root`` does not exist."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"dataset root does not exist or is not a folder: {root}")
+    if detect_layout(root):
+        return [root]
+    found: list[Path] = []
+    seen: set[str] = set()
+    for cur, dirs, _files in os.walk(root, followlinks=True):
+        real = os.path.realpath(cur)
+        if real in seen:  # symlink loop
+            dirs[:] = []
+            continue
+        seen.add(real)
+        keep = []
+        for name in sorted(dirs):
+            if name.startswith("."):
+                continue
+            p = Path(cur) / name
+            if detect_layout(p):
+                found.append(p)
+            else:
+                keep.append(name)
+        dirs[:] = keep
+    return sorted(found, key=lambda p: (p.name, str(p)))
+
+
+# --------------------------------------------------------------------------- frames only
+
+@dataclass
+class VideoSequence:
+    """Frames of a video file, decoded lazily and in order with ``cv2.VideoCapture``; no
+    ground truth (``gt`` all NaN, ``valid`` all False).
+
+    ``len`` comes from the container's frame count (counted by decoding when the container
+    has none); iteration reads until the stream really ends. Random access is exact: a
+    backward jump reopens the file and skips forward.
+    """
+
+    path: Path
+    name: str = ""
+
+    def __post_init__(self):
+        self.path = Path(self.path)
+        self.name = self.name or self.path.stem
+        self._cap = None
+        self._next = 0            # index of the frame the next read() returns
+        self._last: Optional[tuple[int, np.ndarray]] = None
+        self._len: Optional[int] = None
+        self._size: Optional[tuple[int, int]] = None
+        cap = cv2.VideoCapture(str(self.path))
+        ok = cap.isOpened()
+        cap.release()
+        if not ok:
+            raise DatasetError(f"cannot open video {self.path}")
+
+    def _open(self):
+        if self._cap is not None:
+            self._cap.release()
+        self._cap = cv2.VideoCapture(str(self.path))
+        self._next = 0
+
+    def __len__(self) -> int:
+        if self._len is None:
+            cap = cv2.VideoCapture(str(self.path))
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+            if n <= 0:
+                n = 0
+                while cap.grab():
+                    n += 1
+            cap.release()
+            self._len = n
+        return self._len
+
+    @property
+    def gt(self) -> np.ndarray:
+        """``(N, 4)`` all NaN: a video has no ground truth."""
+        return np.full((len(self), 4), np.nan)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """``(N,)`` all False."""
+        return np.zeros(len(self), dtype=bool)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i`` (0-based) as uint8 RGB ``(H, W, 3)``; ``IndexError`` past the end."""
+        if i < 0:
+            i += len(self)
+        if i < 0:
+            raise IndexError(f"{self.name}: frame index out of range")
+        if self._last is not None and self._last[0] == i:
+            return self._last[1].copy()
+        if self._cap is None or i < self._next:
+            self._open()
+        while self._next < i:
+            if not self._cap.grab():
+                raise IndexError(f"{self.name}: frame {i} past the end of {self.path}")
+            self._next += 1
+        ok, img = self._cap.read()
+        if not ok or img is None:
+            raise IndexError(f"{self.name}: frame {i} past the end of {self.path}")
+        self._next += 1
+        rgb = _to_rgb8(img)
+        self._last = (i, rgb)
+        return rgb.copy()
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        """Every decodable frame in order (uint8 RGB ``(H, W, 3)``)."""
+        cap = cv2.VideoCapture(str(self.path))
+        try:
+            while True:
+                ok, img = cap.read()
+                if not ok or img is None:
+                    break
+                yield _to_rgb8(img)
+        finally:
+            cap.release()
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(W, H)`` of the first frame, pixels."""
+        if self._size is None:
+            h, w = self.frame(0).shape[:2]
+            self._size = (int(w), int(h))
+        return self._size
+
+    def close(self) -> None:
+        """Release the decoder (reopened on the next ``frame`` call)."""
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+        self._last = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown
+            pass
+
+
+def load_frames_only(source: PathLike) -> Union[Sequence, VideoSequence]:
+    """Frames without ground truth: an image folder (or one with ``img/`` / ``color/``
+    inside) -> ``Sequence`` with ``gt`` all NaN and ``valid`` all False; a video file ->
+    ``VideoSequence`` (lazy, in order). The caller supplies the initial box.
+    Raises ``DatasetError`` for a missing path or a folder without images."""
+    p = Path(source)
+    if not p.exists():
+        raise DatasetError(f"path does not exist: {p}")
+    if p.is_file():
+        if p.suffix.lower() in IMAGE_EXTS:
+            raise DatasetError(f"{p} is a single image; pass its folder")
+        return VideoSequence(p)
+    frames = _list_images(p) or _list_images(p / "img") or _list_images(p / "color")
+    if not frames:
+        raise DatasetError(f"no image frames in {p}")
+    n = len(frames)
+    return Sequence(name=p.name, frames=frames, gt=np.full((n, 4), np.nan),
+                    valid=np.zeros(n, dtype=bool), layout="frames", root=p)

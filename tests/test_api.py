@@ -1,0 +1,131 @@
+"""The Python API end to end on synthetic sequences, and its input checks."""
+import numpy as np
+import pytest
+
+from rdt_jax import InputError, Tracker, metrics, synthetic
+
+
+@pytest.fixture(scope="module")
+def seq():
+    return synthetic.make_sequence(7, n_frames=60, size=(240, 180), motion="walk", speed=3.0,
+                                   target_size=(32, 32))
+
+
+@pytest.fixture(scope="module")
+def ncc():
+    return Tracker(matcher="ncc", variant="ml")
+
+
+def test_follows_visible_target_far_better_than_static(seq, ncc):
+    frames = [seq.frame(i) for i in range(len(seq))]
+    boxes = ncc.track(frames, seq.gt[0])
+    assert boxes.shape == (len(seq), 4)
+    assert np.all(np.isfinite(boxes)) and np.all(boxes[:, 2:] > 0)
+    ours = metrics.evaluate_sequence(boxes, seq.gt, seq.valid).auc
+    static = metrics.evaluate_sequence(np.repeat(seq.gt[:1], len(seq), 0), seq.gt, seq.valid).auc
+    assert ours > 0.6 and ours > static + 0.25, (ours, static)
+
+
+@pytest.mark.parametrize("variant", ["ml", "rand", "single", "rdt"])
+def test_every_variant_tracks(seq, variant):
+    t = Tracker(matcher="ncc", variant=variant, interval=10)
+    boxes = t.track([seq.frame(i) for i in range(30)], seq.gt[0])
+    assert np.all(np.isfinite(boxes))
+    assert t.info.chosen.shape == () and t.info.scores.shape[0] in (1, 4)
+    auc = metrics.evaluate_sequence(boxes, seq.gt[:30], seq.valid[:30]).auc
+    assert auc > 0.4
+
+
+def test_oracle_needs_ground_truth(seq):
+    t = Tracker(matcher="ncc", variant="oracle")
+    t.init(seq.frame(0), seq.gt[0])
+    with pytest.raises(InputError, match="ground truth"):
+        t.update(seq.frame(1))
+    box = t.update(seq.frame(1), gt_box=seq.gt[1])
+    assert len(box) == 4
+
+
+def test_update_before_init():
+    with pytest.raises(RuntimeError, match="init"):
+        Tracker(matcher="ncc").update(np.zeros((10, 10, 3), np.uint8))
+
+
+@pytest.mark.parametrize("box,msg", [
+    ((10, 10, 0, 5), "positive"),
+    ((10, 10, -3, 5), "positive"),
+    ((np.nan, 1, 2, 3), "NaN"),
+    ((500, 500, 10, 10), "outside"),
+    ((1, 2, 3), "4 numbers"),
+    ("abc", "4 numbers"),
+])
+def test_bad_boxes(ncc, box, msg):
+    with pytest.raises(InputError, match=msg):
+        ncc.init(np.zeros((100, 100, 3), np.uint8), box)
+
+
+@pytest.mark.parametrize("img,msg", [
+    ([[1, 2], [3, 4]], "numpy array"),
+    (np.zeros((10, 10, 2), np.uint8), "shape"),
+    (np.zeros((0, 10, 3), np.uint8), "empty"),
+    (np.zeros((4, 10, 10, 3), np.uint8), "shape"),
+    (np.zeros((10, 10, 3), np.complex64), "dtype"),
+])
+def test_bad_images(ncc, img, msg):
+    with pytest.raises(InputError, match=msg):
+        ncc.init(img, (1, 1, 4, 4))
+
+
+@pytest.mark.parametrize("img", [
+    np.full((40, 50), 128, np.uint8),                      # grayscale
+    np.full((40, 50, 1), 128, np.uint8),
+    np.full((40, 50, 4), 128, np.uint8),                    # RGBA
+    np.full((40, 50, 3), 40000, np.uint16),                 # 16-bit
+    np.full((40, 50, 3), 0.5, np.float32),                  # float in [0, 1]
+    np.where(np.eye(40, 50)[..., None] > 0, np.nan, 0.3).astype(np.float64) * np.ones(3),  # NaN
+    np.zeros((32, 32, 3), np.uint8),                        # tiny, constant colour
+])
+def test_odd_images_give_valid_boxes(img):
+    t = Tracker(matcher="ncc", variant="ml")
+    t.init(img, (5, 5, 10, 10))
+    for _ in range(2):
+        b = np.asarray(t.update(img))
+        assert np.all(np.isfinite(b)) and b[2] > 0 and b[3] > 0
+        h, w = img.shape[:2]
+        assert b[0] < w and b[1] < h and b[0] + b[2] > 0 and b[1] + b[3] > 0
+
+
+def test_one_pixel_box_and_box_larger_than_frame():
+    img = (np.random.RandomState(0).rand(60, 80, 3) * 255).astype(np.uint8)
+    for box in [(10, 10, 1, 1), (-20, -20, 200, 200)]:
+        t = Tracker(matcher="ncc", variant="ml")
+        t.init(img, box)
+        b = np.asarray(t.update(img))
+        assert np.all(np.isfinite(b)) and b[2] >= 1 and b[3] >= 1
+
+
+def test_bgr_input_matches_rgb():
+    s = synthetic.make_sequence(3, n_frames=5, size=(120, 90), target_size=(24, 24))
+    a = Tracker(matcher="ncc", variant="ml").track([s.frame(i) for i in range(5)], s.gt[0])
+    b = Tracker(matcher="ncc", variant="ml", color="bgr").track(
+        [s.frame(i)[:, :, ::-1].copy() for i in range(5)], s.gt[0])
+    np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+def test_bad_weights_file_named(tmp_path):
+    p = tmp_path / "w.npz"
+    p.write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="w.npz"):
+        Tracker(matcher="ycnn", weights=str(p))
+    with pytest.raises(InputError, match="not found"):
+        Tracker(matcher="ycnn", weights=str(tmp_path / "missing.npz"))
+
+
+def test_mismatched_weights_named(tmp_path):
+    import jax
+    from rdt_jax import weights
+    from rdt_jax.matchers import ycnn
+    m = ycnn.YCNNMatcher(template_size=32)
+    p = m.init_params(jax.random.PRNGKey(0))
+    path = weights.save(tmp_path / "small.npz", "ycnn", {}, p, dtype="float16")
+    with pytest.raises(InputError, match="small.npz.*fc1_kernel"):
+        Tracker(matcher="ycnn", weights=str(path))

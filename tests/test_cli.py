@@ -1,0 +1,93 @@
+"""The command line: outputs, exit codes, one-line errors (run in a subprocess)."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from rdt_jax import synthetic, datasets
+
+RDT = [sys.executable, "-m", "rdt_jax.cli"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run(RDT + [str(a) for a in args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
+@pytest.fixture(scope="module")
+def seqdir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    for seed in (1, 2):
+        s = synthetic.make_sequence(seed, n_frames=25, size=(160, 120), target_size=(28, 28),
+                                    name=f"syn{seed}")
+        synthetic.write_sequence(s, root / f"syn{seed}")
+    return root
+
+
+def test_track_writes_boxes(seqdir, tmp_path):
+    out = tmp_path / "b.txt"
+    r = run("track", seqdir / "syn1", "--output", out, "--matcher", "ncc", "--variant", "ml")
+    assert r.returncode == 0, r.stderr
+    assert "fps" in r.stdout
+    boxes = np.loadtxt(out, delimiter=",")
+    gt = datasets.load_sequence(seqdir / "syn1").gt
+    assert boxes.shape == (25, 4)
+    np.testing.assert_allclose(boxes[0], gt[0], atol=1e-3)
+
+
+def test_eval_writes_results_and_summary(seqdir, tmp_path):
+    r = run("eval", seqdir, "--matcher", "ncc", "--variant", "single", "--output-dir", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "single" / "syn1.txt").is_file() and (tmp_path / "single" / "syn2.txt").is_file()
+    s = json.loads((tmp_path / "single" / "summary.json").read_text())
+    for k in ("auc", "precision20", "fps", "sequences"):
+        assert k in s
+    assert set(s["sequences"]) == {"syn1", "syn2"}
+    assert 0.3 < s["auc"] <= 1.0
+    assert "mean" in r.stdout
+
+
+def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
+    seq = datasets.load_sequence(seqdir / "syn1")
+    vid = tmp_path / "clip.avi"
+    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
+    for i in range(10):
+        vw.write(seq.frame(i)[:, :, ::-1])
+    vw.release()
+    r = run("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc")
+    assert r.returncode == 2 and "--init" in r.stderr and "Traceback" not in r.stderr
+    x, y, w, h = seq.gt[0]
+    r = run("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc", "--variant", "ml",
+            "--init", f"{x},{y},{w},{h}", "--save-video", tmp_path / "o.mp4")
+    assert r.returncode == 0, r.stderr
+    assert np.loadtxt(tmp_path / "v.txt", delimiter=",").shape == (10, 4)
+    assert (tmp_path / "o.mp4").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["track", "/no/such/dir", "--output", "x.txt"], "no such"),
+    (["track", "{seq}", "--output", "x.txt", "--init", "1,2,3"], "4 numbers"),
+    (["track", "{seq}", "--output", "x.txt", "--init", "1,2,0,4", "--matcher", "ncc"], "positive"),
+    (["track", "{seq}", "--output", "x.txt", "--init", "900,900,5,5", "--matcher", "ncc"], "outside"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "bogus"], "unknown matcher"),
+    (["track", "{seq}", "--output", "x.txt", "--variant", "best", "--matcher", "ncc"], "unknown variant"),
+    (["eval", "/no/such", "--output-dir", "o"], "no such"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ycnn", "--weights", "/no/w.npz"], "not found"),
+])
+def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
+    args = [a.replace("{seq}", str(seqdir / "syn1")) for a in args]
+    r = run(*args, cwd=tmp_path)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = [l for l in r.stderr.strip().splitlines() if l.startswith("rdt: error")]
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_empty_folder_is_a_clear_error(tmp_path):
+    (tmp_path / "empty").mkdir()
+    r = run("track", tmp_path / "empty", "--output", tmp_path / "x.txt", "--init", "1,1,5,5")
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "rdt: error" in r.stderr

@@ -1,0 +1,429 @@
+"""Loaders on tiny hand-made folders of every layout, plus the real sequences when present."""
+import os
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from rdt_jax import datasets as D
+
+W, H = 16, 12
+
+
+def shared_data() -> Path:
+    """``../shared/data`` beside the repository (``RDT_SHARED_DATA`` overrides)."""
+    env = os.environ.get("RDT_SHARED_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def write_frames(d: Path, n: int, ext: str = "jpg", names=None) -> list[Path]:
+    d.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i in range(n):
+        img = np.full((H, W, 3), (10 * i) % 256, np.uint8)
+        name = names[i] if names else f"{i + 1:04d}.{ext}"
+        cv2.imwrite(str(d / name), img)
+        out.append(d / name)
+    return out
+
+
+def boxes_text(n: int, sep: str = ",") -> str:
+    return "".join(sep.join(str(v) for v in (i + 1, 2, 5, 6)) + "\n" for i in range(n))
+
+
+def otb(tmp_path: Path, n=5, gt=None, sep=",", name="Seq", gt_name="groundtruth_rect.txt"):
+    d = tmp_path / name
+    write_frames(d / "img", n)
+    (d / gt_name).write_text(boxes_text(n, sep) if gt is None else gt)
+    return d
+
+
+# ------------------------------------------------------------------ OTB and parsing
+
+@pytest.mark.parametrize("sep", [",", "\t", " ", "  ", ", ", "\t "])
+def test_otb_separators(tmp_path, sep):
+    d = otb(tmp_path, sep=sep)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s = D.load_otb(d)
+    assert s.name == "Seq" and len(s) == 5 and s.layout == "otb"
+    assert s.gt.dtype == np.float64 and s.gt.shape == (5, 4)
+    np.testing.assert_array_equal(s.gt[:, 0], [1, 2, 3, 4, 5])   # kept as written (1-based)
+    np.testing.assert_array_equal(s.gt[0], [1, 2, 5, 6])
+    assert s.valid.all()
+
+
+def test_otb_crlf_no_final_newline_and_trailing_blank_lines(tmp_path):
+    d2 = otb(tmp_path, n=3, name="B", gt="1,2,5,6\r\n2,2,5,6\r\n3,2,5,6")
+    d3 = otb(tmp_path, n=3, name="C", gt="1,2,5,6\n2,2,5,6\n3,2,5,6\n\n  \n\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for dd in (d2, d3):
+            s = D.load_otb(dd)
+            assert len(s) == 3 and s.valid.all()
+
+
+def test_otb_bad_lines_kept_invalid(tmp_path):
+    gt = ("1,2,5,6\n"
+          "NaN,NaN,NaN,NaN\n"
+          "x,y,w,h\n"
+          "\n"                 # blank line in the middle: kept (alignment), invalid
+          "3,2,-5,6\n"
+          "3,2,5,0\n"
+          "1,2,3\n"            # wrong count
+          "4,2,5,6\n")
+    d = otb(tmp_path, n=8, gt=gt)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s = D.load_otb(d)
+    assert len(s) == 8
+    np.testing.assert_array_equal(s.valid, [1, 0, 0, 0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(s.gt[7], [4, 2, 5, 6])   # alignment preserved
+    np.testing.assert_array_equal(s.gt[4], [3, 2, -5, 6])  # values kept as written
+    assert np.isnan(s.gt[2]).all()
+
+
+def test_otb_png_frames_and_fallback_gt_file(tmp_path):
+    d = tmp_path / "Jogging"
+    write_frames(d / "img", 3, ext="png")
+    (d / "groundtruth_rect.1.txt").write_text(boxes_text(3))
+    s = D.load_otb(d)
+    assert len(s) == 3 and s.frames[0].suffix == ".png"
+    assert D.load_sequence(d).layout == "otb"
+
+
+def test_count_mismatch_warns_once_and_uses_shorter(tmp_path):
+    d = otb(tmp_path, n=6, gt=boxes_text(4))
+    with pytest.warns(D.DatasetWarning, match="6 frames but 4") as rec:
+        s = D.load_otb(d)
+    assert len(rec) == 1
+    assert len(s) == 4 and len(s.frames) == 4 and s.frames[-1].name == "0004.jpg"
+    d2 = otb(tmp_path, n=3, gt=boxes_text(5), name="More")
+    with pytest.warns(UserWarning, match="3 frames but 5") as rec:
+        s2 = D.load_otb(d2)
+    assert len(rec) == 1 and len(s2) == 3 and s2.gt.shape == (3, 4)
+
+
+def test_frame_order_sorted_names(tmp_path):
+    d = tmp_path / "S"
+    # numbering starts at 7 and is not zero padded: digit runs compare as numbers
+    names = [f"{i}.jpg" for i in (7, 10, 8, 9, 100)]
+    write_frames(d / "img", 5, names=names)
+    (d / "groundtruth_rect.txt").write_text(boxes_text(5))
+    s = D.load_otb(d)
+    assert [p.name for p in s.frames] == ["7.jpg", "8.jpg", "9.jpg", "10.jpg", "100.jpg"]
+    # zero-padded names: plain sorted order
+    d2 = otb(tmp_path, n=12, name="P")
+    assert [p.name for p in D.load_otb(d2).frames] == sorted(p.name for p in (d2 / "img").iterdir())
+
+
+def test_parse_boxes_mixed_and_polygons(tmp_path):
+    f = tmp_path / "gt.txt"
+    f.write_text("1, 2\t3 4\n"
+                 "10,20,30,20,30,40,10,40\n"                      # axis-aligned polygon
+                 "0,5,5,0,10,5,5,10\n"                            # rotated square (diamond)
+                 "1;2;3;4\n")
+    b = D.parse_boxes(f)
+    np.testing.assert_array_equal(b, [[1, 2, 3, 4], [10, 20, 20, 20], [0, 0, 10, 10],
+                                      [1, 2, 3, 4]])
+    f.write_text("")
+    assert D.parse_boxes(f).shape == (0, 4)
+
+
+# ------------------------------------------------------------------ other layouts
+
+def test_vot_polygons_and_rects(tmp_path):
+    d = tmp_path / "ball"
+    write_frames(d, 3, names=[f"{i:08d}.jpg" for i in (1, 2, 3)])
+    (d / "groundtruth.txt").write_text(
+        "492.000,463.000,492.000,417.000,539.000,417.000,539.000,463.000\n"
+        "10.5,20,30.5,25,25.5,45,5.5,40\n"
+        "3,4,5,6\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s = D.load_vot(d)
+    np.testing.assert_allclose(s.gt, [[492, 417, 47, 46], [5.5, 20, 25, 25], [3, 4, 5, 6]])
+    assert s.valid.all() and s.layout == "vot"
+    assert D.load_sequence(d).layout == "vot"
+
+
+def test_vot_color_subfolder(tmp_path):
+    d = tmp_path / "bag"
+    write_frames(d / "color", 4, names=[f"{i:08d}.jpg" for i in range(1, 5)])
+    (d / "groundtruth.txt").write_text("1,1,5,1,5,5,1,5\n" * 4)
+    s = D.load_sequence(d)
+    assert s.layout == "vot" and len(s) == 4
+    np.testing.assert_array_equal(s.gt[0], [1, 1, 4, 4])
+
+
+def test_got10k_absence_and_init_only(tmp_path):
+    d = tmp_path / "GOT-10k_Val_000001"
+    write_frames(d, 4, names=[f"{i:08d}.jpg" for i in range(1, 5)])
+    (d / "groundtruth.txt").write_text("1,2,5,6\n1,2,5,6\n0,0,0,0\n1,2,5,6\n")
+    (d / "absence.label").write_text("0\n1\n0\n0\n")
+    s = D.load_sequence(d)
+    assert s.layout == "got10k"
+    np.testing.assert_array_equal(s.valid, [1, 0, 0, 1])
+    # without absence.label: a plain VOT-like folder, still loadable by load_got10k
+    (d / "absence.label").unlink()
+    np.testing.assert_array_equal(D.load_got10k(d).valid, [1, 1, 0, 1])
+    # test split: only the first frame is annotated
+    (d / "groundtruth.txt").write_text("1,2,5,6\n")
+    with pytest.warns(D.DatasetWarning, match="init-only"):
+        s = D.load_got10k(d)
+    assert len(s) == 4 and s.valid.tolist() == [True, False, False, False]
+
+
+def test_lasot_flags(tmp_path):
+    d = tmp_path / "airplane-1"
+    write_frames(d / "img", 5, names=[f"{i:08d}.jpg" for i in range(1, 6)])
+    (d / "groundtruth.txt").write_text(boxes_text(5))
+    (d / "full_occlusion.txt").write_text("0,0,1,0,0")
+    (d / "out_of_view.txt").write_text("0,0,0,0,1\n")
+    s = D.load_sequence(d)
+    assert s.layout == "lasot"
+    np.testing.assert_array_equal(s.valid, [1, 1, 0, 1, 0])
+    (d / "full_occlusion.txt").unlink()
+    (d / "out_of_view.txt").unlink()
+    assert D.load_lasot(d).valid.all()
+
+
+def test_uav123_nan_rows_and_range(tmp_path):
+    frames = tmp_path / "data_seq" / "UAV123" / "bird1"
+    write_frames(frames, 8, names=[f"{i:06d}.jpg" for i in range(1, 9)])
+    anno = tmp_path / "anno" / "UAV123" / "bird1_2.txt"
+    anno.parent.mkdir(parents=True)
+    anno.write_text("1,2,5,6\nNaN,NaN,NaN,NaN\n3,2,5,6\n")
+    s = D.load_uav123(frames, anno, start=4, end=6)
+    assert s.name == "bird1_2" and s.layout == "uav123" and len(s) == 3
+    assert [p.name for p in s.frames] == ["000004.jpg", "000005.jpg", "000006.jpg"]
+    np.testing.assert_array_equal(s.valid, [1, 0, 1])
+    full = tmp_path / "anno" / "UAV123" / "bird1.txt"
+    full.write_text(boxes_text(8))
+    assert len(D.load_uav123(frames, full)) == 8
+    with pytest.raises(D.DatasetError):
+        D.load_uav123(frames, tmp_path / "missing.txt")
+
+
+# ------------------------------------------------------------------ discovery and errors
+
+def test_find_sequences(tmp_path):
+    root = tmp_path / "root"
+    otb(root / "otb", name="Zeta")
+    otb(root / "otb", name="Alpha")
+    d = root / "vot" / "nested" / "mid"
+    write_frames(d, 2)
+    (d / "groundtruth.txt").write_text("1,1,5,1,5,5,1,5\n" * 2)
+    (root / "junk" / "img").mkdir(parents=True)  # no annotation: not a sequence
+    (root / ".hidden").mkdir()
+    otb(root / ".hidden", name="Beta")
+    found = D.find_sequences(root)
+    assert [p.name for p in found] == ["Alpha", "Zeta", "mid"]
+    # a root that is itself a sequence
+    assert D.find_sequences(root / "otb" / "Alpha") == [root / "otb" / "Alpha"]
+    assert D.find_sequences(root / "junk") == []
+    with pytest.raises(D.DatasetError):
+        D.find_sequences(tmp_path / "nope")
+
+
+def test_dataset_errors_name_the_path(tmp_path):
+    missing = tmp_path / "missing"
+    for fn in (D.load_otb, D.load_vot, D.load_got10k, D.load_lasot, D.load_sequence):
+        with pytest.raises(D.DatasetError, match="missing"):
+            fn(missing)
+    assert issubclass(D.DatasetError, ValueError)
+    d = tmp_path / "noframes"
+    (d / "img").mkdir(parents=True)
+    (d / "groundtruth_rect.txt").write_text(boxes_text(3))
+    with pytest.raises(D.DatasetError, match="noframes") as e:
+        D.load_otb(d)
+    assert "\n" not in str(e.value)
+    d2 = tmp_path / "nogt"
+    write_frames(d2 / "img", 2)
+    with pytest.raises(D.DatasetError, match="nogt"):
+        D.load_otb(d2)
+    with pytest.raises(D.DatasetError, match="nogt"):
+        D.load_sequence(d2)
+    d3 = otb(tmp_path, name="emptygt", gt="\n\n")
+    with pytest.raises(D.DatasetError, match="emptygt"):
+        D.load_otb(d3)
+
+
+# ------------------------------------------------------------------ frame decoding
+
+def _single_frame_seq(tmp_path, img, name="f.png"):
+    d = tmp_path / Path(name).stem
+    (d / "img").mkdir(parents=True)
+    assert cv2.imwrite(str(d / "img" / name), img)
+    (d / "groundtruth_rect.txt").write_text("1,1,2,2\n")
+    return D.load_otb(d)
+
+
+def test_grayscale_png_and_jpg_replicated(tmp_path):
+    g = np.arange(W * H, dtype=np.uint8).reshape(H, W)
+    f = _single_frame_seq(tmp_path, g).frame(0)
+    assert f.shape == (H, W, 3) and f.dtype == np.uint8
+    np.testing.assert_array_equal(f[:, :, 0], g)
+    np.testing.assert_array_equal(f[:, :, 0], f[:, :, 2])
+    gj = np.full((H, W), 77, np.uint8)
+    fj = _single_frame_seq(tmp_path, gj, "g.jpg").frame(-1)
+    assert fj.shape == (H, W, 3) and abs(int(fj[0, 0, 1]) - 77) <= 2
+
+
+def test_rgba_png_drops_alpha_and_is_rgb(tmp_path):
+    bgra = np.zeros((H, W, 4), np.uint8)
+    bgra[..., 0] = 200   # blue in BGR order
+    bgra[..., 2] = 10    # red
+    bgra[..., 3] = 0     # fully transparent: must not matter
+    f = _single_frame_seq(tmp_path, bgra).frame(0)
+    assert f.shape == (H, W, 3)
+    np.testing.assert_array_equal(f[0, 0], [10, 0, 200])
+
+
+def test_color_jpg_is_rgb(tmp_path):
+    bgr = np.zeros((H, W, 3), np.uint8)
+    bgr[..., 2] = 250    # red in BGR
+    f = _single_frame_seq(tmp_path, bgr, "c.png").frame(0)
+    np.testing.assert_array_equal(f[0, 0], [250, 0, 0])
+
+
+def test_16bit_png_scaled(tmp_path):
+    g16 = np.zeros((H, W), np.uint16)
+    g16[0, 0], g16[0, 1], g16[0, 2] = 65535, 257 * 100, 0
+    f = _single_frame_seq(tmp_path, g16).frame(0)
+    assert f.dtype == np.uint8
+    np.testing.assert_array_equal(f[0, :3, 0], [255, 100, 0])
+    c16 = np.zeros((H, W, 3), np.uint16)
+    c16[..., 0] = 65535  # blue
+    f = _single_frame_seq(tmp_path, c16, "c16.png").frame(0)
+    np.testing.assert_array_equal(f[0, 0], [0, 0, 255])
+
+
+def test_corrupt_and_truncated_jpeg_raise_frame_error(tmp_path):
+    d = otb(tmp_path, n=3)
+    frames = sorted((d / "img").iterdir())
+    frames[1].write_bytes(b"this is not a jpeg at all")
+    data = frames[2].read_bytes()
+    frames[2].write_bytes(data[: len(data) // 2])
+    s = D.load_otb(d)
+    assert s.frame(0).shape == (H, W, 3)
+    with pytest.raises(D.FrameError, match="0002.jpg") as e:
+        s.frame(1)
+    assert e.value.path == frames[1]
+    with pytest.raises(D.FrameError, match="truncated"):
+        s.frame(2)
+    frames[0].write_bytes(b"")
+    with pytest.raises(D.FrameError, match="empty"):
+        s.frame(0)
+    frames[0].unlink()
+    with pytest.raises(D.FrameError):
+        s.frame(0)
+
+
+def test_sequence_interface(tmp_path):
+    s = D.load_otb(otb(tmp_path, n=4))
+    assert s.size == (W, H)
+    frames = list(s)
+    assert len(frames) == 4 and all(f.shape == (H, W, 3) for f in frames)
+    assert frames[2][0, 0, 0] == pytest.approx(20, abs=2)
+    np.testing.assert_array_equal(s.init_box, s.gt[0])
+    with pytest.raises(IndexError):
+        s.frame(4)
+    with pytest.raises(ValueError):
+        D.Sequence("bad", s.frames, s.gt[:2], s.valid)
+
+
+# ------------------------------------------------------------------ frames only
+
+def test_frames_only_folder(tmp_path):
+    write_frames(tmp_path / "clip", 3)
+    s = D.load_frames_only(tmp_path / "clip")
+    assert len(s) == 3 and not s.valid.any() and np.isnan(s.gt).all()
+    assert s.frame(1).shape == (H, W, 3)
+    write_frames(tmp_path / "clip2" / "img", 2)
+    assert len(D.load_frames_only(tmp_path / "clip2")) == 2
+    with pytest.raises(D.DatasetError):
+        D.load_frames_only(tmp_path / "nothing")
+    (tmp_path / "emptydir").mkdir()
+    with pytest.raises(D.DatasetError):
+        D.load_frames_only(tmp_path / "emptydir")
+
+
+def test_frames_only_video(tmp_path):
+    path = tmp_path / "v.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 24))
+    if not vw.isOpened():
+        pytest.skip("no MJPG writer in this OpenCV build")
+    levels = [20, 60, 100, 140, 180, 220]
+    for v in levels:
+        vw.write(np.full((24, 32, 3), v, np.uint8))
+    vw.release()
+    s = D.load_frames_only(path)
+    assert isinstance(s, D.VideoSequence) and s.name == "v"
+    assert len(s) == 6 and s.size == (32, 24)
+    got = [int(f.mean()) for f in s]
+    assert len(got) == 6 and all(abs(a - b) <= 3 for a, b in zip(got, levels))
+    # random access, forwards and backwards
+    for i in (3, 4, 1, 5, 0, 5):
+        assert abs(int(s.frame(i).mean()) - levels[i]) <= 3
+    assert s.frame(2).shape == (24, 32, 3) and s.frame(2).dtype == np.uint8
+    with pytest.raises(IndexError):
+        s.frame(6)
+    assert s.gt.shape == (6, 4) and not s.valid.any()
+    s.close()
+    with pytest.raises(D.DatasetError):
+        D.load_sequence(path)
+
+
+# ------------------------------------------------------------------ the real sequences
+
+# name: (layout, frames used, (W, H)), from shared/data/README.md
+README_TABLE = {
+    "Car1": ("otb", 1020, (320, 240)), "Couple": ("otb", 140, (320, 240)),
+    "Crossing": ("otb", 120, (360, 240)), "Diving": ("otb", 215, (400, 224)),
+    "Football1": ("otb", 74, (352, 288)), "Human3": ("otb", 199, (480, 640)),
+    "Skiing": ("otb", 81, (640, 360)), "Surfer": ("otb", 376, (480, 360)),
+    "Toy": ("otb", 271, (320, 240)), "ball1": ("vot", 105, (1280, 720)),
+    "building5": ("otb", 161, (1280, 720)), "wakeboard7": ("otb", 67, (1280, 720)),
+    "Bird1": ("otb", 408, (720, 400)), "Bird2": ("otb", 99, (720, 400)),
+    "Dog": ("otb", 127, (352, 240)), "DragonBaby": ("otb", 113, (640, 360)),
+    "Girl": ("otb", 500, (128, 96)), "Gym": ("otb", 767, (426, 234)),
+    "MountainBike6": ("otb", 81, (1280, 720)), "Vase": ("otb", 271, (320, 240)),
+    "Woman": ("otb", 597, (352, 288)), "snowboarding4": ("otb", 67, (1280, 720)),
+    "wakeboard10": ("otb", 157, (1280, 720)), "vot14_car": ("vot", 252, (640, 272)),
+    "Deer": ("otb", 71, (704, 400)), "Suv": ("otb", 300, (320, 240)),
+    "Coke": ("otb", 150, (640, 480)), "Tiger1": ("otb", 150, (640, 480)),
+    "Lemming": ("otb", 150, (640, 480)), "BlurCar2": ("otb", 150, (640, 480)),
+    "boat1": ("otb", 150, (640, 360)), "S0310": ("otb", 118, (512, 270)),
+}
+
+real = pytest.mark.skipif(not (shared_data() / "sequences").is_dir(),
+                          reason=f"shared data not found at {shared_data()} "
+                                 "(set RDT_SHARED_DATA)")
+
+
+@real
+def test_real_sequences_match_readme():
+    root = shared_data() / "sequences"
+    paths = D.find_sequences(root)
+    assert sorted(p.name for p in paths) == sorted(README_TABLE)
+    assert [p.name for p in paths] == sorted(p.name for p in paths)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        seqs = {p.name: D.load_sequence(p) for p in paths}
+    warned = sorted(str(w.message).split(":")[0] for w in rec)
+    assert warned == ["Diving", "Football1"]
+    for name, (layout, n, size) in README_TABLE.items():
+        s = seqs[name]
+        assert (s.layout, len(s), s.size) == (layout, n, size), name
+        assert s.gt.shape == (n, 4) and s.valid.shape == (n,)
+        assert s.valid[0], name
+    f = seqs["Car1"].frame(0)  # 1-channel JPEGs -> 3 equal channels
+    assert f.shape == (240, 320, 3)
+    np.testing.assert_array_equal(f[..., 0], f[..., 1])
+    np.testing.assert_array_equal(seqs["ball1"].gt[0], [492, 417, 47, 46])
+    np.testing.assert_array_equal(seqs["Couple"].gt[0], [51, 47, 25, 62])   # tab separated
+    np.testing.assert_array_equal(seqs["S0310"].gt[0], [405.5, 71, 26, 28])
+    assert seqs["Human3"].frame(-1).shape == (640, 480, 3)  # GT without final newline
