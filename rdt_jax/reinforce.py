@@ -1,0 +1,238 @@
+"""REINFORCE for the template-selection policy (the paper's Algorithm 2).
+
+- ``rollout``: B episodes of one sequence tracked in lockstep: ``lax.scan`` over frames
+  of ``tracker.step`` in ``sample`` mode (a ~ pi), ``vmap`` over episodes; episodes of
+  different lengths are padded to a common length and masked.
+- ``episode_weights``: the discount beta^(L - t) of decision t of an episode of L
+  decisions, signed +1 for a successful episode and -1 for a failed one.
+- ``Replay``: two fixed-size ring buffers (successful / failed decisions) as a pytree.
+- ``update``: one jitted step: the gradient of
+  ``-sum_i sign_i * w_i * log pi(a_i | s_i)`` over the batch's decisions plus
+  ``replay_samples`` decisions drawn from each memory, applied with Adagrad.
+
+The matcher is frozen; only the policy parameters change.
+"""
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from rdt_jax import policy, tracker
+from rdt_jax.config import TrackerConfig
+from rdt_jax.matchers.base import Matcher
+
+SUCCESS_IOU = 0.2      # mean IoU of the last LAST_N boxes >= this: success (SPEC.md)
+LAST_N = 20
+
+
+class Rollout(NamedTuple):
+    """Per-episode decisions, shapes ``(B, T, ...)`` with T the padded decision count."""
+
+    maps: jax.Array      # (B, T, N, 31, 31) the policy's input
+    valid: jax.Array     # (B, T, N) bool, pool slots holding a template
+    actions: jax.Array   # (B, T) int32
+    mask: jax.Array      # (B, T) bool, decision belongs to the episode
+    boxes: jax.Array     # (B, T, 4) x, y, w, h
+    ious: jax.Array      # (B, T) IoU with ground truth (NaN where it is invalid)
+    success: jax.Array   # (B,) bool
+
+
+def success_of(ious: jax.Array, mask: jax.Array, last_n: int = LAST_N,
+               threshold: float = SUCCESS_IOU) -> jax.Array:
+    """Success of one episode: mean IoU of its last ``last_n`` decisions >= ``threshold``.
+
+    ``ious`` ``(T,)`` (NaN where the ground truth is invalid, excluded), ``mask`` ``(T,)``.
+    """
+    n = mask.sum()
+    t = jnp.arange(ious.shape[0])
+    last = mask & (t >= n - last_n)
+    ok = last & jnp.isfinite(ious)
+    mean = jnp.where(ok, jnp.nan_to_num(ious), 0.0).sum() / jnp.maximum(ok.sum(), 1)
+    return mean >= threshold
+
+
+def episode_weights(mask: jax.Array, success: jax.Array, beta: float) -> jax.Array:
+    """Signed discount per decision: ``(+1 | -1) * beta ** (L - t)`` for t = 1..L, 0 past L.
+
+    ``mask`` ``(T,)`` marks the episode's L decisions (a prefix).
+    """
+    L = mask.sum()
+    t = jnp.arange(1, mask.shape[0] + 1)
+    w = beta ** (L - t).astype(jnp.float32)
+    sign = jnp.where(success, 1.0, -1.0)
+    return jnp.where(mask, sign * w, 0.0)
+
+
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "horizon", "policy_net"))
+def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: jax.Array,
+            lengths: jax.Array, rng: jax.Array, matcher: Matcher, cfg: TrackerConfig,
+            horizon: int, policy_net: policy.PolicyNet = policy.PolicyNet()) -> Rollout:
+    """Track B episodes of one sequence with actions sampled from pi.
+
+    Args:
+      frames: ``(F, H, W, 3)`` uint8, the whole sequence (shared by the episodes).
+      gt: ``(F, 4)`` x, y, w, h ground truth (NaN rows = invalid).
+      starts: ``(B,)`` first frame of each episode (its box is the ground truth there).
+      lengths: ``(B,)`` number of frames of each episode (>= 2); decisions = length - 1.
+      horizon: padded number of decisions T (static; >= max(lengths) - 1).
+    """
+    cfg = cfg.replace(variant="rdt", sample=True)
+    n_frames = frames.shape[0]
+
+    def one(start, length, key):
+        k0, k1 = jax.random.split(key)
+        st = tracker.init_state(params, frames[start], gt[start], k0, matcher, cfg)
+
+        def body(st, t):
+            idx = jnp.minimum(start + t, n_frames - 1)
+            st, box, info = tracker.step(params, st, frames[idx], matcher, cfg, None, policy_net)
+            g = gt[idx]
+            g_ok = jnp.all(jnp.isfinite(g)) & (g[2] > 0) & (g[3] > 0)
+            iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), tracker.xywh_to_cxcywh(jnp.nan_to_num(g)))
+            out = (info.maps, info.valid, info.chosen, t < length, box, jnp.where(g_ok, iou, jnp.nan))
+            return st, out
+
+        _, (maps, valid, acts, mask, boxes, ious) = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
+        return maps, valid, acts, mask, boxes, ious
+
+    keys = jax.random.split(rng, starts.shape[0])
+    maps, valid, acts, mask, boxes, ious = jax.vmap(one)(starts, lengths, keys)
+    succ = jax.vmap(success_of)(ious, mask)
+    return Rollout(maps, valid, acts, mask, boxes, ious, succ)
+
+
+# ----- replay memories ------------------------------------------------------------------
+@flax.struct.dataclass
+class Memory:
+    """A ring buffer of decisions: state (maps, valid), action, |weight|; ``size``, ``ptr``."""
+
+    maps: jax.Array      # (C, N, 31, 31)
+    valid: jax.Array     # (C, N) bool
+    action: jax.Array    # (C,) int32
+    weight: jax.Array    # (C,) float32, beta ** (L - t) (unsigned)
+    size: jax.Array      # () int32
+    ptr: jax.Array       # () int32 next slot to write
+
+
+def empty_memory(capacity: int, pool: int, map_size: int = 31) -> Memory:
+    return Memory(jnp.zeros((capacity, pool, map_size, map_size), jnp.float32),
+                  jnp.zeros((capacity, pool), bool), jnp.zeros((capacity,), jnp.int32),
+                  jnp.zeros((capacity,), jnp.float32), jnp.zeros((), jnp.int32),
+                  jnp.zeros((), jnp.int32))
+
+
+def memory_add(mem: Memory, maps, valid, action, weight, keep) -> Memory:
+    """Append the decisions where ``keep`` is True (flat ``(K, ...)`` inputs), wrapping."""
+    cap = mem.action.shape[0]
+    keep = keep.astype(jnp.int32)
+    pos = (mem.ptr + jnp.cumsum(keep) - 1) % cap
+    pos = jnp.where(keep > 0, pos, cap)          # out of range: dropped by mode="drop"
+    n = keep.sum()
+    return Memory(
+        mem.maps.at[pos].set(maps, mode="drop"),
+        mem.valid.at[pos].set(valid, mode="drop"),
+        mem.action.at[pos].set(action, mode="drop"),
+        mem.weight.at[pos].set(weight, mode="drop"),
+        jnp.minimum(mem.size + n, cap).astype(jnp.int32),
+        ((mem.ptr + n) % cap).astype(jnp.int32),
+    )
+
+
+def memory_sample(mem: Memory, rng, k: int):
+    """``k`` uniformly drawn decisions; weights are 0 while the memory is empty."""
+    idx = jax.random.randint(rng, (k,), 0, jnp.maximum(mem.size, 1))
+    w = jnp.where(mem.size > 0, mem.weight[idx], 0.0)
+    return mem.maps[idx], mem.valid[idx], mem.action[idx], w
+
+
+@flax.struct.dataclass
+class Replay:
+    success: Memory
+    failure: Memory
+
+
+def empty_replay(capacity_success: int, capacity_failure: int, pool: int) -> Replay:
+    return Replay(empty_memory(capacity_success, pool), empty_memory(capacity_failure, pool))
+
+
+# ----- the update -----------------------------------------------------------------------
+def reinforce_loss(pparams, maps, valid, action, weight, rng,
+                   policy_net: policy.PolicyNet = policy.PolicyNet(), train: bool = True):
+    """One decision's surrogate loss ``-weight * log pi(action | maps)``.
+
+    ``weight`` is signed: > 0 for a decision of a successful episode (its gradient step
+    raises pi(action)), < 0 for a failed one (lowers it).
+    """
+    lp = policy.log_prob(pparams, maps, valid, action, policy_net, train, rng)
+    return -weight * lp
+
+
+def make_optimizer(lr: float = 1e-4):
+    """Adagrad with the paper's learning rate."""
+    return optax.adagrad(lr)
+
+
+@flax.struct.dataclass
+class PolicyTrainState:
+    params: Any
+    opt_state: Any
+    replay: Replay
+    step: jax.Array
+    rng: jax.Array
+
+
+@functools.partial(jax.jit, static_argnames=("optimizer", "beta", "replay_samples", "policy_net",
+                                             "dropout"), donate_argnums=(0,))
+def update(ts: PolicyTrainState, ro: Rollout, optimizer, beta: float = 0.95,
+           replay_samples: int = 40, policy_net: policy.PolicyNet = policy.PolicyNet(),
+           dropout: bool = True):
+    """Store the rollout's decisions in the memories, then one Adagrad step on
+    ``sum over batch decisions + replay_samples from each memory`` of ``reinforce_loss``.
+
+    Returns ``(new_state, metrics)``.
+    """
+    rng, k_s, k_f, k_d = jax.random.split(ts.rng, 4)
+    w = jax.vmap(episode_weights, in_axes=(0, 0, None))(ro.mask, ro.success, beta)   # (B, T)
+    B, T = ro.actions.shape
+    flat = lambda x: x.reshape((B * T,) + x.shape[2:])
+    maps, valid, acts, wf = flat(ro.maps), flat(ro.valid), flat(ro.actions), flat(w)
+    succ_dec = flat(jnp.broadcast_to(ro.success[:, None], (B, T))) & flat(ro.mask)
+    fail_dec = flat(jnp.broadcast_to(~ro.success[:, None], (B, T))) & flat(ro.mask)
+    # a decision only counts when the choice was real (more than one template)
+    real = valid.sum(-1) > 1
+    replay = Replay(memory_add(ts.replay.success, maps, valid, acts, jnp.abs(wf), succ_dec & real),
+                    memory_add(ts.replay.failure, maps, valid, acts, jnp.abs(wf), fail_dec & real))
+    sm, sv, sa, sw = memory_sample(replay.success, k_s, replay_samples)
+    fm, fv, fa, fw = memory_sample(replay.failure, k_f, replay_samples)
+    all_maps = jnp.concatenate([maps, sm, fm])
+    all_valid = jnp.concatenate([valid, sv, fv])
+    all_act = jnp.concatenate([acts, sa, fa])
+    all_w = jnp.concatenate([jnp.where(real, wf, 0.0), sw, -fw])
+    keys = jax.random.split(k_d, all_act.shape[0])
+
+    def total(p):
+        losses = jax.vmap(lambda m, v, a, ww, k: reinforce_loss(p, m, v, a, ww, k, policy_net, dropout))(
+            all_maps, all_valid, all_act, all_w, keys)
+        return losses.sum()
+
+    loss, grads = jax.value_and_grad(total)(ts.params)
+    upd, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
+    params = optax.apply_updates(ts.params, upd)
+    metrics = {"loss": loss, "success_rate": ro.success.mean(),
+               "decisions": (ro.mask & real.reshape(B, T)).sum(),
+               "grad_norm": optax.tree.norm(grads)}
+    return PolicyTrainState(params, opt_state, replay, ts.step + 1, rng), metrics
+
+
+def init_train_state(rng, optimizer, pool: int, capacity_success: int = 5000,
+                     capacity_failure: int = 5000, policy_net: policy.PolicyNet = policy.PolicyNet(),
+                     params=None) -> PolicyTrainState:
+    k_p, k_r = jax.random.split(rng)
+    p = params if params is not None else policy.init_policy(k_p, policy_net)
+    return PolicyTrainState(p, optimizer.init(p), empty_replay(capacity_success, capacity_failure, pool),
+                            jnp.zeros((), jnp.int32), k_r)

@@ -1,0 +1,87 @@
+"""REINFORCE: sign of the update, discount weights, replay ring buffers, rollout shapes."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rdt_jax import matchers, policy, reinforce, synthetic, tracker
+from rdt_jax.config import TrackerConfig
+
+
+def test_episode_weights_beta():
+    mask = jnp.array([True, True, True, False])
+    w = reinforce.episode_weights(mask, jnp.array(True), 0.95)
+    np.testing.assert_allclose(np.asarray(w), [0.95 ** 2, 0.95, 1.0, 0.0], rtol=1e-6)
+    w = reinforce.episode_weights(mask, jnp.array(False), 0.95)
+    np.testing.assert_allclose(np.asarray(w), [-0.95 ** 2, -0.95, -1.0, 0.0], rtol=1e-6)
+
+
+def test_success_criterion_last_20():
+    ious = jnp.concatenate([jnp.zeros(30), jnp.full(20, 0.25), jnp.zeros(10)])
+    mask = jnp.arange(60) < 50
+    assert bool(reinforce.success_of(ious, mask))          # last 20 of 50 decisions: 0.25
+    assert not bool(reinforce.success_of(ious, jnp.arange(60) < 60))
+    assert not bool(reinforce.success_of(jnp.full(60, 0.19), mask))
+
+
+def test_replay_wraps_around():
+    mem = reinforce.empty_memory(5, 2)
+    for k in range(3):
+        acts = jnp.arange(3) + 10 * k
+        mem = reinforce.memory_add(mem, jnp.zeros((3, 2, 31, 31)), jnp.ones((3, 2), bool), acts,
+                                   jnp.ones(3), jnp.array([True, True, True]))
+    # 9 decisions into 5 slots: slots hold the last 5 (written in order, wrapping)
+    assert int(mem.size) == 5 and int(mem.ptr) == 9 % 5
+    assert sorted(np.asarray(mem.action).tolist()) == [11, 12, 20, 21, 22]
+    mem2 = reinforce.memory_add(mem, jnp.zeros((3, 2, 31, 31)), jnp.ones((3, 2), bool),
+                                jnp.array([7, 8, 9]), jnp.ones(3), jnp.array([False, True, False]))
+    assert int(mem2.ptr) == 0 and int(mem2.action[4]) == 8
+    _, _, a, w = reinforce.memory_sample(reinforce.empty_memory(4, 2), jax.random.PRNGKey(0), 6)
+    assert a.shape == (6,) and float(jnp.abs(w).sum()) == 0.0
+
+
+def _one_decision_rollout(success: bool):
+    maps = jax.random.uniform(jax.random.PRNGKey(4), (1, 1, 4, 31, 31))
+    return reinforce.Rollout(maps, jnp.ones((1, 1, 4), bool), jnp.array([[2]]),
+                             jnp.ones((1, 1), bool), jnp.zeros((1, 1, 4)), jnp.ones((1, 1)),
+                             jnp.array([success]))
+
+
+@pytest.mark.parametrize("success", [True, False])
+def test_update_sign(success):
+    opt = reinforce.make_optimizer(0.05)
+    ts = reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4, capacity_success=8,
+                                    capacity_failure=8)
+    ro = _one_decision_rollout(success)
+    before = float(policy.log_prob(ts.params, ro.maps[0, 0], ro.valid[0, 0], 2))
+    p0 = ts.params
+    ts, m = reinforce.update(ts, ro, opt, 0.95, 0, dropout=False)
+    after = float(policy.log_prob(ts.params, ro.maps[0, 0], ro.valid[0, 0], 2))
+    assert (after > before) if success else (after < before), (before, after)
+    mem = ts.replay.success if success else ts.replay.failure
+    assert int(mem.size) == 1 and int(mem.action[0]) == 2
+
+
+def test_rollout_shapes_and_masks():
+    seq = synthetic.make_sequence(5, n_frames=40, size=(128, 96), target_size=(24, 24))
+    frames = jnp.asarray(np.stack([seq.frame(i) for i in range(len(seq))]))
+    gt = jnp.asarray(seq.gt, jnp.float32)
+    m = matchers.get("ncc")
+    cfg = TrackerConfig(interval=5)
+    params = tracker.Params({}, policy.init_policy(jax.random.PRNGKey(0)))
+    ro = reinforce.rollout(params, frames, gt, jnp.array([0, 10]), jnp.array([31, 20]),
+                           jax.random.PRNGKey(1), m, cfg, 30)
+    assert ro.maps.shape == (2, 30, 4, 31, 31) and ro.actions.shape == (2, 30)
+    assert ro.mask.sum(1).tolist() == [30, 19]
+    assert ro.success.shape == (2,) and bool(ro.success.all())   # easy target
+    # the pool fills every 5 frames; the chosen template is always a valid one
+    v = np.asarray(ro.valid)
+    a = np.asarray(ro.actions)
+    assert v[0, -1].sum() == 4
+    assert all(v[b, t, a[b, t]] for b in range(2) for t in range(30))
+    opt = reinforce.make_optimizer()
+    ts = reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4, capacity_success=100,
+                                    capacity_failure=100)
+    ts, metrics = reinforce.update(ts, ro, opt)
+    assert int(ts.step) == 1 and float(metrics["success_rate"]) == 1.0
+    assert int(ts.replay.success.size) > 0 and int(ts.replay.failure.size) == 0
