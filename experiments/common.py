@@ -1,0 +1,35 @@
+"""Shared command-line handling for experiments: ``--config FILE`` plus ``key=value`` overrides."""
+from __future__ import annotations
+
+import ast
+import importlib.util
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def load_config(path: str, overrides):
+    spec = importlib.util.spec_from_file_location("exp_config", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    cfg = mod.get_config()
+    for item in overrides:
+        if "=" not in item:
+            raise SystemExit(f"override must be key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        if k not in cfg:
+            raise SystemExit(f"unknown config key {k!r}; keys: {', '.join(sorted(cfg.keys()))}")
+        try:
+            val = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            val = v
+        cur = cfg[k]
+        if isinstance(cur, tuple) and isinstance(val, (list, tuple)):
+            val = tuple(val)
+        elif isinstance(cur, float) and isinstance(val, int):
+            val = float(val)
+        cfg[k] = val
+    return cfg

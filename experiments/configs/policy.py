@@ -1,0 +1,34 @@
+"""Policy training, default setting: finishes within about 60 minutes on 2 CPU cores.
+
+Paper values: Adagrad 1e-4, beta 0.95, replay 5000 + 5000, 40 samples from each memory,
+episodes 30-300 frames, K = 50, pool of 4. Only the episode count (and hence wall time)
+is smaller than the paper's 50,000 (see policy_paper.py).
+"""
+import ml_collections
+
+from experiments.configs import splits
+
+
+def get_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.matcher = "ncc"
+    c.matcher_weights = ""
+    c.seed = 0
+    c.episodes = 800
+    c.batch = 8                 # episodes per update, tracked in lockstep
+    c.min_len = 30
+    c.max_len = 300
+    c.lr = 1e-4                 # Adagrad
+    c.beta = 0.95
+    c.replay_success = 5000
+    c.replay_failure = 5000
+    c.replay_samples = 40       # drawn from each memory per update
+    c.pool_size = 4
+    c.interval = 50
+    c.scale_lr = 1.0
+    c.scale_penalty = 1.0
+    c.canvas = (480, 360)       # training frames letterboxed to one size (W, H)
+    c.ckpt_every = 5            # updates
+    c.train_sequences = splits.TRAIN
+    c.validation_sequences = splits.VALIDATION
+    return c

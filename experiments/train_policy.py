@@ -1,0 +1,29 @@
+"""Train the template-selection policy: ``python experiments/train_policy.py
+[--config experiments/configs/policy.py] [--workdir runs/policy-<matcher>] [key=value ...]``.
+
+Starting it again with the same workdir resumes from the latest checkpoint.
+"""
+import argparse
+import json
+import sys
+
+from common import ROOT, load_config  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--config", default=str(ROOT / "experiments/configs/policy.py"))
+    ap.add_argument("--workdir", default=None)
+    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("overrides", nargs="*")
+    a = ap.parse_args()
+    cfg = load_config(a.config, a.overrides)
+    from rdt_jax import train_policy
+    work = a.workdir or str(ROOT / "runs" / f"policy-{cfg.matcher}")
+    res = train_policy.train(cfg, work, a.data)
+    print(json.dumps(res))
+    return 130 if res["interrupted"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""Policy training loop (Algorithm 2) around ``reinforce.rollout`` and ``reinforce.update``.
+
+Host side only: episode sampling, frame loading, Orbax checkpoints (policy, optimiser,
+replay memories, counters), SIGINT/SIGTERM handling, a tqdm bar and a JSONL log. A run
+resumes from its latest checkpoint when started again with the same ``workdir``.
+
+Training frames are letterboxed onto one fixed canvas (``canvas`` = (W, H), padding with
+the frame's mean colour, the same colour the crops use outside the frame), so the jitted
+rollout compiles once per padded episode length instead of once per sequence size.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rdt_jax import datasets, matchers, policy, reinforce, tracker, weights
+from rdt_jax.config import TrackerConfig
+
+
+@dataclass
+class Canvas:
+    """A sequence letterboxed to the training canvas: ``frames`` ``(F, H, W, 3)`` uint8,
+    ``gt`` ``(F, 4)`` float32 x, y, w, h on the canvas (NaN where invalid)."""
+
+    name: str
+    frames: np.ndarray
+    gt: np.ndarray
+
+
+def letterbox(seq, canvas=(480, 360), max_frames: Optional[int] = None) -> Canvas:
+    W, H = canvas
+    n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    out = np.zeros((n, H, W, 3), np.uint8)
+    f0 = seq.frame(0)
+    s = min(W / f0.shape[1], H / f0.shape[0])
+    nw, nh = max(1, int(round(f0.shape[1] * s))), max(1, int(round(f0.shape[0] * s)))
+    ox, oy = (W - nw) // 2, (H - nh) // 2
+    for i in range(n):
+        try:
+            f = seq.frame(i)
+        except datasets.FrameError:
+            f = out[i - 1] if i else np.zeros_like(f0)
+            out[i] = f
+            continue
+        out[i] = f.reshape(-1, 3).mean(0).astype(np.uint8)
+        out[i, oy:oy + nh, ox:ox + nw] = cv2.resize(f, (nw, nh), interpolation=cv2.INTER_AREA)
+    gt = np.asarray(seq.gt[:n], np.float64).copy()
+    gt[:, :2] = gt[:, :2] * s + np.array([ox, oy])
+    gt[:, 2:] *= s
+    gt[~np.asarray(seq.valid[:n])] = np.nan
+    return Canvas(seq.name, out, gt.astype(np.float32))
+
+
+def bucket(n: int, sizes=(50, 100, 200, 300)) -> int:
+    """Padded decision count: the smallest bucket >= n (fewer recompilations)."""
+    for s in sizes:
+        if n <= s:
+            return s
+    return int(np.ceil(n / 100) * 100)
+
+
+def sample_batch(rs: np.random.RandomState, seqs: List[Canvas], batch: int, min_len: int,
+                 max_len: int):
+    """B episodes from one random sequence: starts on valid ground truth, lengths
+    uniform in [min_len, max_len] (cut at the sequence's end)."""
+    c = seqs[rs.randint(len(seqs))]
+    F = len(c.frames)
+    ok = np.where(np.all(np.isfinite(c.gt), 1) & (np.nan_to_num(c.gt[:, 2]) > 1)
+                  & (np.nan_to_num(c.gt[:, 3]) > 1))[0]
+    ok = ok[ok < F - min_len] if np.any(ok < F - min_len) else ok[:1]
+    starts = rs.choice(ok, batch)
+    lengths = np.minimum(rs.randint(min_len, max_len + 1, batch), F - starts)
+    lengths = np.maximum(lengths, 2)
+    return c, starts.astype(np.int32), lengths.astype(np.int32)
+
+
+def matcher_params(m, weights_path: Optional[str] = None):
+    if weights_path:
+        return weights.load(weights_path)[1]
+    if hasattr(m, "pretrained_params"):
+        return m.pretrained_params()
+    w = Path(__file__).resolve().parent / "weights" / f"{m.name}.npz"
+    if w.is_file():
+        return weights.load(w)[1]
+    if m.learned:
+        raise ValueError(f"matcher {m.name} has no trained weights: give --weights")
+    return m.init_params(jax.random.PRNGKey(0))
+
+
+def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
+    """Train (or resume) a policy; returns the final metrics. ``cfg``: a ConfigDict."""
+    import orbax.checkpoint as ocp
+    from tqdm import tqdm
+
+    work = Path(workdir).resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "config.json").write_text(cfg.to_json(indent=2))
+    m = matchers.get(cfg.matcher)
+    tcfg = TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
+                         scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty, variant="rdt")
+    mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
+    net = policy.PolicyNet()
+    opt = reinforce.make_optimizer(cfg.lr)
+    ts = reinforce.init_train_state(jax.random.PRNGKey(cfg.seed), opt, cfg.pool_size,
+                                    cfg.replay_success, cfg.replay_failure, net)
+    mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
+    episodes = 0
+    if mgr.latest_step() is not None:
+        restored = mgr.restore(mgr.latest_step(), args=ocp.args.StandardRestore(
+            {"ts": ts, "episodes": 0}))
+        ts, episodes = restored["ts"], int(restored["episodes"])
+        print(f"resumed from update {int(ts.step)} ({episodes} episodes)")
+
+    seqs = []
+    for name in tqdm(list(cfg.train_sequences), desc="loading", disable=not progress, leave=False):
+        seqs.append(letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas)))
+    rs = np.random.RandomState(cfg.seed * 100003 + int(ts.step))   # resumes deterministically
+    stop = {"flag": False}
+
+    def handler(signum, frame):
+        stop["flag"] = True
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    log = open(work / "log.jsonl", "a")
+    bar = tqdm(total=cfg.episodes, initial=episodes, desc=f"policy/{m.name}", unit="ep",
+               disable=not progress)
+    params = tracker.Params(mparams, None)
+    t_start = time.time()
+    recent = []
+    try:
+        while episodes < cfg.episodes and not stop["flag"]:
+            c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
+            horizon = bucket(int(lengths.max()) - 1)
+            rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
+            t0 = time.time()
+            ro = reinforce.rollout(params._replace(policy=ts.params), jnp.asarray(c.frames),
+                                   jnp.asarray(c.gt), jnp.asarray(starts), jnp.asarray(lengths),
+                                   rng, m, tcfg, horizon, net)
+            ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
+            met = {k: float(v) for k, v in met.items()}
+            episodes += cfg.batch
+            recent = (recent + [met["success_rate"]])[-20:]
+            rec = {"update": int(ts.step), "episodes": episodes, "seq": c.name,
+                   "seconds": time.time() - t0, "wall": time.time() - t_start, **met}
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            bar.update(cfg.batch)
+            bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
+            if int(ts.step) % cfg.ckpt_every == 0:
+                mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}))
+    finally:
+        bar.close()
+        if int(ts.step) not in mgr.all_steps():
+            mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}),
+                     force=True)
+        mgr.wait_until_finished()
+        log.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    out = weights.save(work / f"policy_{m.name}.npz", m.name, {}, None,
+                       policy_params=jax.device_get(ts.params), kind="policy",
+                       episodes=episodes, updates=int(ts.step), config=json.loads(cfg.to_json()))
+    return {"episodes": episodes, "updates": int(ts.step), "weights": str(out),
+            "interrupted": stop["flag"]}

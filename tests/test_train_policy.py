@@ -1,0 +1,38 @@
+"""Policy training loop: a smoke run on synthetic sequences, resumed from its checkpoint."""
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rdt_jax import synthetic, train_policy, weights
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+from common import load_config  # noqa: E402
+
+
+def test_smoke_run_and_resume(tmp_path):
+    data = tmp_path / "data"
+    for s in (1, 2):
+        synthetic.write_sequence(synthetic.make_sequence(s, n_frames=30, size=(128, 96),
+                                                         target_size=(24, 24), name=f"syn{s}"),
+                                 data / f"syn{s}")
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=2"])
+    r1 = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
+    assert r1["episodes"] == 2 and r1["updates"] == 1
+    cfg.episodes = 4
+    r2 = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
+    assert r2["episodes"] == 4 and r2["updates"] == 2       # resumed, not restarted
+    meta, m, p = weights.load(r2["weights"])
+    assert m is None and p is not None and meta["matcher"] == "ncc"
+    log = (tmp_path / "run" / "log.jsonl").read_text().strip().splitlines()
+    assert len(log) == 2
+
+
+def test_letterbox_keeps_boxes_on_the_target():
+    s = synthetic.make_sequence(3, n_frames=3, size=(200, 100), target_size=(20, 20))
+    c = train_policy.letterbox(s, (100, 100))
+    assert c.frames.shape == (3, 100, 100, 3)
+    np.testing.assert_allclose(c.gt[0, 2:], s.gt[0, 2:] * 0.5)
+    np.testing.assert_allclose(c.gt[0, 1], s.gt[0, 1] * 0.5 + 25)
+    assert train_policy.bucket(49) == 50 and train_policy.bucket(51) == 100 and train_policy.bucket(301) == 400
