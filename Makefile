@@ -38,3 +38,36 @@ convert-nanotrack: $(STAMP)
 
 clean:
 	rm -rf $(OUT) .pytest_cache
+
+## make train-policy [MATCHER=ncc CONFIG=experiments/configs/policy.py]: resumable
+POLICY_CONFIG ?= experiments/configs/policy.py
+PMATCHER ?= $(or $(MATCHER),ncc)
+train-policy: $(STAMP)
+	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir runs/policy-$(PMATCHER) matcher=$(PMATCHER)
+
+## make internal-comparison [MATCHER=ncc]: rdt / ml / rand / single / oracle on validation
+internal-comparison: $(STAMP)
+	$(PY) experiments/internal_comparison.py --matcher $(PMATCHER)
+
+## make ablation-interval [MATCHER=ncc]: the paper's Table 4 (K = 20, 50, 100, 300)
+ablation-interval: $(STAMP)
+	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag K$$k || exit 1; done
+
+## make vot-test: `vot test rdt` (VOT toolkit 0.9, TraX) in its own venv, .venv-vot (Python 3.11)
+PYTHON311 ?= python3.11
+VOT_VENV  := .venv-vot
+VOT_STAMP := $(VOT_VENV)/.installed
+
+$(VOT_STAMP): pyproject.toml
+	@test -x $(VOT_VENV)/bin/python || $(PYTHON311) -m venv $(VOT_VENV)
+	$(VOT_VENV)/bin/python -m pip install -q --upgrade pip
+	$(VOT_VENV)/bin/python -m pip install -q vot-toolkit==0.9 attributee==0.1.9 vot-trax -e .
+	@touch $(VOT_STAMP)
+
+.PHONY: vot-test
+vot-test: $(VOT_STAMP)
+	$(VOT_VENV)/bin/vot --registry integrations/vot/trackers.ini test rdt > $(VOT_VENV)/vot-test.log 2>&1; \
+	  status=$$?; tail -n 5 $(VOT_VENV)/vot-test.log; \
+	  if [ $$status -ne 0 ] || ! grep -q "Test concluded successfuly" $(VOT_VENV)/vot-test.log; then \
+	    echo "vot-test: FAILED (log: $(VOT_VENV)/vot-test.log)"; exit 1; fi; \
+	  echo "vot-test: OK (log: $(VOT_VENV)/vot-test.log)"

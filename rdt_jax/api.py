@@ -90,6 +90,12 @@ def default_weights(matcher: str) -> Optional[Path]:
     return p if p.is_file() else None
 
 
+def default_policy(matcher: str) -> Optional[Path]:
+    """The shipped policy weights for a matcher, if any."""
+    p = WEIGHTS_DIR / f"policy_{matcher}.npz"
+    return p if p.is_file() else None
+
+
 def _default_matcher() -> str:
     """Best validated matcher shipped with the package (see README)."""
     for name in ("nanotrack", "xcorr", "ycnn"):
@@ -116,7 +122,7 @@ class Tracker:
     def __init__(self, matcher="ncc", variant: Optional[str] = None,
                  config: Optional[TrackerConfig] = None, weights: Optional[str] = None,
                  color: str = "rgb", seed: int = 0, params: Optional[tracker.Params] = None,
-                 **overrides):
+                 policy_weights: Optional[str] = None, **overrides):
         cfg = config or TrackerConfig()
         if variant is not None:
             overrides["variant"] = variant
@@ -130,7 +136,7 @@ class Tracker:
         self.weights_note = ""
         rng = jax.random.PRNGKey(seed)
         self._rng, k_m, k_p = jax.random.split(rng, 3)
-        self.params = params or self._load_params(weights, k_m, k_p)
+        self.params = params or self._load_params(weights, k_m, k_p, policy_weights)
         self.state: Optional[tracker.TrackerState] = None
         self.info: Optional[tracker.StepInfo] = None
 
@@ -141,12 +147,10 @@ class Tracker:
         """The shipped weights; the default matcher is the best validated one."""
         name = matcher or _default_matcher()
         if variant is None:
-            w = default_weights(name)
-            has_policy = w is not None and weights.load(w)[2] is not None
-            variant = "rdt" if has_policy else "single" if name == "nanotrack" else "ml"
+            variant = "rdt" if default_policy(name) else "single" if name == "nanotrack" else "ml"
         return cls(matcher=name, variant=variant, **kw)
 
-    def _load_params(self, path, k_m, k_p) -> tracker.Params:
+    def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:
         m = self.matcher
         m_params, p_params = None, None
         path = Path(path) if path else default_weights(m.name)
@@ -167,6 +171,17 @@ class Tracker:
         elif m.learned:
             weights.check_like(path, m.init_params(k_m), m_params, "matcher")
         ref_p = policy.init_policy(k_p)
+        policy_path = Path(policy_path) if policy_path else (
+            None if p_params is not None else default_policy(m.name))
+        if policy_path is not None and self.config.variant == "rdt":
+            meta, _, p_params = weights.load(policy_path)
+            if p_params is None:
+                raise InputError(f"weights file {policy_path} holds no policy parameters")
+            if meta.get("matcher") not in (None, m.name):
+                raise InputError(f"policy file {policy_path} was trained for matcher "
+                                 f"{meta['matcher']!r}, not {m.name!r}")
+            path = policy_path
+            self.weights_note += f"; policy {policy_path.name}"
         if p_params is not None:
             weights.check_like(path, ref_p, p_params, "policy")
         elif self.config.variant == "rdt":

@@ -36,6 +36,8 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variant", default=None,
                    help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
     p.add_argument("--weights", default=None, help="weights file (.npz) for the matcher/policy")
+    p.add_argument("--policy-weights", default=None,
+                   help="policy weights (.npz); default: the shipped policy of the matcher")
     p.add_argument("--interval", type=int, default=None, help="template update interval K (frames)")
     p.add_argument("--pool-size", type=int, default=None, help="templates in the pool (N)")
     p.add_argument("--scale-lr", type=float, default=None, help="scale damping (1 = paper)")
@@ -50,10 +52,12 @@ def _make_tracker(args):
         v = getattr(args, k, None)
         if v is not None:
             over[k] = v
+    pw = getattr(args, "policy_weights", None)
     if args.weights:
         return Tracker(matcher=args.matcher or "ycnn", variant=args.variant or "ml",
-                       weights=args.weights, seed=args.seed, **over)
-    return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed, **over)
+                       weights=args.weights, seed=args.seed, policy_weights=pw, **over)
+    return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed,
+                                   policy_weights=pw, **over)
 
 
 def _progress(total, desc):

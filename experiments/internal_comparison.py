@@ -1,0 +1,91 @@
+"""The paper's internal comparison (its Table 3 / Figure 4) on the validation sequences.
+
+    python experiments/internal_comparison.py --matcher ncc [--variants rdt ml rand single oracle]
+        [--policy-weights runs/policy-ncc/policy_ncc.npz] [--interval 50] [--out reports]
+
+Each (matcher, variant, config, sequence) result is cached under results/cache, so a rerun
+only computes what changed (``--force`` recomputes). Writes ``OUT/internal_<matcher>.json``
+and a markdown table; ``oracle`` reads the ground truth (the headroom of selection).
+"""
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from common import ROOT  # noqa: F401
+
+import numpy as np
+
+from experiments.configs import splits
+from rdt_jax import datasets, evaluation, metrics
+from rdt_jax.api import Tracker
+
+
+def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, **over):
+    t = Tracker.from_pretrained(matcher=matcher, variant=variant, policy_weights=policy_weights, **over)
+    tag = f"{matcher}-{variant}-{t.config.digest()}" + (f"-{Path(policy_weights).stem}" if policy_weights and variant == "rdt" else "")
+    scores, per, fps = [], {}, []
+    for p in seq_paths:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            seq = datasets.load_sequence(p)
+        f = cache / tag / f"{seq.name}.npz"
+        if f.is_file() and not force:
+            z = np.load(f)
+            boxes, seq_fps = z["boxes"], float(z["fps"])
+        else:
+            r = evaluation.run_sequence(t, seq, init_box=evaluation.first_valid_box(seq),
+                                        use_gt=variant == "oracle")
+            boxes, seq_fps = r.boxes, r.fps
+            f.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(f, boxes=boxes, fps=seq_fps)
+        sc = metrics.evaluate_sequence(boxes, seq.gt[: len(boxes)], seq.valid[: len(boxes)])
+        scores.append(sc)
+        per[seq.name] = round(float(sc.auc), 4)
+        fps.append(seq_fps)
+    agg = metrics.aggregate(scores)
+    return {"auc": float(agg["auc"]), "precision20": float(agg["precision20"]),
+            "fps": float(np.median(fps)), "per_sequence": per, "description": t.description}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--matcher", required=True)
+    ap.add_argument("--variants", nargs="+", default=["rdt", "ml", "rand", "single", "oracle"])
+    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION))
+    ap.add_argument("--policy-weights", default=None)
+    ap.add_argument("--interval", type=int, default=None)
+    ap.add_argument("--out", default=str(ROOT / "reports"))
+    ap.add_argument("--tag", default="")
+    ap.add_argument("--force", action="store_true")
+    a = ap.parse_args()
+    paths = [Path(a.data) / s for s in a.sequences]
+    missing = [str(p) for p in paths if not p.is_dir()]
+    if missing:
+        print(f"error: missing sequences: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    over = {"interval": a.interval} if a.interval else {}
+    res = {}
+    for v in a.variants:
+        t0 = time.time()
+        res[v] = run_variant(a.matcher, v, paths, ROOT / "results" / "cache", a.force,
+                             a.policy_weights, **over)
+        print(f"{a.matcher:>10} {v:>7}: AUC {res[v]['auc']:.3f}  P@20 {res[v]['precision20']:.3f}  "
+              f"fps {res[v]['fps']:.1f}  ({time.time() - t0:.0f} s)", flush=True)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = f"internal_{a.matcher}{('_' + a.tag) if a.tag else ''}"
+    (out / f"{name}.json").write_text(json.dumps({"matcher": a.matcher, "sequences": a.sequences,
+                                                   "interval": a.interval or 50, "results": res}, indent=2))
+    lines = ["| variant | AUC | P@20 | fps |", "|---|---|---|---|"]
+    lines += [f"| {v} | {r['auc']:.3f} | {r['precision20']:.3f} | {r['fps']:.1f} |" for v, r in res.items()]
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

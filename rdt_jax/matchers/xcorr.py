@@ -1,0 +1,188 @@
+"""Fully convolutional Siamese matcher: shared conv features, cross-correlated.
+
+Not the paper's network (that is ``ycnn``): a SiamFC-style alternative with ~24 k
+parameters that sees the template with context and generalises from little data, where
+the paper's 13.8 M-parameter fully connected head memorises (SPEC.md, "Measured so far").
+
+Geometry (same pixel scale on both sides, 32 px per target side):
+  template: the box enlarged by 50 % (``template_context=0.5``) -> 48×48;
+  search:   3 × the box (``search_factor=3``) -> 96×96.
+Features (shared, SAME padding, total stride 4): template 12×12×C, search 24×24×C. The
+"valid" correlation has 13×13 offsets, from -24 to +24 search pixels around the crop
+centre, i.e. the middle half of the crop (``map_span=0.5``). The 13×13 logits are
+resampled to 31×31 with corner-aligned bilinear weights (so cell 0 and cell 30 sit exactly
+on the span's edges, as ``Matcher.peak_offset`` assumes), then ``sigmoid``.
+
+Correlation is one GEMM over channels followed by an explicit shift-and-sum (see
+``correlate``); it vmaps into plain batched contractions. A per-pair convolution with the
+template as the kernel (or a grouped convolution) is 10-100× slower on CPU.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Tuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rdt_jax.matchers.base import Matcher
+
+STRIDE = 4
+
+
+class Features(nn.Module):
+    """Shared branch ``(S, S, 3)`` in [0, 255] -> ``(S/4, S/4, channels[-1])`` features."""
+
+    channels: Tuple[int, ...] = (16, 32, 32, 32)
+
+    @nn.compact
+    def __call__(self, x):
+        c1, c2, c3, c4 = self.channels
+        x = x[None] / 255.0 - 0.5
+        x = nn.relu(nn.Conv(c1, (5, 5), strides=(2, 2), padding="SAME", name="conv1")(x))
+        x = nn.max_pool(x, (2, 2), (2, 2))
+        x = nn.relu(nn.Conv(c2, (3, 3), padding="SAME", name="conv2")(x))
+        x = nn.relu(nn.Conv(c3, (3, 3), padding="SAME", name="conv3")(x))
+        x = nn.Conv(c4, (3, 3), padding="SAME", name="conv4")(x)   # linear: signed features
+        return x[0]
+
+
+def _shift_sum(t: jax.Array, s: jax.Array) -> jax.Array:
+    # channel contraction as one GEMM: g[p, q, i, j] = <s[p, q], t[i, j]>
+    h, w, c = t.shape
+    H, W, _ = s.shape
+    oy, ox = H - h + 1, W - w + 1
+    g = (s.reshape(H * W, c) @ t.reshape(h * w, c).T).reshape(H, W, h, w)
+    # then shift-and-sum the diagonals: out[y, x] = sum_{i, j} g[y + i, x + j, i, j]
+    rows = sum(g[i:i + oy, :, i, :] for i in range(h))          # (oy, W, w)
+    return sum(rows[:, j:j + ox, j] for j in range(w))
+
+
+def _fft_correlate(t: jax.Array, s: jax.Array) -> jax.Array:
+    # the same valid correlation through FFTs (no wrap-around: only valid offsets kept)
+    h, w, _ = t.shape
+    H, W, _ = s.shape
+    spec = (jnp.fft.rfft2(s, axes=(0, 1)) * jnp.conj(jnp.fft.rfft2(t, s=(H, W), axes=(0, 1))))
+    return jnp.fft.irfft2(spec.sum(-1), s=(H, W))[: H - h + 1, : W - w + 1]
+
+
+@jax.custom_vjp
+def correlate(t: jax.Array, s: jax.Array) -> jax.Array:
+    """Valid cross-correlation of one template with one search feature map.
+
+    Args:
+      t: ``(h, w, C)`` template features.
+      s: ``(H, W, C)`` search features, ``H >= h``, ``W >= w``.
+
+    Returns:
+      ``(H - h + 1, W - w + 1)``: ``out[y, x] = sum_{i, j, c} t[i, j, c] s[y + i, x + j, c]``.
+
+    Forward: a GEMM over channels, then shift-and-sum (7 ms for 64 pairs on 2 cores).
+    Backward: the FFT form's gradient (82 ms for 64 pairs, against 180 ms for autodiff of
+    the shift-and-sum, whose slice transposes are pad-and-add chains).
+    """
+    return _shift_sum(t, s)
+
+
+def _corr_fwd(t, s):
+    return _shift_sum(t, s), (t, s)
+
+
+def _corr_bwd(res, g):
+    t, s = res
+    return jax.vjp(_fft_correlate, t, s)[1](g)
+
+
+correlate.defvjp(_corr_fwd, _corr_bwd)
+
+
+def resize_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """``(n_out, n_in)`` corner-aligned linear interpolation weights (rows sum to 1)."""
+    pos = np.linspace(0.0, n_in - 1.0, n_out)
+    lo = np.clip(np.floor(pos).astype(int), 0, n_in - 2)
+    f = pos - lo
+    m = np.zeros((n_out, n_in), np.float32)
+    m[np.arange(n_out), lo] = 1.0 - f
+    m[np.arange(n_out), lo + 1] = f
+    return m
+
+
+@dataclasses.dataclass(frozen=True)
+class XCorrMatcher(Matcher):
+    """Cross-correlation matcher. Map logits = ``gain · corr / (h·w·C) + bias``, resampled.
+
+    Attributes (beyond ``Matcher``'s):
+      channels: conv widths of the shared branch (the last is the feature depth C).
+      dropout_rate: feature dropout in training (rate 0.2 = keep 0.8, as SPEC.md).
+    """
+
+    name: str = "xcorr"
+    template_size: int = 48
+    search_size: int = 96
+    map_size: int = 31
+    template_context: float = 0.5
+    search_factor: float = 3.0
+    map_span: float = 0.5
+    learned: bool = True
+    channels: Tuple[int, ...] = (16, 32, 32, 32)
+    dropout_rate: float = 0.2
+
+    def __post_init__(self):
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        if self.template_size % STRIDE or self.search_size % STRIDE:
+            raise ValueError(f"template_size and search_size must be multiples of {STRIDE}")
+        if self.search_size <= self.template_size:
+            raise ValueError("search_size must exceed template_size")
+        # the span the valid correlation covers follows from the sizes; keep them consistent
+        span = (self.search_size - self.template_size) / self.search_size
+        if abs(span - self.map_span) > 1e-6:
+            raise ValueError(f"map_span must be (search - template) / search = {span:g}")
+        ctx_scale = self.template_size / (1.0 + self.template_context)
+        if abs(ctx_scale - self.search_size / self.search_factor) > 1e-6:
+            raise ValueError("template and search crops must share one pixel scale: "
+                             "template_size / (1 + template_context) == search_size / search_factor")
+
+    @property
+    def module(self) -> Features:
+        return Features(self.channels)
+
+    @property
+    def corr_size(self) -> int:
+        """Side of the raw correlation map (cells)."""
+        return (self.search_size - self.template_size) // STRIDE + 1
+
+    def init_params(self, rng):
+        x = jnp.zeros((self.search_size, self.search_size, 3))
+        feats = self.module.init(rng, x)["params"]
+        # start near the Gaussian target's mean (~1.5 % of cells): sigmoid(-4) = 0.018
+        return {"features": feats, "gain": jnp.asarray(10.0, jnp.float32),
+                "bias": jnp.asarray(-4.0, jnp.float32)}
+
+    def _features(self, params, x, train, rng):
+        f = self.module.apply({"params": params["features"]}, x)
+        if train and rng is not None and self.dropout_rate > 0:
+            keep = 1.0 - self.dropout_rate
+            mask = jax.random.bernoulli(rng, keep, f.shape)
+            f = jnp.where(mask, f / keep, 0.0)
+        return f
+
+    def embed_template(self, params, template, train=False, rng=None):
+        """``(T, T, 3)`` -> ``(T/4, T/4, C)`` features."""
+        return self._features(params, template, train, rng)
+
+    def embed_search(self, params, search, train=False, rng=None):
+        """``(S, S, 3)`` -> ``(S/4, S/4, C)`` features."""
+        return self._features(params, search, train, rng)
+
+    def logits(self, params, t_emb, s_emb, train=False, rng=None):
+        """``(31, 31)`` pre-sigmoid map."""
+        h, w, c = t_emb.shape
+        corr = correlate(t_emb, s_emb) / float(h * w * c)
+        z = params["gain"] * corr + params["bias"]
+        m = jnp.asarray(resize_matrix(z.shape[0], self.map_size))
+        return m @ z @ m.T
+
+    def head(self, params, t_emb, s_emb, train=False, rng=None):
+        return jax.nn.sigmoid(self.logits(params, t_emb, s_emb, train, rng))
