@@ -71,3 +71,18 @@ vot-test: $(VOT_STAMP)
 	  if [ $$status -ne 0 ] || ! grep -q "Test concluded successfuly" $(VOT_VENV)/vot-test.log; then \
 	    echo "vot-test: FAILED (log: $(VOT_VENV)/vot-test.log)"; exit 1; fi; \
 	  echo "vot-test: OK (log: $(VOT_VENV)/vot-test.log)"
+
+## make train-matching [MATCHER=xcorr|ycnn] [TRAIN_ARGS='--config.max_minutes=30']: train the
+## matching network; resumes from the latest checkpoint in runs/matching-$(MATCHER)/
+.PHONY: export-matching
+TRAIN_MATCHER = $(or $(MATCHER),xcorr)
+TRAIN_ARGS ?=
+train-matching: $(STAMP)
+	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) $(TRAIN_ARGS)
+
+## make export-matching [MATCHER=xcorr|ycnn] [FORCE=1]: weights of the latest checkpoint to
+## runs/matching-$(MATCHER)/$(MATCHER)_last.npz, and the best-validation weights to
+## rdt_jax/weights/$(MATCHER).npz if they beat NCC on the validation sequences
+export-matching: $(STAMP)
+	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --export_only
+	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --ship $(if $(FORCE),--force)

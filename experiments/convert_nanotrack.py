@@ -21,7 +21,7 @@ import os
 import re
 import sys
 import tempfile
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +64,12 @@ class Graph:
         return cs[0]
 
 
+def need(cond, what):
+    """Like assert, but kept under ``python -O``: the graph must look as the port expects."""
+    if not cond:
+        raise ValueError(f"unexpected ONNX graph: {what}")
+
+
 def conv_kernel(w):
     """ONNX OIHW -> Flax HWIO."""
     return np.ascontiguousarray(w.transpose(2, 3, 1, 0))
@@ -71,36 +77,41 @@ def conv_kernel(w):
 
 def pointwise(w):
     """1×1 conv OI11 -> Dense (in, out)."""
-    assert w.shape[2:] == (1, 1), w.shape
+    need(w.shape[2:] == (1, 1), f"1x1 conv expected, kernel {w.shape}")
     return np.ascontiguousarray(w[:, :, 0, 0].T)
 
 
 def read_se(g, mul_in, gap, gate_op):
-    """SE rooted at GlobalAveragePool ``gap`` gating tensor ``mul_in``; -> (params, out, hidden)."""
-    params, hidden, n, mul = {}, None, gap, None
-    fcs = []
+    """SE / channel attention rooted at GlobalAveragePool ``gap``, gating ``mul_in``.
+
+    Returns ``(params, gated output tensor name, hidden width)``.
+    """
+    n, mul, fcs = gap, None, []
     while True:
         n = g.only_consumer(n.output[0])
         if n.op_type in ("Gemm", "Conv"):
             w = g.weight(n, 1)
             if n.op_type == "Gemm":
-                assert g.attr(n, "transB") == 1 and g.attr(n, "alpha", 1.0) == 1.0
+                need(g.attr(n, "transB") == 1 and g.attr(n, "alpha", 1.0) == 1.0
+                     and g.attr(n, "beta", 1.0) == 1.0, f"Gemm {n.name} attributes")
                 k = w.T
             else:
                 k = pointwise(w)
             fcs.append({"kernel": k, "bias": g.weight(n, 2)})
         elif n.op_type == "HardSigmoid":
-            assert gate_op == "HardSigmoid"
-            assert abs(g.attr(n, "alpha") - 1 / 6) < 1e-6 and abs(g.attr(n, "beta", 0.5) - 0.5) < 1e-6
+            need(gate_op == "HardSigmoid", f"{n.name}: sigmoid gate expected")
+            alpha, beta = g.attr(n, "alpha"), g.attr(n, "beta", 0.5)
+            need(abs(alpha - 1 / 6) < 1e-6 and abs(beta - 0.5) < 1e-6,
+                 f"{n.name}: HardSigmoid(1/6, 0.5) expected")
         elif n.op_type == "Sigmoid":
-            assert gate_op == "Sigmoid"
+            need(gate_op == "Sigmoid", f"{n.name}: hard-sigmoid gate expected")
         elif n.op_type == "Mul":
-            assert mul_in in n.input
+            need(mul_in in n.input, f"{n.name} does not gate {mul_in}")
             mul = n
             break
         elif n.op_type not in ("Reshape", "Relu"):
             raise ValueError(f"unexpected {n.op_type} in squeeze-excite after {gap.name}")
-    assert len(fcs) == 2
+    need(len(fcs) == 2, f"two fc layers after {gap.name}, found {len(fcs)}")
     params = {"fc1": fcs[0], "fc2": fcs[1]}
     return params, mul.output[0], fcs[0]["kernel"].shape[1]
 
@@ -114,17 +125,18 @@ def read_backbone(g):
         by_block[int(m.group(1))].append(n)
     params, blocks = {}, []
     (stem,) = [n for n in by_block[0] if n.op_type == "Conv"]
-    assert g.attr(stem, "strides") == [2, 2] and g.attr(stem, "pads") == [1, 1, 1, 1]
-    assert g.only_consumer(stem.output[0]).op_type == "HardSwish"
+    need(g.attr(stem, "strides") == [2, 2] and g.attr(stem, "pads") == [1, 1, 1, 1],
+         "stem conv 3x3, stride 2, padding 1")
+    need(g.only_consumer(stem.output[0]).op_type == "HardSwish", "hard-swish after the stem")
     params["stem"] = {"kernel": conv_kernel(g.weight(stem, 1)), "bias": g.weight(stem, 2)}
     for i in range(1, max(by_block) + 1):
         nodes = by_block[i]
         convs = [n for n in nodes if n.op_type == "Conv"]
         (dw,) = [n for n in convs if g.attr(n, "group", 1) > 1]
         w = g.weight(dw, 1)
-        assert g.attr(dw, "group") == w.shape[0] and w.shape[1] == 1
+        need(g.attr(dw, "group") == w.shape[0] and w.shape[1] == 1, f"{dw.name}: depthwise")
         k, s = w.shape[2], g.attr(dw, "strides")[0]
-        assert g.attr(dw, "pads") == [k // 2] * 4
+        need(g.attr(dw, "pads") == [k // 2] * 4, f"{dw.name}: padding k // 2")
         p = {"dw": {"kernel": conv_kernel(w), "bias": g.weight(dw, 2)}}
         before = convs[:convs.index(dw)]
         after = convs[convs.index(dw) + 1:]
@@ -149,11 +161,11 @@ def read_backbone(g):
                 continue
             break
         (proj,) = after
-        assert c is proj, (c.op_type, c.name)
+        need(c is proj, f"block {i}: {c.name} where the projection conv was expected")
         p["project"] = {"kernel": pointwise(g.weight(proj, 1)), "bias": g.weight(proj, 2)}
         if before:
-            assert g.only_consumer(before[0].output[0]).op_type in ACT_OPS
-            assert ACT_OPS[g.only_consumer(before[0].output[0]).op_type] == act
+            e_act = g.only_consumer(before[0].output[0]).op_type
+            need(ACT_OPS.get(e_act) == act, f"block {i}: expansion activation {e_act} != {act}")
         residual = any(n.op_type == "Add" for n in nodes)
         blocks.append(nt.Block(int(k), int(expand), int(p["project"]["kernel"].shape[1]), int(s),
                                act, int(se), bool(se_after), residual))
@@ -177,12 +189,13 @@ def read_head(g):
         j = 0
         while f"/{tower}/{tower}.{4 * j}/Conv" in by:
             d = by[f"/{tower}/{tower}.{4 * j}/Conv"]
-            assert len(d.input) == 2 and g.attr(d, "group") > 1 and g.attr(d, "pads") == [1] * 4
+            need(len(d.input) == 2 and g.attr(d, "group") > 1 and g.attr(d, "pads") == [1] * 4,
+                 f"{d.name}: bias-free depthwise 3x3")
             pw = by[f"/{tower}/{tower}.{4 * j + 1}/Conv"]
             clip = g.only_consumer(pw.output[0])
-            assert clip.op_type == "Clip"
+            need(clip.op_type == "Clip", f"ReLU6 (Clip) after {pw.name}")
             lo, hi = (float(g.inits[clip.input[i]]) for i in (1, 2))
-            assert (lo, hi) == (0.0, 6.0), (lo, hi)
+            need((lo, hi) == (0.0, 6.0), f"Clip({lo}, {hi}) after {pw.name}")
             tw[f"dw{j}"] = {"kernel": conv_kernel(g.weight(d, 1))}
             tw[f"pw{j}"] = {"kernel": pointwise(g.weight(pw, 1)), "bias": g.weight(pw, 2)}
             width.add(tw[f"pw{j}"]["kernel"].shape[1])
@@ -193,13 +206,14 @@ def read_head(g):
             [m for m in g.nodes if m.output[0] == "output1"][0]
         p["pred"] = {"kernel": pointwise(g.weight(n, 1)), "bias": g.weight(n, 2)}
         if pred == "bbox_pred":
-            assert g.only_consumer(n.output[0]).op_type == "Exp"
+            need(g.only_consumer(n.output[0]).op_type == "Exp", "exp after bbox_pred")
         params[short] = p
     (depth,), (w,) = depths, width
     cls, reg = params["cls"], params["reg"]
     c = cls["kernel"]["kernel"].shape[0]
     spec = nt.HeadSpec(int(c), 8, int(w), int(depth))
-    assert cls["ca"]["fc1"]["kernel"].shape[0] == spec.kernel_side ** 2
+    need(cls["ca"]["fc1"]["kernel"].shape[0] == spec.kernel_side ** 2,
+         "channel attention over the 8x8 template positions")
     # the Flax head runs both branches stacked: axis 0 = (cls, reg)
     stack = lambda f: {k: np.stack([f(cls)[k], f(reg)[k]]) for k in f(cls)}
     out = {"kernel": stack(lambda b: b["kernel"]), "search": stack(lambda b: b["search"]),
@@ -211,6 +225,23 @@ def read_head(g):
     return out, spec
 
 
+def expected_ops(blocks, head):
+    """Op counts of the graphs the Flax modules implement (nothing unread may remain)."""
+    bb = Counter({"Conv": 1, "HardSwish": 1})
+    for b in blocks:
+        act = "HardSwish" if b.act == "hswish" else "Relu"
+        bb["Conv"] += 2 + bool(b.expand)
+        bb[act] += 1 + bool(b.expand)
+        if b.se:
+            bb.update({"GlobalAveragePool": 1, "Gemm": 2, "Relu": 1, "HardSigmoid": 1,
+                       "Reshape": 2, "Mul": 1})
+        bb["Add"] += b.residual
+    hd = Counter({"Conv": 2 * (2 + 2 + 2 * head.depth + 1), "Clip": 2 * head.depth,
+                  "Reshape": 6, "Transpose": 2, "MatMul": 2, "GlobalAveragePool": 2,
+                  "Relu": 2, "Sigmoid": 2, "Mul": 2, "Exp": 1})
+    return +bb, +hd
+
+
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -219,8 +250,14 @@ def convert(onnx_dir: Path):
     import onnx
 
     bb_path, hd_path = onnx_dir / "backbone.onnx", onnx_dir / "head.onnx"
-    bb_params, blocks, stem = read_backbone(Graph(onnx.load(str(bb_path))))
-    hd_params, head = read_head(Graph(onnx.load(str(hd_path))))
+    bb_graph, hd_graph = Graph(onnx.load(str(bb_path))), Graph(onnx.load(str(hd_path)))
+    bb_params, blocks, stem = read_backbone(bb_graph)
+    hd_params, head = read_head(hd_graph)
+    for g, want, name in zip((bb_graph, hd_graph), expected_ops(blocks, head),
+                             ("backbone", "head")):
+        got = Counter(n.op_type for n in g.nodes)
+        if got != want:
+            raise SystemExit(f"{name}.onnx has ops {dict(got)}, the port implements {dict(want)}")
     if blocks != nt.BACKBONE or stem != nt.STEM or head != nt.HEAD:
         raise SystemExit(f"ONNX architecture differs from rdt_jax.matchers.nanotrack:\n"
                          f"  stem {stem}, blocks {blocks}\n  head {head}")

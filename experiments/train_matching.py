@@ -1,10 +1,11 @@
 """Train a matching network: ``python experiments/train_matching.py
 --config=experiments/configs/matching.py [--config.matcher=ycnn] [--config.KEY=VALUE ...]
-[--workdir=runs/matching-<matcher>] [--export_only] [--export_to=FILE]``.
+[--workdir=runs/matching-<matcher>] [--export_only [--export_to=FILE]] [--ship [--force]]``.
 
 Starting it again with the same workdir resumes from the latest checkpoint (exactly:
 batches and dropout depend on the step only). Ctrl-C / SIGTERM checkpoints and exits 130.
-``--export_only`` writes the latest checkpoint's weights (float16 npz) and exits.
+``--export_only`` writes the latest checkpoint's weights (float16 npz) and exits;
+``--ship`` copies the best-validation weights into ``rdt_jax/weights/`` if they beat NCC.
 """
 import json
 import sys
@@ -22,7 +23,32 @@ config_flags.DEFINE_config_file(
 flags.DEFINE_string("workdir", None, "run directory (default: runs/matching-<matcher>)")
 flags.DEFINE_bool("export_only", False, "export the latest checkpoint's weights and exit")
 flags.DEFINE_string("export_to", None, "weights file for --export_only")
+flags.DEFINE_bool("ship", False, "copy the run's best weights (<workdir>/<matcher>.npz) to "
+                  "rdt_jax/weights/<matcher>.npz if their validation AUC beats NCC's")
+flags.DEFINE_bool("force", False, "with --ship: copy even if NCC is not beaten")
 FLAGS = flags.FLAGS
+
+
+def ship(cfg, work: Path, force: bool) -> int:
+    """Copy the best-validation weights into the package, if they beat NCC on validation."""
+    import shutil
+    from rdt_jax import weights
+    src = work / f"{cfg.matcher}.npz"
+    meta, _, _ = weights.load(src)
+    auc, setting = meta.get("val_auc"), meta.get("val_setting")
+    ncc = (meta.get("ncc_val_auc") or {}).get(setting)
+    print(f"{src}: step {meta.get('step')}, validation AUC {auc} [{setting}], NCC {ncc}")
+    if not force and (auc is None or ncc is None or auc <= ncc):
+        print("not shipped: no validation AUC above NCC's (use --force to ship anyway)")
+        return 1
+    size = src.stat().st_size
+    if size > 30 * 2 ** 20:
+        print(f"not shipped: {size / 2 ** 20:.1f} MiB exceeds 30 MiB")
+        return 1
+    dst = ROOT / "rdt_jax" / "weights" / f"{cfg.matcher}.npz"
+    shutil.copyfile(src, dst)
+    print(f"-> {dst} ({size / 2 ** 20:.1f} MiB)")
+    return 0
 
 
 def main(argv):
@@ -30,6 +56,8 @@ def main(argv):
     cfg = FLAGS.config
     from rdt_jax import train_matching
     work = Path(FLAGS.workdir or cfg.workdir or ROOT / "runs" / f"matching-{cfg.matcher}")
+    if FLAGS.ship:
+        return ship(cfg, work, FLAGS.force)
     if FLAGS.export_only:
         out = train_matching.export_latest(cfg, work, FLAGS.export_to)
         print(out)

@@ -137,6 +137,7 @@ class Tracker:
         rng = jax.random.PRNGKey(seed)
         self._rng, k_m, k_p = jax.random.split(rng, 3)
         self.params = params or self._load_params(weights, k_m, k_p, policy_weights)
+        self.policy_net = getattr(self, "policy_net", policy.PolicyNet())
         self.state: Optional[tracker.TrackerState] = None
         self.info: Optional[tracker.StepInfo] = None
 
@@ -170,23 +171,25 @@ class Tracker:
                     self.weights_note = f"{m.name} with RANDOM weights (none shipped)"
         elif m.learned:
             weights.check_like(path, m.init_params(k_m), m_params, "matcher")
-        ref_p = policy.init_policy(k_p)
+        self.policy_net = policy.PolicyNet()
         policy_path = Path(policy_path) if policy_path else (
             None if p_params is not None else default_policy(m.name))
         if policy_path is not None and self.config.variant == "rdt":
             meta, _, p_params = weights.load(policy_path)
+            self.policy_net = policy.PolicyNet(**meta.get("policy_kwargs", {}))
             if p_params is None:
                 raise InputError(f"weights file {policy_path} holds no policy parameters")
             if meta.get("matcher") not in (None, m.name):
                 raise InputError(f"policy file {policy_path} was trained for matcher "
                                  f"{meta['matcher']!r}, not {m.name!r}")
             path = policy_path
-            self.weights_note += f"; policy {policy_path.name}"
+            self.weights_note += ("; " if self.weights_note else "") + f"policy {policy_path.name}"
+        ref_p = policy.init_policy(k_p, self.policy_net)
         if p_params is not None:
             weights.check_like(path, ref_p, p_params, "policy")
         elif self.config.variant == "rdt":
             p_params = ref_p
-            self.weights_note += "; policy with RANDOM weights (none shipped)"
+            self.weights_note += ("; " if self.weights_note else "") + "policy with RANDOM weights (none shipped)"
         to_j = lambda t: jax.tree_util.tree_map(jnp.asarray, t) if t is not None else None
         return tracker.Params(to_j(m_params), to_j(p_params))
 
@@ -211,7 +214,7 @@ class Tracker:
                 raise InputError("variant 'oracle' picks templates by ground truth: pass gt_box")
             gt = jnp.asarray(np.nan_to_num(np.asarray(gt_box, np.float32)))
         self.state, box, self.info = tracker.step(self.params, self.state, jnp.asarray(img),
-                                                  self.matcher, self.config, gt)
+                                                  self.matcher, self.config, gt, self.policy_net)
         return tuple(float(v) for v in np.asarray(box))
 
     def track(self, frames: Iterable, box: Sequence[float], gt: Optional[np.ndarray] = None) -> np.ndarray:

@@ -551,11 +551,49 @@ def region_radius(geo: Geometry, opts: PairOptions) -> float:
 def load_sources(paths: Sequence, geo: Geometry, opts: PairOptions, max_region: int = 256,
                  still_every: int = 10, synthetic: int = 0, synthetic_frames: int = 60,
                  max_frames: int = 0, extra_stills: bool = True, threads: int = 2,
-                 seed: int = 0) -> Tuple[Optional[RegionCache], Optional[StillSet]]:
+                 seed: int = 0, cache_dir=None) -> Tuple[Optional[RegionCache], Optional[StillSet]]:
     """Load sequences (paths) plus ``synthetic`` generated ones into a cache and stills.
 
-    The region side P is ``2R × px_per_box`` pixels, capped at ``max_region``.
+    The region side P is ``2R × px_per_box`` pixels, capped at ``max_region``. With
+    ``cache_dir``, the decoded regions and stills are kept there (keyed by everything they
+    depend on) and memory-mapped by the next run, which then starts in seconds.
     """
+    import hashlib
+    import json
+    radius = region_radius(geo, opts)
+    size = int(min(max_region, math.ceil(2 * radius * geo.px_per_box)))
+    key = hashlib.sha1(json.dumps([[str(Path(p).resolve()) for p in paths], radius, size,
+                                   still_every, synthetic, synthetic_frames, max_frames,
+                                   extra_stills, seed, opts.p_still > 0, 1]).encode()).hexdigest()[:16]
+    if cache_dir is not None:
+        d = Path(cache_dir) / key
+        if (d / "done").is_file():
+            m = np.load(d / "meta.npz", allow_pickle=False)
+            cache = None
+            if (d / "regions.npy").is_file():
+                cache = RegionCache(np.load(d / "regions.npy", mmap_mode="r"), m["boxes"],
+                                    m["fills"], m["seq_start"], m["seq_len"], m["frame_index"],
+                                    [str(n) for n in m["names"]], float(m["radius"]), int(m["size"]))
+            stills = None
+            if (d / "stills.npz").is_file():
+                z = np.load(d / "stills.npz")
+                stills = StillSet([z[f"s{i}"] for i in range(len(z.files))])
+            return cache, stills
+        cache, stills = load_sources(paths, geo, opts, max_region, still_every, synthetic,
+                                     synthetic_frames, max_frames, extra_stills, threads, seed)
+        d.mkdir(parents=True, exist_ok=True)
+        if cache is not None:
+            np.save(d / "regions.npy", cache.regions)
+            np.savez(d / "meta.npz", boxes=cache.boxes, fills=cache.fills,
+                     seq_start=cache.seq_start, seq_len=cache.seq_len,
+                     frame_index=cache.frame_index, names=np.asarray(cache.names),
+                     radius=cache.radius, size=cache.size)
+        else:
+            np.savez(d / "meta.npz")
+        if stills is not None:
+            np.savez(d / "stills.npz", **{f"s{i}": im for i, im in enumerate(stills.images)})
+        (d / "done").write_text(key)
+        return cache, stills
     from rdt_jax import synthetic as synth
     seqs = []
     for p in paths:
@@ -570,8 +608,6 @@ def load_sources(paths: Sequence, geo: Geometry, opts: PairOptions, max_region: 
             distractor=bool(r.uniform() < 0.3), occlusion=bool(r.uniform() < 0.2),
             blur=float(r.uniform(0, 6)), noise=float(r.uniform(0, 6)),
             speed=float(r.uniform(1, 5))))
-    radius = region_radius(geo, opts)
-    size = int(min(max_region, math.ceil(2 * radius * geo.px_per_box)))
     cache = RegionCache.build(seqs, radius, size, max_frames=max_frames, threads=threads) \
         if seqs else None
     real = [s for s in seqs[: len(paths)]]

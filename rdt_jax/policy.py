@@ -6,6 +6,12 @@ dropout keep 0.7 on the fc layers in training, every weight from N(0, variance 0
 it that way (``fc_relu=False``) and offer the ReLU as an option.
 
 pi(a = i | s) = sigma_i / sum_j sigma_j over the valid templates of the pool.
+
+Extension (off by default, ``PolicyNet(n_extra=3)``): the paper's net sees only the map,
+so it cannot tell the initial template from a drifted one whose map looks as confident.
+With ``n_extra > 0`` a few per-template scalars (``template_features``: is-initial flag,
+age, IoU of its box with the initial template's box) are concatenated to the conv
+features before fc 128. Measured against the paper's policy, never replacing it.
 """
 from __future__ import annotations
 
@@ -21,15 +27,19 @@ class PolicyNet(nn.Module):
 
     keep_prob: float = 0.7
     fc_relu: bool = False
+    n_extra: int = 0
 
     @nn.compact
-    def __call__(self, m: jax.Array, train: bool = False) -> jax.Array:
+    def __call__(self, m: jax.Array, train: bool = False, extra: jax.Array | None = None) -> jax.Array:
         init = nn.initializers.normal(INIT_STD)
         x = m[None, :, :, None]
         x = nn.relu(nn.Conv(4, (5, 5), strides=(3, 3), padding="SAME", kernel_init=init)(x))
         x = nn.max_pool(x, (2, 2), (2, 2))
         x = nn.relu(nn.Conv(8, (3, 3), padding="SAME", kernel_init=init)(x))
         x = x.reshape(-1)
+        if self.n_extra:
+            e = jnp.zeros((self.n_extra,)) if extra is None else extra
+            x = jnp.concatenate([x, e.astype(x.dtype)])
         x = nn.Dropout(1.0 - self.keep_prob, deterministic=not train)(x)
         x = nn.Dense(128, kernel_init=init)(x)
         if self.fc_relu:
@@ -38,19 +48,36 @@ class PolicyNet(nn.Module):
         return nn.Dense(1, kernel_init=init)(x)[0]
 
 
+N_EXTRA = 3
+
+
+def template_features(valid: jax.Array, ages: jax.Array, boxes: jax.Array, interval: int) -> jax.Array:
+    """``(N, 3)`` per-template scalars for the extended policy: slot 0 (the initial
+    template) flag, age in units of the update interval (capped at 10), and the IoU of the
+    template's box with the initial template's box this frame (``boxes`` ``(N, 4)``)."""
+    from rdt_jax.tracker import box_iou
+    n = valid.shape[0]
+    init = (jnp.arange(n) == 0).astype(jnp.float32)
+    age = jnp.minimum(ages.astype(jnp.float32) / interval, 10.0) / 10.0
+    agree = box_iou(boxes, boxes[0][None])
+    return jnp.stack([init, age, agree], -1)
+
+
 def init_policy(rng: jax.Array, net: PolicyNet = PolicyNet()):
     return net.init(rng, jnp.zeros((31, 31)))["params"]
 
 
 def scores(params, maps: jax.Array, net: PolicyNet = PolicyNet(), train: bool = False,
-           rng: jax.Array | None = None) -> jax.Array:
-    """Sigmoid scores ``(N,)`` of a pool's maps ``(N, 31, 31)``."""
+           rng: jax.Array | None = None, extra: jax.Array | None = None) -> jax.Array:
+    """Sigmoid scores ``(N,)`` of a pool's maps ``(N, 31, 31)`` (``extra``: ``(N, F)``)."""
+    if extra is None:
+        extra = jnp.zeros((maps.shape[0], max(net.n_extra, 1)))
     if train and rng is not None:
         keys = jax.random.split(rng, maps.shape[0])
-        logit = jax.vmap(lambda m, k: net.apply({"params": params}, m, True,
-                                                rngs={"dropout": k}))(maps, keys)
+        logit = jax.vmap(lambda m, e, k: net.apply({"params": params}, m, True, e,
+                                                   rngs={"dropout": k}))(maps, extra, keys)
     else:
-        logit = jax.vmap(lambda m: net.apply({"params": params}, m, False))(maps)
+        logit = jax.vmap(lambda m, e: net.apply({"params": params}, m, False, e))(maps, extra)
     return jax.nn.sigmoid(logit)
 
 
@@ -60,7 +87,8 @@ def probabilities(sc: jax.Array, valid: jax.Array) -> jax.Array:
     return s / jnp.maximum(s.sum(), 1e-12)
 
 
-def log_prob(params, maps, valid, action, net: PolicyNet = PolicyNet(), train=False, rng=None):
+def log_prob(params, maps, valid, action, net: PolicyNet = PolicyNet(), train=False, rng=None,
+             extra=None):
     """log pi(action | maps) for one decision."""
-    p = probabilities(scores(params, maps, net, train, rng), valid)
+    p = probabilities(scores(params, maps, net, train, rng, extra), valid)
     return jnp.log(jnp.maximum(p[action], 1e-12))

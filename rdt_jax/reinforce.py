@@ -37,6 +37,7 @@ class Rollout(NamedTuple):
     valid: jax.Array     # (B, T, N) bool, pool slots holding a template
     actions: jax.Array   # (B, T) int32
     mask: jax.Array      # (B, T) bool, decision belongs to the episode
+    extra: jax.Array     # (B, T, N, 3) per-template features (extended policy)
     boxes: jax.Array     # (B, T, 4) x, y, w, h
     ious: jax.Array      # (B, T) IoU with ground truth (NaN where it is invalid)
     success: jax.Array   # (B,) bool
@@ -94,16 +95,17 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
             g = gt[idx]
             g_ok = jnp.all(jnp.isfinite(g)) & (g[2] > 0) & (g[3] > 0)
             iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), tracker.xywh_to_cxcywh(jnp.nan_to_num(g)))
-            out = (info.maps, info.valid, info.chosen, t < length, box, jnp.where(g_ok, iou, jnp.nan))
+            out = (info.maps, info.valid, info.chosen, t < length, info.extra, box,
+                   jnp.where(g_ok, iou, jnp.nan))
             return st, out
 
-        _, (maps, valid, acts, mask, boxes, ious) = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
-        return maps, valid, acts, mask, boxes, ious
+        _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
+        return outs
 
     keys = jax.random.split(rng, starts.shape[0])
-    maps, valid, acts, mask, boxes, ious = jax.vmap(one)(starts, lengths, keys)
+    maps, valid, acts, mask, extra, boxes, ious = jax.vmap(one)(starts, lengths, keys)
     succ = jax.vmap(success_of)(ious, mask)
-    return Rollout(maps, valid, acts, mask, boxes, ious, succ)
+    return Rollout(maps, valid, acts, mask, extra, boxes, ious, succ)
 
 
 # ----- replay memories ------------------------------------------------------------------
@@ -113,6 +115,7 @@ class Memory:
 
     maps: jax.Array      # (C, N, 31, 31)
     valid: jax.Array     # (C, N) bool
+    extra: jax.Array     # (C, N, 3)
     action: jax.Array    # (C,) int32
     weight: jax.Array    # (C,) float32, beta ** (L - t) (unsigned)
     size: jax.Array      # () int32
@@ -121,21 +124,25 @@ class Memory:
 
 def empty_memory(capacity: int, pool: int, map_size: int = 31) -> Memory:
     return Memory(jnp.zeros((capacity, pool, map_size, map_size), jnp.float32),
-                  jnp.zeros((capacity, pool), bool), jnp.zeros((capacity,), jnp.int32),
+                  jnp.zeros((capacity, pool), bool), jnp.zeros((capacity, pool, 3), jnp.float32),
+                  jnp.zeros((capacity,), jnp.int32),
                   jnp.zeros((capacity,), jnp.float32), jnp.zeros((), jnp.int32),
                   jnp.zeros((), jnp.int32))
 
 
-def memory_add(mem: Memory, maps, valid, action, weight, keep) -> Memory:
+def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None) -> Memory:
     """Append the decisions where ``keep`` is True (flat ``(K, ...)`` inputs), wrapping."""
     cap = mem.action.shape[0]
     keep = keep.astype(jnp.int32)
     pos = (mem.ptr + jnp.cumsum(keep) - 1) % cap
     pos = jnp.where(keep > 0, pos, cap)          # out of range: dropped by mode="drop"
     n = keep.sum()
+    if extra is None:
+        extra = jnp.zeros(valid.shape + (3,), jnp.float32)
     return Memory(
         mem.maps.at[pos].set(maps, mode="drop"),
         mem.valid.at[pos].set(valid, mode="drop"),
+        mem.extra.at[pos].set(extra, mode="drop"),
         mem.action.at[pos].set(action, mode="drop"),
         mem.weight.at[pos].set(weight, mode="drop"),
         jnp.minimum(mem.size + n, cap).astype(jnp.int32),
@@ -147,7 +154,7 @@ def memory_sample(mem: Memory, rng, k: int):
     """``k`` uniformly drawn decisions; weights are 0 while the memory is empty."""
     idx = jax.random.randint(rng, (k,), 0, jnp.maximum(mem.size, 1))
     w = jnp.where(mem.size > 0, mem.weight[idx], 0.0)
-    return mem.maps[idx], mem.valid[idx], mem.action[idx], w
+    return mem.maps[idx], mem.valid[idx], mem.action[idx], w, mem.extra[idx]
 
 
 @flax.struct.dataclass
@@ -162,13 +169,14 @@ def empty_replay(capacity_success: int, capacity_failure: int, pool: int) -> Rep
 
 # ----- the update -----------------------------------------------------------------------
 def reinforce_loss(pparams, maps, valid, action, weight, rng,
-                   policy_net: policy.PolicyNet = policy.PolicyNet(), train: bool = True):
+                   policy_net: policy.PolicyNet = policy.PolicyNet(), train: bool = True,
+                   extra=None):
     """One decision's surrogate loss ``-weight * log pi(action | maps)``.
 
     ``weight`` is signed: > 0 for a decision of a successful episode (its gradient step
     raises pi(action)), < 0 for a failed one (lowers it).
     """
-    lp = policy.log_prob(pparams, maps, valid, action, policy_net, train, rng)
+    lp = policy.log_prob(pparams, maps, valid, action, policy_net, train, rng, extra)
     return -weight * lp
 
 
@@ -200,24 +208,26 @@ def update(ts: PolicyTrainState, ro: Rollout, optimizer, beta: float = 0.95,
     w = jax.vmap(episode_weights, in_axes=(0, 0, None))(ro.mask, ro.success, beta)   # (B, T)
     B, T = ro.actions.shape
     flat = lambda x: x.reshape((B * T,) + x.shape[2:])
-    maps, valid, acts, wf = flat(ro.maps), flat(ro.valid), flat(ro.actions), flat(w)
+    maps, valid, acts, wf, ex = flat(ro.maps), flat(ro.valid), flat(ro.actions), flat(w), flat(ro.extra)
     succ_dec = flat(jnp.broadcast_to(ro.success[:, None], (B, T))) & flat(ro.mask)
     fail_dec = flat(jnp.broadcast_to(~ro.success[:, None], (B, T))) & flat(ro.mask)
     # a decision only counts when the choice was real (more than one template)
     real = valid.sum(-1) > 1
-    replay = Replay(memory_add(ts.replay.success, maps, valid, acts, jnp.abs(wf), succ_dec & real),
-                    memory_add(ts.replay.failure, maps, valid, acts, jnp.abs(wf), fail_dec & real))
-    sm, sv, sa, sw = memory_sample(replay.success, k_s, replay_samples)
-    fm, fv, fa, fw = memory_sample(replay.failure, k_f, replay_samples)
+    replay = Replay(memory_add(ts.replay.success, maps, valid, acts, jnp.abs(wf), succ_dec & real, ex),
+                    memory_add(ts.replay.failure, maps, valid, acts, jnp.abs(wf), fail_dec & real, ex))
+    sm, sv, sa, sw, se = memory_sample(replay.success, k_s, replay_samples)
+    fm, fv, fa, fw, fe = memory_sample(replay.failure, k_f, replay_samples)
     all_maps = jnp.concatenate([maps, sm, fm])
     all_valid = jnp.concatenate([valid, sv, fv])
     all_act = jnp.concatenate([acts, sa, fa])
     all_w = jnp.concatenate([jnp.where(real, wf, 0.0), sw, -fw])
+    all_ex = jnp.concatenate([ex, se, fe])
     keys = jax.random.split(k_d, all_act.shape[0])
 
     def total(p):
-        losses = jax.vmap(lambda m, v, a, ww, k: reinforce_loss(p, m, v, a, ww, k, policy_net, dropout))(
-            all_maps, all_valid, all_act, all_w, keys)
+        losses = jax.vmap(lambda m, v, a, ww, k, e: reinforce_loss(p, m, v, a, ww, k, policy_net,
+                                                                   dropout, e))(
+            all_maps, all_valid, all_act, all_w, keys, all_ex)
         return losses.sum()
 
     loss, grads = jax.value_and_grad(total)(ts.params)

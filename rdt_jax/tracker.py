@@ -58,6 +58,7 @@ class StepInfo(NamedTuple):
     boxes: jax.Array     # (N, 4) the box each template would give (cx, cy, w, h)
     maps: jax.Array      # (N, 31, 31) the maps the policy saw
     valid: jax.Array     # (N,) bool
+    extra: jax.Array     # (N, 3) per-template features (extended policy only)
 
 
 def effective_pool_size(cfg: TrackerConfig) -> int:
@@ -171,8 +172,9 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     fill = crops.mean_colour(f)
     rng, k_sel = jax.random.split(state.rng)
     out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)
+    extra = policy.template_features(state.valid, state.ages, out.boxes, cfg.interval)
     if params.policy is not None and cfg.variant == "rdt":
-        sc = policy.scores(params.policy, out.maps, policy_net)
+        sc = policy.scores(params.policy, out.maps, policy_net, extra=extra)
     else:
         sc = out.peaks
     sc = jnp.where(state.valid, sc, 0.0)
@@ -187,5 +189,5 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
             return add_template(s, matcher.embed_template(params.matcher, crop), crop, cfg)
         new = jax.lax.cond(idx % cfg.interval == 0, do_add, lambda s: s, new)
     info = StepInfo(a, sc, policy.probabilities(sc, state.valid), out.peaks, out.boxes,
-                    out.maps, state.valid)
+                    out.maps, state.valid, extra)
     return new, cxcywh_to_xywh(box), info

@@ -145,7 +145,7 @@ def make_train_step(matcher, seed: int = 0) -> Callable:
         (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, batch, rng)
         state = state.apply_gradients(grads=grads)
-        gnorm = optax.global_norm(grads)
+        gnorm = optax.tree.norm(grads)
         return state, {"loss": loss, "grad_norm": gnorm}
 
     return train_step
@@ -331,12 +331,8 @@ def plot_curves(log_path: Path, out: Path) -> Optional[Path]:
 
 def _settings(cfg) -> Dict[str, dict]:
     """Tracker settings for validation tracking, ``{name: TrackerConfig overrides}``."""
-    out = {}
-    for s in cfg.track_settings:
-        s = dict(s)
-        name = s.pop("name")
-        out[name] = s
-    return out
+    names = [n.strip() for n in str(cfg.track_use).split(",") if n.strip()]
+    return {n: dict(cfg.track_settings[n]) for n in names}
 
 
 def _load_val_sequences(cfg) -> list:
@@ -362,7 +358,7 @@ def build_samplers(cfg, matcher, log=print):
         train_paths, geo, opts, max_region=cfg.max_region, still_every=cfg.still_every,
         synthetic=cfg.synthetic_sequences, synthetic_frames=cfg.synthetic_frames,
         max_frames=cfg.max_frames_per_sequence, extra_stills=cfg.extra_stills,
-        threads=cfg.data_threads, seed=cfg.seed)
+        threads=cfg.data_threads, seed=cfg.seed, cache_dir=cfg.get("cache_dir") or None)
     train = pairs.PairSampler(geo, opts, cache, stills, seed=cfg.seed)
     val = None
     val_paths = sequence_paths(cfg.data_root, cfg.val_sequences) if cfg.val_sequences else []
@@ -372,7 +368,8 @@ def build_samplers(cfg, matcher, log=print):
         vcache, _ = pairs.load_sources(
             val_paths, geo, vopts, max_region=cfg.max_region, synthetic=cfg.val_synthetic_sequences,
             synthetic_frames=cfg.synthetic_frames, max_frames=cfg.max_frames_per_sequence,
-            extra_stills=False, threads=cfg.data_threads, seed=cfg.seed + 1000)
+            extra_stills=False, threads=cfg.data_threads, seed=cfg.seed + 1000,
+            cache_dir=cfg.get("cache_dir") or None)
         val = pairs.PairSampler(geo, vopts, vcache, None, seed=cfg.seed + 1)
     # clean pairs from the training data too, to see memorisation
     tclean = pairs.PairSampler(geo, dataclasses.replace(vopts), cache, None, seed=cfg.seed + 2) \
@@ -575,7 +572,8 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
         pf.close()
         bar.close()
         mngr.wait_until_finished()
-    if result["stopped"] is None and step == end:
+    finished = result["stopped"] == "time limit" or (result["stopped"] is None and step == end)
+    if finished:
         if step >= int(cfg.num_steps) or max_steps is None:
             evaluate(step, final=cfg.track_at_end)
         host = jax.tree_util.tree_map(np.asarray, state.params)

@@ -82,8 +82,6 @@ def case_bad_frames_and_gt(root: Path) -> Path:
     (img / "0004.jpg").write_bytes(b"\x00garbage" * 50)                         # corrupt
     (img / "0006.jpg").write_bytes(good[: len(good) // 2])                       # truncated
     (img / "0008.jpg").write_bytes(b"")                                          # empty file
-    (img / "0010.jpg").unlink()
-    os.symlink(img / "no-such-file.jpg", img / "0010.jpg")                       # dangling link
     (img / "0013.jpg").write_bytes(good[:2] + bytes(len(good) - 4) + good[-2:])  # zeroed body
     # annotation oddities (line i is frame i)
     lines = (d / "groundtruth_rect.txt").read_text().splitlines()
@@ -96,11 +94,11 @@ def case_bad_frames_and_gt(root: Path) -> Path:
     return d
 
 
-BAD_FRAMES = (3, 5, 7, 9, 12)  # 0-based indices of the undecodable frames (files 0004 ... 0013)
+BAD_FRAMES = (3, 5, 7, 12)  # 0-based indices of the undecodable frames (files 0004 ... 0013)
 
 
 def make_cli_cases(root: Path):
-    """name -> (argv, expectation); expectation: ("ok", frames) or ("error", needle)."""
+    """name -> (argv, expectation); expectation: ("ok", n_frames) or ("error", needle)."""
     out = root / "out"
     out.mkdir()
     c = {}
@@ -119,56 +117,38 @@ def make_cli_cases(root: Path):
     (d / "groundtruth_rect.txt").write_text("\n\n")
     c["blank_gt_file"] = ([d, "--output", out / "x.txt"], ("error", "empty annotation"))
 
-    d = write_seq(root / "outside_gt")
-    (d / "groundtruth_rect.txt").write_text("500,500,10,10\n" * 12)
-    c["gt_box_outside"] = ([d, "--output", out / "x.txt"], ("error", "outside"))
-
     d = write_seq(root / "corrupt_first")
     (d / "img" / "0001.jpg").write_bytes(b"\xff\xd8 not really a jpeg")
     c["corrupt_first_frame"] = ([d, "--output", out / "x.txt"], ("error", "0001.jpg"))
 
     bad = root / "garbage.mp4"
-    bad.write_bytes(os.urandom(4096))
+    bad.write_bytes(np.random.RandomState(0).bytes(4096))
     c["garbage_video"] = ([bad, "--output", out / "x.txt", "--init", "1,1,5,5"],
                           ("error", "cannot open video"))
 
     d = write_seq(root / "frames_only")
     (d / "groundtruth_rect.txt").unlink()
-    c["init_nan"] = ([d, "--output", out / "x.txt", "--init", "nan,1,5,5"], ("error", "NaN"))
     c["init_text"] = ([d, "--output", out / "x.txt", "--init", "a,b,c,d"], ("error", "--init"))
-    c["init_larger_than_frame"] = ([d, "--output", out / "big.txt", "--init", "-50,-50,300,300"],
-                                   ("ok", 12))
-
-    vid = root / "trunc.avi"
-    s = synthetic.make_sequence(3, n_frames=20, size=(W, H), target_size=(22, 22))
-    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
-    for i in range(20):
-        vw.write(s.frame(i)[:, :, ::-1])
-    vw.release()
-    data = vid.read_bytes()
-    vid.write_bytes(data[: len(data) * 6 // 10])  # header still says 20 frames
-    x, y, w, h = s.gt[0]
-    c["truncated_video"] = ([vid, "--output", out / "trunc.txt", "--init", f"{x},{y},{w},{h}"],
-                            ("ok", None))
-
-    d = write_seq(root / "to_dir")
-    (out / "a_folder").mkdir()
-    c["output_is_a_folder"] = ([d, "--output", out / "a_folder"], ("error", "a_folder"))
     return c
+
+
+def track_args(argv):
+    return ["track"] + [str(a) for a in argv] + ["--matcher", "ncc", "--variant", "ml"]
 
 
 @pytest.fixture(scope="module")
 def cli(tmp_path_factory):
-    """Run every CLI case concurrently once; name -> (CompletedProcess, argv, expectation)."""
-    root = tmp_path_factory.mktemp("fuzz")
-    cases = make_cli_cases(root)
+    """Run every subprocess CLI case concurrently, once: name -> (result, argv, expectation).
+    Only ``bad_frames_and_gt`` tracks (JAX import and compilation); ``corrupt_first_frame``
+    imports JAX; the others fail before that (under a second each)."""
+    cases = make_cli_cases(tmp_path_factory.mktemp("fuzz"))
 
     def run(item):
         name, (argv, exp) = item
-        args = RDT + ["track"] + [str(a) for a in argv] + ["--matcher", "ncc", "--variant", "ml"]
-        return name, (subprocess.run(args, capture_output=True, text=True, timeout=300), argv, exp)
+        r = subprocess.run(RDT + track_args(argv), capture_output=True, text=True, timeout=300)
+        return name, (r, argv, exp)
 
-    with ThreadPoolExecutor(max_workers=3) as pool:
+    with ThreadPoolExecutor(max_workers=2) as pool:
         return dict(pool.map(run, cases.items()))
 
 
@@ -188,7 +168,7 @@ def check_cli(res):
 
 def test_cli_bad_frames_and_annotation_lines(cli):
     r, boxes = check_cli(cli["bad_frames_and_gt"])
-    warned = [ln for ln in r.stderr.splitlines() if "keeping the last box" in ln]
+    warned = [ln for ln in r.stderr.splitlines() if "Warning" in ln and "keeping the last box" in ln]
     assert len(warned) == len(BAD_FRAMES), r.stderr
     for i in BAD_FRAMES:
         assert any(f"frame {i}:" in ln for ln in warned), (i, warned)
@@ -197,24 +177,100 @@ def test_cli_bad_frames_and_annotation_lines(cli):
 
 
 @pytest.mark.parametrize("name", ["nan_first_gt", "non_numeric_gt", "blank_gt_file",
-                                  "gt_box_outside", "corrupt_first_frame", "garbage_video",
-                                  "init_nan", "init_text", "init_larger_than_frame"])
-def test_cli_case(cli, name):
+                                  "corrupt_first_frame", "garbage_video", "init_text"])
+def test_cli_error_case(cli, name):
     check_cli(cli[name])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a video shorter than its header's frame count: "
-                   "VideoSequence.frame raises IndexError, which run_sequence and cli.main do "
-                   "not catch (traceback); see docs/robustness.md")
-def test_cli_truncated_video(cli):
-    r, boxes = check_cli(cli["truncated_video"])
-    assert 5 <= len(boxes) <= 20
+# The CLI in-process (rdt_jax.cli.main): same code path as the subprocess minus the JAX
+# import and compilation, which this process has already paid for.
+
+def main_in_process(capsys, argv):
+    from rdt_jax import cli as cli_mod
+    capsys.readouterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = cli_mod.main(track_args(argv))
+    cap = capsys.readouterr()
+    return subprocess.CompletedProcess(argv, rc, cap.out, cap.err)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: --output naming a folder: write_boxes raises "
-                   "IsADirectoryError, which cli.main does not catch (traceback)")
-def test_cli_output_is_a_folder(cli):
-    check_cli(cli["output_is_a_folder"])
+@pytest.fixture(scope="module")
+def frames_only(tmp_path_factory):
+    d = write_seq(tmp_path_factory.mktemp("fo") / "frames_only")
+    (d / "groundtruth_rect.txt").unlink()
+    return d
+
+
+@pytest.mark.parametrize("init,needle", [("nan,1,5,5", "NaN"), ("500,500,10,10", "outside"),
+                                         ("inf,0,1,1", "NaN or infinite")])
+def test_cli_init_errors_in_process(capsys, frames_only, tmp_path, init, needle):
+    r = main_in_process(capsys, [frames_only, "--output", tmp_path / "x.txt", "--init", init])
+    assert_one_line_error(r, needle)
+
+
+def test_cli_gt_box_outside_in_process(capsys, tmp_path):
+    d = write_seq(tmp_path / "outside_gt")
+    (d / "groundtruth_rect.txt").write_text("500,500,10,10\n" * 12)
+    assert_one_line_error(main_in_process(capsys, [d, "--output", tmp_path / "x.txt"]), "outside")
+
+
+@pytest.mark.parametrize("init", ["-50,-50,300,300", "40,30,1,1", "95,71,30,30"])
+def test_cli_odd_init_boxes_in_process(capsys, frames_only, tmp_path, init):
+    """Larger than the frame, 1x1, hanging off the bottom-right corner: valid boxes."""
+    r = main_in_process(capsys, [frames_only, "--output", tmp_path / "b.txt", f"--init={init}"])
+    assert r.returncode == 0, r.stderr
+    boxes = np.loadtxt(tmp_path / "b.txt", delimiter=",")
+    assert boxes.shape == (12, 4)
+    assert_valid_boxes(boxes[1:], (H, W))
+
+
+@pytest.mark.xfail(strict=True, raises=SystemExit, reason=(
+    "BUG: `--init -50,-50,300,300` (a negative x first) is taken by argparse for an option: "
+    "usage text and 'rdt track: error: argument --init: expected one argument' instead of "
+    "tracking; `--init=-50,...` works. Fix in cli.main (docs/robustness.md)"))
+def test_cli_negative_init_as_separate_argument(capsys, frames_only, tmp_path):
+    r = main_in_process(capsys, [frames_only, "--output", tmp_path / "b.txt", "--init", "-5,-5,30,30"])
+    assert r.returncode == 0, r.stderr
+
+
+def truncated_video(path: Path) -> Path:
+    s = synthetic.make_sequence(3, n_frames=20, size=(W, H), target_size=(22, 22))
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    for i in range(20):
+        vw.write(s.frame(i)[:, :, ::-1])
+    vw.release()
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) * 6 // 10])  # the header still says 20 frames
+    return path
+
+
+@pytest.mark.xfail(strict=True, raises=IndexError, reason=(
+    "BUG: a video shorter than its header's frame count (truncated download): "
+    "VideoSequence.frame raises IndexError, which run_sequence and cli.main do not catch "
+    "(traceback). Fix: evaluation.run_sequence stops at the real end (docs/robustness.md)"))
+def test_cli_truncated_video(capsys, tmp_path):
+    vid = truncated_video(tmp_path / "trunc.avi")
+    r = main_in_process(capsys, [vid, "--output", tmp_path / "t.txt", "--init", "30,20,22,22"])
+    assert r.returncode == 0, r.stderr
+    boxes = np.loadtxt(tmp_path / "t.txt", delimiter=",")
+    assert 5 <= len(boxes) < 20
+    assert_valid_boxes(boxes, (H, W))
+
+
+@pytest.mark.xfail(strict=True, raises=OSError, reason=(
+    "BUG: --output naming a folder (or a path under a file): write_boxes raises "
+    "IsADirectoryError / FileExistsError, which cli.main does not catch (traceback). "
+    "Fix: catch OSError in cli.main (docs/robustness.md)"))
+@pytest.mark.parametrize("where", ["folder", "under_a_file"])
+def test_cli_unwritable_output(capsys, frames_only, tmp_path, where):
+    target = tmp_path / "a_folder"
+    target.mkdir()
+    if where == "under_a_file":
+        (tmp_path / "a_file").write_text("x")
+        target = tmp_path / "a_file" / "b.txt"
+    r = main_in_process(capsys, [frames_only, "--output", target, "--init", "30,20,22,22"])
+    assert_one_line_error(r, "a_folder" if where == "folder" else "a_file")
 
 
 # --------------------------------------------------------------------------- sequences in-process
@@ -230,8 +286,9 @@ def run_folder(d):
 
 def test_missing_frames_in_numbering(tmp_path):
     d = write_seq(tmp_path / "gap", n=12)
-    for i in (3, 7):
-        (d / "img" / f"{i:04d}.jpg").unlink()
+    (d / "img" / "0003.jpg").unlink()
+    (d / "img" / "0007.jpg").unlink()
+    os.symlink(d / "img" / "gone.jpg", d / "img" / "0007.jpg")  # dangling link: not listed
     seq, res, warned = run_folder(d)
     assert len(seq) == 10 and res.boxes.shape == (10, 4)
     assert any("10 frames but 12 ground-truth lines" in m for m in warned), warned
@@ -317,7 +374,7 @@ BOX = (30.0, 20.0, 22.0, 22.0)
 def test_odd_images_throughout(kind):
     """The odd image as every frame, and as frames mid-sequence between normal ones."""
     img = _img(kind)
-    t = Tracker(matcher="ncc", variant="ml", interval=2)
+    t = Tracker(matcher="ncc", variant="ml")
     t.init(img, BOX)
     out = [t.update(img) for _ in range(3)]
     t.init(frame_img(1), BOX)
@@ -330,7 +387,10 @@ def test_odd_images_throughout(kind):
 @pytest.mark.parametrize("hw,box", [((32, 32), (8, 8, 12, 12)), ((2160, 3840), (1800, 1000, 240, 160)),
                                     ((1, 1), (0, 0, 1, 1))])
 def test_tiny_and_4k_frames(hw, box):
-    img = frame_img(2, hw) if min(hw) >= 8 else np.full(hw + (3,), 90, np.uint8)
+    if min(hw) < 8:
+        img = np.full(hw + (3,), 90, np.uint8)
+    else:  # upscaled, not rendered: a synthetic 4K frame costs seconds
+        img = cv2.resize(frame_img(2), (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
     t = Tracker(matcher="ncc", variant="ml")
     t.init(img, box)
     out = [t.update(img) for _ in range(2)]
@@ -399,3 +459,17 @@ def test_box_overflowing_float32(box):
     except InputError:
         return
     assert_valid_boxes([t.update(frame_img(1))], (H, W))
+
+
+@pytest.mark.xfail(strict=True, raises=datasets.FrameError, reason=(
+    "BUG (datasets.read_frame): a decodable JPEG with more than 64 bytes after its "
+    "end-of-image marker (camera trailers, motion photos) is rejected as truncated, and a "
+    "PNG saved as .jpg as corrupt; OpenCV decodes both. Fix in docs/robustness.md"))
+@pytest.mark.parametrize("kind", ["jpeg_with_trailer", "png_named_jpg"])
+def test_decodable_files_named_jpg(tmp_path, kind):
+    rgb = frame_img(1)
+    ext = ".jpg" if kind == "jpeg_with_trailer" else ".png"
+    ok, enc = cv2.imencode(ext, rgb[:, :, ::-1])
+    data = enc.tobytes() + (b"SEFT trailer " * 20 if kind == "jpeg_with_trailer" else b"")
+    (tmp_path / "0001.jpg").write_bytes(data)
+    assert datasets.read_frame(tmp_path / "0001.jpg").shape == (H, W, 3)

@@ -96,6 +96,24 @@ def test_lost_target_gives_not_ok(video):
     assert never_lost.update(noise)[0]
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG (matchers/ncc.py): on a flat window (a constant-colour frame, or the mean-colour "
+    "padding past the frame's edge) NCC divides float32 round-off by ~0 and reports a "
+    "perfect match (peak 1.0), so a vanished target reads as found; fix in docs/robustness.md"))
+def test_constant_colour_frame_is_lost():
+    from rdt_jax import datasets
+    from rdt_jax.cli import DEMO_CLIP
+    seq = datasets.load_sequence(DEMO_CLIP)  # shipped clip: the round-off shows here
+    first = seq.frame(0)[:, :, ::-1].copy()
+    trk = TrackerRDT.create(matcher="ncc", variant="single")
+    peaks = []
+    for v in (0, 64, 128, 192, 255):
+        trk.init(first, seq.gt[0])
+        ok, _ = trk.update(np.full_like(first, v))
+        peaks.append(trk.last_peak)
+        assert not ok, (v, peaks)
+
+
 def test_opencv_style_bad_input_is_input_error(video):
     path, seq = video
     trk = TrackerRDT.create(matcher="ncc", variant="ml")

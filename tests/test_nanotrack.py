@@ -77,7 +77,6 @@ def _ort_head(sess, zf, xf):
 
 def _images(seed=0):
     rng = np.random.default_rng(seed)
-    # smooth-ish random images: more like real crops than white noise
     z = rng.uniform(0, 255, (127, 127, 3)).astype(np.float32)
     x = rng.uniform(0, 255, (255, 255, 3)).astype(np.float32)
     return z, x
@@ -143,7 +142,8 @@ def test_shapes(matcher, params, fns):
     assert m.shape == (16, 16) and matcher.map_size == 16
     assert bool(jnp.all((m >= 0) & (m <= 1)))
     assert matcher.policy_map(m).shape == (31, 31)
-    assert matcher.logits(params, t, s).shape == (16, 16)
+    lg = jax.eval_shape(matcher.logits, params, t, s)
+    assert lg.shape == (16, 16)
 
 
 def test_random_init_matches_file_tree(matcher, params):
@@ -160,10 +160,11 @@ def test_geometry(matcher):
     # s_z = sqrt((w + (w+h)/2) (h + (w+h)/2)) = sqrt(70 * 50)
     sz = np.sqrt(70.0 * 50.0)
     np.testing.assert_allclose(matcher.template_window(box), [100, 80, sz, sz], rtol=1e-6)
-    np.testing.assert_allclose(matcher.search_window(box), [100, 80, sz * 255 / 127, sz * 255 / 127],
-                               rtol=1e-6)
-    np.testing.assert_allclose(nt.NanoTrackMatcher.opencv().search_window(box)[2], 2 * sz,
-                               rtol=1e-6)
+    sx = sz * 255 / 127
+    np.testing.assert_allclose(matcher.search_window(box), [100, 80, sx, sx], rtol=1e-6)
+    # OpenCV 4.x's integer 255 / 127
+    np.testing.assert_allclose(nt.NanoTrackMatcher.opencv(legacy_4x=True).search_window(box)[2],
+                               2 * sz, rtol=1e-6)
 
 
 def test_localise_hand_computed(fns):

@@ -87,26 +87,37 @@ def _iou(a, b):
     return iw * ih / (a[2] * a[3] + b[2] * b[3] - iw * ih)
 
 
-def test_localise_matches_opencv_on_its_crops(sequence):
-    ims, init, cv_boxes = sequence
+@pytest.fixture(scope="module")
+def jax_nano():
+    """The OpenCV-equivalent matcher, its weights and its jitted pieces (compiled once)."""
     m = nt.NanoTrackMatcher.opencv()
-    params = m.pretrained_params()
+    fns = {"template": jax.jit(m.embed_template), "search": jax.jit(m.embed_search),
+           "heads": jax.jit(m.head_outputs), "localise": jax.jit(m.localise),
+           "crop_z": jax.jit(lambda f, b, fi: m.crop_template(f, b, fi)),
+           "crop_x": jax.jit(lambda f, b, fi: m.crop_search(f, m.search_window(b), fi))}
+    return m, m.pretrained_params(), fns
+
+
+def _locate(fns, params, t, x_crop, box):
+    cls, ltrb = fns["heads"](params, t, fns["search"](params, x_crop))
+    score = jax.nn.sigmoid(cls[..., 1] - cls[..., 0])
+    return np.asarray(fns["localise"](score, ltrb, jnp.asarray(box, jnp.float32))[0])
+
+
+def test_localise_matches_opencv_on_its_crops(sequence, jax_nano):
+    ims, init, cv_boxes = sequence
+    _, params, fns = jax_nano
     h, w = ims[0].shape[:2]
     box = np.array([init[0] + init[2] / 2, init[1] + init[3] / 2, init[2], init[3]])
     s = init[2] + init[3]
     sz = int(np.sqrt((init[2] + 0.5 * s) * (init[3] + 0.5 * s)))
-    t = jax.jit(m.embed_template)(params, _cv_subwindow(ims[0], box, sz, 127))
-    search = jax.jit(m.embed_search)
-    heads = jax.jit(m.head_outputs)
-    localise = jax.jit(m.localise)
+    t = fns["template"](params, _cv_subwindow(ims[0], box, sz, 127))
     diffs = []
     for im, ref in zip(ims[1:], cv_boxes):
         s = box[2] + box[3]
         sz = np.sqrt((box[2] + 0.5 * s) * (box[3] + 0.5 * s))
         x_crop = _cv_subwindow(im, box, int(sz * 255 / 127), 255)
-        cls, ltrb = heads(params, t, search(params, x_crop))
-        score = jax.nn.sigmoid(cls[..., 1] - cls[..., 0])
-        box = _clip(np.asarray(localise(score, ltrb, jnp.asarray(box, jnp.float32))[0]), w, h)
+        box = _clip(_locate(fns, params, t, x_crop, box), w, h)
         # OpenCV returns int(x0), int(y0), int(w), int(h) of its float state
         ours = np.trunc(_rect(box))
         diffs.append(np.max(np.abs(ours - ref)))
@@ -114,23 +125,22 @@ def test_localise_matches_opencv_on_its_crops(sequence):
     assert max(diffs) <= 1.0 and np.mean(np.asarray(diffs) == 0) >= 0.8, diffs
 
 
-def test_package_path_close_to_opencv(sequence):
+def test_package_path_close_to_opencv(sequence, jax_nano):
+    """The package's crops + the matcher's localisation (what ``evaluate_pool`` does for
+    each template; their equality is tested in test_nanotrack.py)."""
     ims, init, cv_boxes = sequence
-    m = nt.NanoTrackMatcher.opencv()
-    params = m.pretrained_params()
+    _, params, fns = jax_nano
     h, w = ims[0].shape[:2]
     frames = [jnp.asarray(im[..., ::-1].astype(np.float32)) for im in ims]
-    box = jnp.array([init[0] + init[2] / 2, init[1] + init[3] / 2, init[2], init[3]], jnp.float32)
-    embed = jax.jit(lambda p, f, b, fi: m.embed_template(p, m.crop_template(f, b, fi)))
-    t = embed(params, frames[0], box, crops.mean_colour(frames[0]))
-    pool = jax.tree_util.tree_map(lambda a: a[None], t)
-    step = jax.jit(lambda p, f, b, pl, fi: m.evaluate_pool(p, f, b, pl, fi, None))
+    box = np.array([init[0] + init[2] / 2, init[1] + init[3] / 2, init[2], init[3]])
+    t = fns["template"](params, fns["crop_z"](frames[0], jnp.asarray(box, jnp.float32),
+                                              crops.mean_colour(frames[0])))
     ious, errs = [], []
     for f, ref in zip(frames[1:], cv_boxes):
-        out = step(params, f, box, pool, crops.mean_colour(f))   # OpenCV: mean of each frame
-        b = _clip(np.asarray(out.boxes[0]), w, h)
-        box = jnp.asarray(b, jnp.float32)
-        r = _rect(b)
+        # OpenCV pads with the mean colour of each frame
+        x_crop = fns["crop_x"](f, jnp.asarray(box, jnp.float32), crops.mean_colour(f))
+        box = _clip(_locate(fns, params, t, x_crop, box), w, h)
+        r = _rect(box)
         ious.append(_iou(r, ref))
         errs.append(np.hypot(*(r[:2] + r[2:] / 2 - ref[:2] - ref[2:] / 2)))
     # the target is ~20×45 px: 1 px of OpenCV's integer rounding costs ~0.05 IoU

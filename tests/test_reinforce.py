@@ -36,14 +36,15 @@ def test_replay_wraps_around():
     mem2 = reinforce.memory_add(mem, jnp.zeros((3, 2, 31, 31)), jnp.ones((3, 2), bool),
                                 jnp.array([7, 8, 9]), jnp.ones(3), jnp.array([False, True, False]))
     assert int(mem2.ptr) == 0 and int(mem2.action[4]) == 8
-    _, _, a, w = reinforce.memory_sample(reinforce.empty_memory(4, 2), jax.random.PRNGKey(0), 6)
+    _, _, a, w, _ = reinforce.memory_sample(reinforce.empty_memory(4, 2), jax.random.PRNGKey(0), 6)
     assert a.shape == (6,) and float(jnp.abs(w).sum()) == 0.0
 
 
 def _one_decision_rollout(success: bool):
     maps = jax.random.uniform(jax.random.PRNGKey(4), (1, 1, 4, 31, 31))
     return reinforce.Rollout(maps, jnp.ones((1, 1, 4), bool), jnp.array([[2]]),
-                             jnp.ones((1, 1), bool), jnp.zeros((1, 1, 4)), jnp.ones((1, 1)),
+                             jnp.ones((1, 1), bool), jnp.zeros((1, 1, 4, 3)), jnp.zeros((1, 1, 4)),
+                             jnp.ones((1, 1)),
                              jnp.array([success]))
 
 
@@ -85,3 +86,19 @@ def test_rollout_shapes_and_masks():
     ts, metrics = reinforce.update(ts, ro, opt)
     assert int(ts.step) == 1 and float(metrics["success_rate"]) == 1.0
     assert int(ts.replay.success.size) > 0 and int(ts.replay.failure.size) == 0
+
+
+def test_extended_policy_features_and_net():
+    valid = jnp.array([True, True, False, False])
+    ages = jnp.array([120, 20, 0, 0])
+    boxes = jnp.array([[10.0, 10, 4, 4], [12.0, 10, 4, 4], [0, 0, 1, 1], [0, 0, 1, 1]])
+    f = policy.template_features(valid, ages, boxes, 50)
+    assert f.shape == (4, 3)
+    np.testing.assert_allclose(np.asarray(f[:2]), [[1, 0.24, 1.0], [0, 0.04, 1 / 3]], rtol=1e-5)
+    net = policy.PolicyNet(n_extra=3)
+    p = policy.init_policy(jax.random.PRNGKey(0), net)
+    assert p["Dense_0"]["kernel"].shape == (5 * 5 * 8 + 3, 128)
+    maps = jnp.ones((4, 31, 31)) * 0.5
+    a = policy.scores(p, maps, net, extra=f)
+    b = policy.scores(p, maps, net, extra=f.at[:, 0].set(0.0))
+    assert a.shape == (4,) and not np.allclose(a[0], b[0])

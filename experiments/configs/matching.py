@@ -40,14 +40,15 @@ def get_config(matcher: str = "xcorr") -> ml_collections.ConfigDict:
 
     # data: the split is by sequence
     c.data_root = DATA_ROOT
-    c.train_sequences = list(TRAIN_SEQUENCES)
-    c.val_sequences = list(VAL_SEQUENCES)
+    c.train_sequences = tuple(TRAIN_SEQUENCES)     # tuples: overridable from the command line
+    c.val_sequences = tuple(VAL_SEQUENCES)
     c.synthetic_sequences = 24           # generated sequences added to training
     c.synthetic_frames = 60
     c.val_synthetic_sequences = 0
     c.still_every = 5                    # every 5th training frame is also a still image
     c.extra_stills = True                # + matplotlib's sample photograph(s)
     c.max_frames_per_sequence = 0        # 0: all
+    c.cache_dir = str(REPO / "runs" / "cache")   # decoded regions, reused across runs
     c.max_region = 256                   # cached region side cap (pixels)
     c.data_threads = 1                   # pair-making threads (2 cores are shared)
     c.prefetch = 6                       # batches made ahead
@@ -74,8 +75,10 @@ def get_config(matcher: str = "xcorr") -> ml_collections.ConfigDict:
     c.track_at_end = True
     c.track_max_frames = 0               # 0: whole sequences
     c.track_baseline = True              # NCC on the same sequences, once per run dir
-    c.track_settings = [
-        {"name": "paper", "scale_lr": 1.0, "scale_penalty": 1.0},
-        {"name": "damped", "scale_lr": 0.5, "scale_penalty": 0.97},
-    ]
+    # TrackerConfig overrides for validation tracking; ``track_use`` picks (comma-separated)
+    c.track_settings = ml_collections.ConfigDict({
+        "paper": {"scale_lr": 1.0, "scale_penalty": 1.0},     # highest peak wins, full jump
+        "damped": {"scale_lr": 0.5, "scale_penalty": 0.97},   # SiamFC-style damping
+    })
+    c.track_use = "paper,damped"
     return c

@@ -11,8 +11,9 @@ def get_config(matcher: str = "xcorr"):
     c = matching.get_config(matcher)
     if matcher == "xcorr":   # a small net of the same geometry: compiles in seconds
         c.matcher_kwargs = {"template_size": 16, "search_size": 32, "channels": (8, 8, 8, 8)}
-    c.train_sequences = []
-    c.val_sequences = []
+    c.cache_dir = ""
+    c.train_sequences = ()
+    c.val_sequences = ()
     c.synthetic_sequences = 3
     c.synthetic_frames = 12
     c.val_synthetic_sequences = 1

@@ -131,7 +131,8 @@ def depthwise_conv(x, kernel, stride: int):
     out = None
     for i in range(k):
         for j in range(k):
-            sl = xp[..., i: i + (ho - 1) * stride + 1: stride, j: j + (wo - 1) * stride + 1: stride, :]
+            sl = xp[..., i: i + (ho - 1) * stride + 1: stride,
+                    j: j + (wo - 1) * stride + 1: stride, :]
             wt = kernel[..., i, j, 0, :]
             term = sl * wt.reshape(wt.shape[:-1] + (1, 1, wt.shape[-1]))
             out = term if out is None else out + term

@@ -1,0 +1,76 @@
+"""A long run: 10,000 frames keep memory, compilation and per-frame time flat.
+
+Frames are a 16-frame synthetic clip (64x64, NCC matcher, no weights) played forwards and
+backwards, so the target keeps moving smoothly without rendering 10,000 frames. A pool of
+two templates refreshed every 10 frames exercises template replacement ~1,000 times.
+"""
+import gc
+import time
+
+import numpy as np
+import psutil
+import pytest
+
+from rdt_jax import Tracker, metrics, synthetic
+from rdt_jax import tracker as core
+
+N_FRAMES = 10_000
+WARMUP = 100
+
+
+@pytest.fixture(scope="module")
+def run():
+    seq = synthetic.make_sequence(4, n_frames=16, size=(64, 64), target_size=(20, 20),
+                                  motion="walk", speed=1.0)
+    frames = [seq.frame(i) for i in range(len(seq))]
+    order = list(range(len(seq))) + list(range(len(seq) - 2, 0, -1))  # ping-pong, period 30
+    proc = psutil.Process()
+    trk = Tracker(matcher="ncc", variant="ml", pool_size=2, interval=10)
+    trk.init(frames[0], seq.gt[0])
+    times = np.zeros(N_FRAMES)
+    boxes = np.zeros((N_FRAMES, 4))
+    rss = {}
+    caches = {}
+    t_start = time.perf_counter()
+    for i in range(1, N_FRAMES):
+        f = frames[order[i % len(order)]]
+        t0 = time.perf_counter()
+        boxes[i] = trk.update(f)
+        times[i] = time.perf_counter() - t0
+        if i == WARMUP:
+            gc.collect()
+            rss["start"] = proc.memory_info().rss
+            caches["start"] = (core.step._cache_size(), core.init_state._cache_size())
+    gc.collect()
+    rss["end"] = proc.memory_info().rss
+    caches["end"] = (core.step._cache_size(), core.init_state._cache_size())
+    gt = np.stack([seq.gt[order[i % len(order)]] for i in range(N_FRAMES)])
+    return dict(times=times, boxes=boxes, gt=gt, rss=rss, caches=caches,
+                total=time.perf_counter() - t_start)
+
+
+def test_no_recompiles_after_the_first_frames(run):
+    assert run["caches"]["end"] == run["caches"]["start"], run["caches"]
+
+
+def test_memory_flat(run):
+    growth = (run["rss"]["end"] - run["rss"]["start"]) / 2**20
+    assert growth < 50, f"RSS grew {growth:.1f} MB over {N_FRAMES - WARMUP} frames"
+
+
+def test_per_frame_time_flat(run):
+    t = run["times"]
+    early = np.median(t[100:1100])
+    late = np.median(t[-1000:])
+    print(f"\nlong run: {N_FRAMES} frames in {run['total']:.1f} s; median frame "
+          f"{1e3 * early:.2f} ms (frames 100-1100), {1e3 * late:.2f} ms (last 1000); "
+          f"RSS {(run['rss']['end'] - run['rss']['start']) / 2**20:+.1f} MB; "
+          f"compiled steps {run['caches']['end']}")
+    assert late < 1.5 * early, (early, late)
+
+
+def test_still_tracking_at_the_end(run):
+    b, gt = run["boxes"][1:], run["gt"][1:]
+    assert np.all(np.isfinite(b)) and np.all(b[:, 2:] > 0)
+    iou = metrics.iou(b[-300:], gt[-300:])
+    assert np.mean(iou) > 0.5, np.mean(iou)

@@ -1,0 +1,215 @@
+"""Matching-network training: xcorr matcher, pair geometry, train step, exact resume."""
+import importlib.util
+import os
+import signal
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rdt_jax import crops, matchers, pairs, synthetic, train_matching, weights
+from rdt_jax.matchers.xcorr import XCorrMatcher, correlate, resize_matrix
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _config(name, *args):
+    spec = importlib.util.spec_from_file_location(name, REPO / "experiments" / "configs" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.get_config(*args)
+
+
+# --------------------------------------------------------------------------- xcorr
+
+def test_xcorr_registered_shapes_and_range():
+    m = matchers.get("xcorr")
+    assert isinstance(m, XCorrMatcher) and m.learned
+    p = m.init_params(jax.random.PRNGKey(0))
+    n = sum(x.size for x in jax.tree_util.tree_leaves(p))
+    assert 15_000 < n < 60_000
+    t = jax.random.uniform(jax.random.PRNGKey(1), (48, 48, 3)) * 255
+    s = jax.random.uniform(jax.random.PRNGKey(2), (96, 96, 3)) * 255
+    te, se = m.embed_template(p, t), m.embed_search(p, s)
+    assert te.shape == (12, 12, 32) and se.shape == (24, 24, 32)
+    assert m.corr_size == 13
+    h = m.head(p, te, se)
+    assert h.shape == (31, 31)
+    assert float(h.min()) >= 0 and float(h.max()) <= 1
+    np.testing.assert_allclose(np.asarray(jax.nn.sigmoid(m.logits(p, te, se))), np.asarray(h),
+                               atol=1e-6)
+    # one pixel scale on both crops, and the span the valid correlation covers
+    assert m.template_size / (1 + m.template_context) == m.search_size / m.search_factor
+    assert m.map_span == (m.search_size - m.template_size) / m.search_size
+    with pytest.raises(ValueError):
+        XCorrMatcher(map_span=1.0)
+
+
+def _ref_corr(t, s):
+    h, w, _ = t.shape
+    oy, ox = s.shape[0] - h + 1, s.shape[1] - w + 1
+    return jnp.stack([jnp.stack([(t * s[y:y + h, x:x + w]).sum() for x in range(ox)])
+                      for y in range(oy)])
+
+
+def test_correlate_matches_reference_value_and_gradient():
+    k1, k2 = jax.random.split(jax.random.PRNGKey(3))
+    s = jax.random.normal(k1, (9, 10, 3))
+    t = jax.random.normal(k2, (4, 5, 3))
+    np.testing.assert_allclose(np.asarray(correlate(t, s)), np.asarray(_ref_corr(t, s)),
+                               atol=1e-4)
+    f = lambda fn: (lambda a, b: jnp.sin(fn(a, b)).sum())
+    g = jax.grad(f(correlate), argnums=(0, 1))(t, s)
+    r = jax.grad(f(_ref_corr), argnums=(0, 1))(t, s)
+    for a, b in zip(g, r):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
+    # a template cut out of the search map peaks where it was cut
+    t2 = s[3:7, 2:7]
+    c = np.asarray(correlate(t2, s))
+    assert np.unravel_index(c.argmax(), c.shape) == (3, 2)
+
+
+def test_resize_matrix_is_corner_aligned():
+    m = resize_matrix(13, 31)
+    np.testing.assert_allclose(m.sum(1), 1.0, atol=1e-6)
+    assert m[0, 0] == 1.0 and m[-1, -1] == 1.0 and m[15, 6] == pytest.approx(1.0)
+
+
+# --------------------------------------------------------------------------- pairs
+
+def _synthetic_cache(geo, opts, n_seq=2, n_frames=10):
+    seqs = [synthetic.make_sequence(s, n_frames=n_frames, size=(160, 120)) for s in range(n_seq)]
+    r = pairs.region_radius(geo, opts)
+    size = int(np.ceil(2 * r * geo.px_per_box))
+    return seqs, pairs.RegionCache.build(seqs, r, size, threads=1)
+
+
+def test_pair_crops_match_tracking_crops():
+    """Crops made from the cached regions equal the matcher's own crops of the frame."""
+    m = matchers.get("xcorr")
+    geo = pairs.Geometry.from_matcher(m)
+    opts = pairs.PairOptions()
+    seqs, cache = _synthetic_cache(geo, opts, n_seq=1)
+    frame = seqs[0].frame(3).astype(np.float32)
+    fill = np.asarray(crops.mean_colour(jnp.asarray(frame)))
+    box = cache.boxes[3]
+    np.testing.assert_allclose(np.asarray(m.template_window(jnp.asarray(box, jnp.float32))),
+                               geo.template_window(box), rtol=1e-5)
+    ref_t = np.asarray(m.crop_template(jnp.asarray(frame), jnp.asarray(box, jnp.float32), fill))
+    got_t = cache.crop(3, geo.template_window(box), geo.template_size)
+    win = geo.search_window(box, 1.1) + np.array([7.0, -5.0, 0, 0])
+    np.testing.assert_allclose(np.asarray(m.search_window(jnp.asarray(box, jnp.float32), 1.1)),
+                               geo.search_window(box, 1.1), rtol=1e-5)
+    ref_s = np.asarray(m.crop_search(jnp.asarray(frame), jnp.asarray(win, jnp.float32), fill))
+    got_s = cache.crop(3, win, geo.search_size)
+    # two bilinear resamplings (region, then crop) and uint8 storage against one
+    assert np.abs(got_t - ref_t).mean() < 4.0
+    assert np.abs(got_s - ref_s).mean() < 4.0
+
+
+def test_target_cell_inverts_peak_offset_and_respects_span():
+    m = matchers.get("xcorr")
+    geo = pairs.Geometry.from_matcher(m)
+    win = np.array([100.0, 80.0, 90.0, 60.0])
+    target = np.array([110.0, 74.0])
+    cell = pairs.target_cell(target, win, geo)
+    g = pairs.gaussian_map(np.round(cell), 31, 1.5)
+    assert g.max() == pytest.approx(1.0)
+    off, peak = m.peak_offset(jnp.asarray(g))
+    back = win[:2] + np.asarray(off) * win[2:]
+    cell_px = win[2:] * geo.map_span / 30
+    assert np.all(np.abs(back - target) <= 0.5 * cell_px + 1e-6)
+    # the crop centre is the middle cell; ycnn's span is the whole crop
+    assert np.allclose(pairs.target_cell(win[:2], win, geo), 15.0)
+    gy = pairs.Geometry.from_matcher(matchers.get("ycnn"))
+    assert np.allclose(pairs.target_cell(win[:2] + win[2:] / 2, win, gy), 30.0)
+
+
+def test_sampler_is_deterministic_and_covers_the_grid():
+    m = matchers.get("xcorr")
+    geo = pairs.Geometry.from_matcher(m)
+    opts = pairs.PairOptions(p_still=0.0)
+    _, cache = _synthetic_cache(geo, opts)
+    smp = pairs.PairSampler(geo, opts, cache, None, seed=5)
+    a, b, c = smp.batch(7, 16), smp.batch(7, 16), smp.batch(8, 16)
+    np.testing.assert_array_equal(a.searches, b.searches)
+    np.testing.assert_array_equal(a.targets, b.targets)
+    assert not np.array_equal(a.searches, c.searches)
+    assert a.templates.shape == (16, 48, 48, 3) and a.searches.shape == (16, 96, 96, 3)
+    assert a.targets.shape == (16, 31, 31)
+    cells = np.concatenate([smp.batch(i, 16).cells for i in range(4)])
+    cells = cells[np.all(np.isfinite(cells), 1)]
+    assert cells.min() < 8 and cells.max() > 22       # targets all over the map
+    assert np.all((cells > -0.01) & (cells < 30.01))
+
+
+def test_split_is_by_sequence():
+    cfg = _config("matching")
+    tr, va = set(cfg.train_sequences), set(cfg.val_sequences)
+    assert len(va) == 8 and not tr & va
+    data = Path(cfg.data_root)
+    if data.is_dir():
+        assert tr | va == {p.name for p in data.iterdir() if p.is_dir()}
+    bad = _config("matching_smoke")
+    bad.train_sequences = ("Crossing",)
+    bad.val_sequences = ("Crossing",)
+    with pytest.raises(ValueError, match="both"):
+        train_matching.build_samplers(bad, train_matching.make_matcher(bad))
+
+
+# --------------------------------------------------------------------------- training
+
+def test_train_step_runs_and_overfits_a_batch():
+    cfg = _config("matching_smoke")
+    cfg.learning_rate = 1e-2
+    m = train_matching.make_matcher(cfg)
+    train_s, _, _, _ = train_matching.build_samplers(cfg, m)
+    batch = train_s.batch(0, 8).arrays()
+    state = train_matching.create_state(m, cfg, jax.random.PRNGKey(0))
+    step = train_matching.make_train_step(m, 0)
+    losses = []
+    for _ in range(60):  # noqa: B007
+        state, met = step(state, batch)
+        losses.append(float(met["loss"]))
+    assert int(state.step) == 60 and np.all(np.isfinite(losses))
+    # soft Gaussian labels: the loss cannot go below their own entropy
+    y = np.clip(batch["targets"], 1e-7, 1 - 1e-7)
+    floor = float(np.mean(-(y * np.log(y) + (1 - y) * np.log(1 - y))))
+    assert np.mean(losses[-5:]) - floor < 0.7 * (np.mean(losses[:3]) - floor)
+
+
+def test_interrupted_run_resumes_to_identical_params(tmp_path):
+    cfg = _config("matching_smoke")
+    full = train_matching.train(cfg, tmp_path / "full", progress=False)
+    assert full["step"] == cfg.num_steps and full["stopped"] is None
+
+    def kill_at_4(step, state):
+        if step == 4:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    part = train_matching.train(cfg, tmp_path / "part", hooks=[kill_at_4], progress=False)
+    assert part["stopped"] == "SIGTERM" and part["step"] == 4
+    rest = train_matching.train(cfg, tmp_path / "part", progress=False)
+    assert rest["step"] == cfg.num_steps
+    for a, b in zip(jax.tree_util.tree_leaves(full["params"]),
+                    jax.tree_util.tree_leaves(rest["params"])):
+        np.testing.assert_array_equal(a, b)
+
+    run = tmp_path / "part"
+    kinds = {__import__("json").loads(ln)["kind"] for ln in (run / "metrics.jsonl").read_text().splitlines()}
+    assert {"train", "val", "info"} <= kinds
+    assert (run / "curve.png").is_file()
+    meta, params, _ = weights.load(run / "xcorr_last.npz")
+    assert meta["matcher"] == "xcorr" and meta["matcher_kwargs"]["search_size"] == 32
+    assert meta["val_sequences"] == [] and meta["step"] == cfg.num_steps
+    m = XCorrMatcher(**{k: (tuple(v) if isinstance(v, list) else v)
+                        for k, v in meta["matcher_kwargs"].items()})
+    weights.check_like(run / "xcorr_last.npz", m.init_params(jax.random.PRNGKey(0)), params,
+                       "matcher")
+    # export of the latest checkpoint equals the run's own export (float16 both)
+    out = train_matching.export_latest(cfg, run, tmp_path / "exp.npz")
+    _, p2, _ = weights.load(out)
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(p2)):
+        np.testing.assert_array_equal(a, b)
