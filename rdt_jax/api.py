@@ -81,7 +81,11 @@ def check_box(box, image_hw) -> np.ndarray:
     hh, ww = image_hw
     if x >= ww or y >= hh or x + w <= 0 or y + h <= 0:
         raise InputError(f"box {tuple(np.round(b, 2))} lies outside the {ww}x{hh} image")
-    return b.astype(np.float32)
+    with np.errstate(over="ignore"):
+        b32 = b.astype(np.float32)
+    if not np.all(np.isfinite(b32)):
+        raise InputError(f"box values are too large: {tuple(b)}")
+    return b32
 
 
 def default_weights(matcher: str) -> Optional[Path]:

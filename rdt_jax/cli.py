@@ -82,6 +82,13 @@ def cmd_track(args) -> int:
             raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
     if init is None:
         init = evaluation.first_valid_box(seq)
+    out = Path(args.output)
+    if out.is_dir():
+        raise CLIError(f"--output {out} is a folder; give a file name")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CLIError(f"cannot create the folder of --output {out}: {e}") from None
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
@@ -93,7 +100,6 @@ def cmd_track(args) -> int:
                                       on_frame=lambda i: bar.update(1))
     finally:
         bar.close()
-    out = Path(args.output)
     evaluation.write_boxes(out, res.boxes)
     msg = f"{seq.name}: {len(res.boxes)} frames, {res.fps:.1f} fps -> {out}"
     if getattr(seq, "gt", None) is not None and seq.valid.any():
@@ -203,14 +209,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     ap = build_parser()
+    # "--init -5,-5,30,30": argparse takes a value starting with "-" for an option
+    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = [f"--init={argv[k + 1]}" if a == "--init" and k + 1 < len(argv) else a
+            for k, a in enumerate(argv) if not (k > 0 and argv[k - 1] == "--init")]
     args = ap.parse_args(argv)
     try:
         from rdt_jax.datasets import DatasetError, FrameError
         from rdt_jax.errors import InputError
         try:
             return args.func(args)
-        except (CLIError, InputError, DatasetError, FrameError, FileNotFoundError,
-                NotADirectoryError, PermissionError) as e:
+        except (CLIError, InputError, DatasetError, FrameError, OSError) as e:
             print(f"rdt: error: {e}", file=sys.stderr)
             return 2
         except ValueError as e:

@@ -111,13 +111,16 @@ def read_frame(path: PathLike) -> np.ndarray:
         raise FrameError(path, f"cannot read frame ({e.strerror or e})") from None
     if data.size == 0:
         raise FrameError(path, "empty frame file")
-    if path.suffix.lower() in (".jpg", ".jpeg"):
+    buf = data.tobytes()
+    if buf[:2] == b"\xff\xd8":  # a JPEG, whatever its extension
         # libjpeg fills a truncated file with grey and only prints a warning: catch it here.
-        if data.size < 4 or data[0] != 0xFF or data[1] != 0xD8:
-            raise FrameError(path, "corrupt JPEG (no start-of-image marker)")
-        tail = data[-64:].tobytes()
-        if b"\xff\xd9" not in tail:
-            raise FrameError(path, "truncated JPEG (no end-of-image marker)")
+        # The end-of-image marker must follow the last start-of-scan (an EXIF thumbnail
+        # has its own, earlier; trailers after the image are allowed).
+        sos = buf.rfind(b"\xff\xda")
+        if sos < 0 or buf.find(b"\xff\xd9", sos) < 0:
+            raise FrameError(path, "truncated or corrupt JPEG (no end-of-image marker after the last scan)")
+    elif path.suffix.lower() in (".jpg", ".jpeg") and data.size < 4:
+        raise FrameError(path, "corrupt JPEG (too short)")
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None or img.size == 0:
         raise FrameError(path, "cannot decode image")

@@ -63,6 +63,10 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
             bad.append(i)
             boxes[i - start] = last
             continue
+        except IndexError:  # a video shorter than its header says (truncated file)
+            warnings.warn(f"{seq.name}: the stream ends at frame {i}, not {n}; stopping there")
+            boxes = boxes[: i - start]
+            break
         t0 = time.perf_counter()
         gt = seq.gt[i] if use_gt else None
         last = np.asarray(tracker.update(img, gt) if use_gt else tracker.update(img))

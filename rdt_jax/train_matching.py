@@ -318,7 +318,8 @@ def plot_curves(log_path: Path, out: Path) -> Optional[Path]:
     base = [r for r in recs if r.get("kind") == "baseline"]
     for r in base:
         ax[2].axhline(r["auc"], ls="--", lw=0.8, color="gray")
-        ax[2].text(0, r["auc"], f" ncc {r['setting']}", fontsize=7, va="bottom")
+        ax[2].text(0.01, r["auc"], f"ncc {r['setting']}", fontsize=7, va="bottom",
+                   transform=ax[2].get_yaxis_transform())
     ax[2].set(title="validation tracking AUC (ml)", xlabel="step")
     if names:
         ax[2].legend(fontsize=7)

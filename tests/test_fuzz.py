@@ -225,10 +225,6 @@ def test_cli_odd_init_boxes_in_process(capsys, frames_only, tmp_path, init):
     assert_valid_boxes(boxes[1:], (H, W))
 
 
-@pytest.mark.xfail(strict=True, raises=SystemExit, reason=(
-    "BUG: `--init -50,-50,300,300` (a negative x first) is taken by argparse for an option: "
-    "usage text and 'rdt track: error: argument --init: expected one argument' instead of "
-    "tracking; `--init=-50,...` works. Fix in cli.main (docs/robustness.md)"))
 def test_cli_negative_init_as_separate_argument(capsys, frames_only, tmp_path):
     r = main_in_process(capsys, [frames_only, "--output", tmp_path / "b.txt", "--init", "-5,-5,30,30"])
     assert r.returncode == 0, r.stderr
@@ -245,10 +241,6 @@ def truncated_video(path: Path) -> Path:
     return path
 
 
-@pytest.mark.xfail(strict=True, raises=IndexError, reason=(
-    "BUG: a video shorter than its header's frame count (truncated download): "
-    "VideoSequence.frame raises IndexError, which run_sequence and cli.main do not catch "
-    "(traceback). Fix: evaluation.run_sequence stops at the real end (docs/robustness.md)"))
 def test_cli_truncated_video(capsys, tmp_path):
     vid = truncated_video(tmp_path / "trunc.avi")
     r = main_in_process(capsys, [vid, "--output", tmp_path / "t.txt", "--init", "30,20,22,22"])
@@ -258,10 +250,6 @@ def test_cli_truncated_video(capsys, tmp_path):
     assert_valid_boxes(boxes, (H, W))
 
 
-@pytest.mark.xfail(strict=True, raises=OSError, reason=(
-    "BUG: --output naming a folder (or a path under a file): write_boxes raises "
-    "IsADirectoryError / FileExistsError, which cli.main does not catch (traceback). "
-    "Fix: catch OSError in cli.main (docs/robustness.md)"))
 @pytest.mark.parametrize("where", ["folder", "under_a_file"])
 def test_cli_unwritable_output(capsys, frames_only, tmp_path, where):
     target = tmp_path / "a_folder"
@@ -449,8 +437,6 @@ def test_box_types(box, expect):
             t.init(frame_img(1), box)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: api.check_box passes boxes that overflow float32 "
-                   "(|v| > 3.4e38) and the tracker then returns NaN; fix in docs/robustness.md")
 @pytest.mark.parametrize("box", [(-1e39, -1e39, 2e39, 2e39)])
 def test_box_overflowing_float32(box):
     t = Tracker(matcher="ncc", variant="ml")
@@ -461,10 +447,6 @@ def test_box_overflowing_float32(box):
     assert_valid_boxes([t.update(frame_img(1))], (H, W))
 
 
-@pytest.mark.xfail(strict=True, raises=datasets.FrameError, reason=(
-    "BUG (datasets.read_frame): a decodable JPEG with more than 64 bytes after its "
-    "end-of-image marker (camera trailers, motion photos) is rejected as truncated, and a "
-    "PNG saved as .jpg as corrupt; OpenCV decodes both. Fix in docs/robustness.md"))
 @pytest.mark.parametrize("kind", ["jpeg_with_trailer", "png_named_jpg"])
 def test_decodable_files_named_jpg(tmp_path, kind):
     rgb = frame_img(1)

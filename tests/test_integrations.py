@@ -1,7 +1,6 @@
 """Other people's interfaces: OpenCV-style ``TrackerRDT``, got10k's ``ExperimentOTB``, VOT/TraX."""
 import importlib
-import os
-import shutil
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -96,10 +95,6 @@ def test_lost_target_gives_not_ok(video):
     assert never_lost.update(noise)[0]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (matchers/ncc.py): on a flat window (a constant-colour frame, or the mean-colour "
-    "padding past the frame's edge) NCC divides float32 round-off by ~0 and reports a "
-    "perfect match (peak 1.0), so a vanished target reads as found; fix in docs/robustness.md"))
 def test_constant_colour_frame_is_lost():
     from rdt_jax import datasets
     from rdt_jax.cli import DEMO_CLIP
@@ -155,7 +150,8 @@ def test_got10k_missing_gives_clear_import_error(monkeypatch):
 
 
 def test_got10k_experiment_otb(otb_root, tmp_path, monkeypatch):
-    pytest.importorskip("got10k", reason="got10k not installed (pip install got10k)")
+    pytest.importorskip("got10k.experiments", reason="got10k not installed: pip install got10k six "
+                        "(got10k needs six but does not declare it)")
     import matplotlib
     matplotlib.use("Agg")
     import got10k.experiments.otb as otb_mod

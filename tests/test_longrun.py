@@ -27,16 +27,17 @@ def run():
     proc = psutil.Process()
     trk = Tracker(matcher="ncc", variant="ml", pool_size=2, interval=10)
     trk.init(frames[0], seq.gt[0])
-    times = np.zeros(N_FRAMES)
+    times = np.zeros(N_FRAMES)   # CPU seconds of this process (all threads) per update
+    walls = np.zeros(N_FRAMES)
     boxes = np.zeros((N_FRAMES, 4))
     rss = {}
     caches = {}
     t_start = time.perf_counter()
     for i in range(1, N_FRAMES):
         f = frames[order[i % len(order)]]
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         boxes[i] = trk.update(f)
-        times[i] = time.perf_counter() - t0
+        times[i], walls[i] = time.process_time() - c0, time.perf_counter() - t0
         if i == WARMUP:
             gc.collect()
             rss["start"] = proc.memory_info().rss
@@ -45,7 +46,7 @@ def run():
     rss["end"] = proc.memory_info().rss
     caches["end"] = (core.step._cache_size(), core.init_state._cache_size())
     gt = np.stack([seq.gt[order[i % len(order)]] for i in range(N_FRAMES)])
-    return dict(times=times, boxes=boxes, gt=gt, rss=rss, caches=caches,
+    return dict(times=times, walls=walls, boxes=boxes, gt=gt, rss=rss, caches=caches,
                 total=time.perf_counter() - t_start)
 
 
@@ -59,11 +60,14 @@ def test_memory_flat(run):
 
 
 def test_per_frame_time_flat(run):
-    t = run["times"]
+    """CPU time, not wall time: other jobs on a shared machine make wall time swing by 2x
+    within a minute, while this process's CPU time per frame stays put."""
+    t, wall = run["times"], run["walls"]
     early = np.median(t[100:1100])
     late = np.median(t[-1000:])
-    print(f"\nlong run: {N_FRAMES} frames in {run['total']:.1f} s; median frame "
-          f"{1e3 * early:.2f} ms (frames 100-1100), {1e3 * late:.2f} ms (last 1000); "
+    print(f"\nlong run: {N_FRAMES} frames in {run['total']:.1f} s; median frame CPU "
+          f"{1e3 * early:.2f} ms (frames 100-1100), {1e3 * late:.2f} ms (last 1000); wall "
+          f"{1e3 * np.median(wall[100:1100]):.2f} / {1e3 * np.median(wall[-1000:]):.2f} ms; "
           f"RSS {(run['rss']['end'] - run['rss']['start']) / 2**20:+.1f} MB; "
           f"compiled steps {run['caches']['end']}")
     assert late < 1.5 * early, (early, late)

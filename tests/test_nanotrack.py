@@ -19,7 +19,8 @@ TOL = 1e-4
 
 @pytest.fixture(scope="module")
 def matcher():
-    return nt.NanoTrackMatcher()
+    # the exact port; the default computes the towers' 1×1 convs in bfloat16
+    return nt.NanoTrackMatcher(head_dtype="float32")
 
 
 @pytest.fixture(scope="module")
@@ -128,6 +129,20 @@ def test_split_equals_onnx_end_to_end(ort_sessions, matcher, params, fns):
     e = np.exp(c_ref - c_ref.max(-1, keepdims=True))
     fg = e[..., 1] / e.sum(-1)
     assert _maxerr(fns["head"](params, t, s), fg) < TOL
+
+
+def test_bfloat16_head_close_to_float32(params, fns):
+    """The default (bfloat16 tower matmuls) stays close to the exact float32 head."""
+    fast = nt.NanoTrackMatcher()
+    assert fast.head_dtype == "bfloat16"
+    z, x = _images(4)
+    t = fns["template"](params, jnp.asarray(z))
+    s = fns["search"](params, jnp.asarray(x))
+    c32, r32 = fns["head_outputs"](params, t, s)
+    c16, r16 = jax.jit(fast.head_outputs)(params, t, s)
+    p32, p16 = jax.nn.sigmoid(c32[..., 1] - c32[..., 0]), jax.nn.sigmoid(c16[..., 1] - c16[..., 0])
+    assert _maxerr(p32, p16) < 2e-2
+    assert float(jnp.max(jnp.abs(r16 - r32) / jnp.maximum(1.0, r32))) < 2e-2
 
 
 # --------------------------------------------------------------------------------

@@ -8,8 +8,9 @@
     exp.report(["RDT"])
 
 The toolkit hands PIL images (RGB) to ``init``/``update``; boxes are ``(x, y, w, h)``
-numpy arrays. ``got10k`` is optional: importing this module without it raises
-``ImportError`` saying how to install it.
+numpy arrays. ``got10k`` is optional (``pip install got10k six``: its datasets import six
+without declaring it); importing this module without it raises ``ImportError`` saying how
+to install it.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ try:
     from got10k.trackers import Tracker as _Got10kTracker
 except ImportError as e:  # pragma: no cover - exercised only without got10k
     raise ImportError(
-        "rdt_jax.integrations.got10k needs the GOT-10k toolkit: pip install got10k "
+        "rdt_jax.integrations.got10k needs the GOT-10k toolkit: pip install got10k six "
         f"(import failed: {e})") from e
 
 from rdt_jax.api import Tracker

@@ -9,8 +9,8 @@ folded into the conv biases in the ONNX export):
   stem conv 3×3/2, 16, hard-swish, then eight inverted-residual blocks (``BACKBONE``):
   [1×1 expand → act] → depthwise k×k/s → [squeeze-excite] → act → 1×1 project [+ skip].
   127×127 template -> (8, 8, 48); 255×255 search -> (16, 16, 48).
-Head (two branches, ``cls`` and ``reg``, same layout, separate weights; run stacked,
-axis 0 of every head parameter is the branch):
+Head (two branches, ``cls`` and ``reg``, same layout, separate weights; axis 0 of every
+stacked head parameter is the branch):
   1×1 conv on the template (8×8 -> 64 kernels of 48) and on the search features;
   pixel-wise correlation: channel p of the (16, 16, 64) map is the dot product of the
   search feature with template position p (one matmul); channel attention (GAP → 1×1 →
@@ -24,7 +24,9 @@ attention and the towers, per template/search pair.
 
 CPU notes (XLA:CPU, 2 cores): grouped convolutions (``feature_group_count``) run 10-40×
 slower than a sum of k² shifted slices, so depthwise convs are written that way; 1×1
-convs are matmuls; the 3-channel stride-2 stem is a space-to-depth matmul.
+convs are matmuls; the 3-channel stride-2 stem is a space-to-depth matmul; the pool's
+templates go through the head as one native batch; by default the towers' 1×1 convs
+take bfloat16 inputs (``NanoTrackMatcher.head_dtype``; "float32" is the exact port).
 
 Localisation (``evaluate_pool``) follows NanoTrack's Python tracker (``nano_tracker.py``):
 one search crop per frame, then per template a scale/ratio penalty, a cosine window
@@ -243,6 +245,7 @@ class StackedDense(nn.Module):
     features: int
     n: int = 2
     shared_input: bool = False
+    compute_dtype: str = "float32"    # matmul inputs ("bfloat16": float32 accumulation)
 
     @nn.compact
     def __call__(self, x, branch: Optional[int] = None):
@@ -251,6 +254,10 @@ class StackedDense(nn.Module):
                        (self.n, i, self.features))
         b = self.param("bias", nn.initializers.zeros, (self.n, self.features))
         if branch is not None:
+            if self.compute_dtype != "float32":
+                dt = jnp.dtype(self.compute_dtype)
+                return jnp.dot(x.astype(dt), k[branch].astype(dt),
+                               preferred_element_type=jnp.float32) + b[branch]
             return x @ k[branch] + b[branch]
         if self.shared_input:
             y = jnp.einsum("...i,nio->n...o", x, k)
@@ -284,6 +291,7 @@ class Head(nn.Module):
     """
 
     spec: HeadSpec = HEAD
+    tower_dtype: str = "float32"      # the towers' 1×1 convs (``NanoTrackMatcher.head_dtype``)
 
     def setup(self):
         sp = self.spec
@@ -292,7 +300,8 @@ class Head(nn.Module):
         self.ca_fc1 = StackedDense(sp.kernel_side ** 2)
         self.ca_fc2 = StackedDense(sp.kernel_side ** 2)
         self.dw = [StackedDepthwise() for _ in range(sp.depth)]
-        self.pw = [StackedDense(sp.width) for _ in range(sp.depth)]
+        self.pw = [StackedDense(sp.width, compute_dtype=self.tower_dtype)
+                   for _ in range(sp.depth)]
         self.cls_pred = nn.Dense(2)
         self.reg_pred = nn.Dense(4)
 
@@ -482,7 +491,7 @@ class NanoTrackMatcher(Matcher):
     template_size: int = 127
     search_size: int = 255
     map_size: int = 16
-    template_context: float = 0.5     # CONTEXT_AMOUNT
+    template_context: float = 0.5     # SiamRPN's CONTEXT_AMOUNT (see template_window)
     search_factor: float = 255.0 / 127.0
     learned: bool = True
     stride: int = 16                  # search-crop pixels per score cell
@@ -493,12 +502,19 @@ class NanoTrackMatcher(Matcher):
     penalty_ref: str = "size"
     sqrt_window: bool = False
     min_size: float = 1.0             # keep w, h positive (the tracker clips to the frame)
+    # The towers' 1×1 convs (about half of the per-template work) take bfloat16 inputs
+    # with float32 accumulation: ~0.9 ms less per frame with 4 templates on the 2-core
+    # Xeon (AVX-512-BF16) this was measured on, which is what keeps the pool of 4 above
+    # 0.7× cv2.TrackerNano's fps; score maps move by ~3e-3, tracking IoU not at all
+    # (8 OTB sequences). "float32" is the exact port (onnxruntime parity to 1e-4); use
+    # it on CPUs without native bfloat16, where the casts cost more than they save.
+    head_dtype: str = "bfloat16"
 
     @classmethod
     def opencv(cls, legacy_4x: bool = False, **kw) -> "NanoTrackMatcher":
         """The variant that reproduces ``cv2.TrackerNano`` (the OpenCV 5.1 build here;
         ``legacy_4x``: the OpenCV 4.x source, position-based penalty and ratio 2)."""
-        base = {"network_bgr": False, "sqrt_window": True}
+        base = {"network_bgr": False, "sqrt_window": True, "head_dtype": "float32"}
         if legacy_4x:
             base.update(penalty_ref="position", search_factor=2.0)
         return cls(**{**base, **kw})
@@ -546,8 +562,9 @@ class NanoTrackMatcher(Matcher):
 
     def head_outputs(self, params, t_emb, s_emb) -> Tuple[Array, Array]:
         """cls logits ``(16, 16, 2)`` and ltrb distances ``(16, 16, 4)`` (crop pixels)."""
-        return HEAD_NET.apply({"params": params["head"]}, t_emb.kernels, s_emb.features,
-                              method=Head.predict)
+        net = HEAD_NET if self.head_dtype == "float32" else Head(HEAD, self.head_dtype)
+        return net.apply({"params": params["head"]}, t_emb.kernels, s_emb.features,
+                         method=Head.predict)
 
     def logits(self, params, t_emb, s_emb, train=False, rng=None):
         # two-way softmax == sigmoid of the logit difference

@@ -69,6 +69,9 @@ class NCCMatcher(Matcher):
         v = s - self.template_size + 1
         corr = jnp.fft.irfft2(s_emb.spec * jnp.conj(t_emb.spec), s=(s, s))[:v, :v]
         # template is zero-mean, so sum(x * t) already equals sum((x - mean_x) * t)
-        ncc = corr / (t_emb.norm * jnp.sqrt(s_emb.local_ss) + 1e-3)
+        # a flat window (std < 1 grey level: constant frames, mean-colour padding) has no
+        # texture to match; float32 round-off there otherwise gives |ncc| >= 1
+        flat = s_emb.local_ss < float(self.template_size ** 2)
+        ncc = jnp.where(flat, 0.0, corr / (t_emb.norm * jnp.sqrt(s_emb.local_ss) + 1e-3))
         conf = jnp.clip(0.5 * (ncc + 1.0), 0.0, 1.0)
         return jax.image.resize(conf, (self.map_size, self.map_size), "linear")
