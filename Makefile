@@ -86,3 +86,23 @@ train-matching: $(STAMP)
 export-matching: $(STAMP)
 	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --export_only
 	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --ship $(if $(FORCE),--force)
+
+## make peers: OpenCV's trackers (CSRT, KCF, MIL, MOSSE, MedianFlow, TLD, TrackerNano) through
+## our evaluator on the validation sequences, in their own venv (.venv-peers: no JAX needed)
+PEERS_VENV  := .venv-peers
+PEERS_STAMP := $(PEERS_VENV)/.installed
+PEERS       ?= csrt kcf mil mosse medianflow tld nanotrack
+PEERS_SEQ   ?= VALIDATION
+
+$(PEERS_STAMP): pyproject.toml
+	@test -x $(PEERS_VENV)/bin/python || $(PYTHON) -m venv $(PEERS_VENV)
+	$(PEERS_VENV)/bin/python -m pip install -q --upgrade pip
+	$(PEERS_VENV)/bin/python -m pip install -q opencv-contrib-python-headless==5.1.0.95 numpy==2.4.6 tqdm==4.70.1
+	$(PEERS_VENV)/bin/python -m pip install -q --no-deps -e .
+	@touch $(PEERS_STAMP)
+
+.PHONY: peers peers-venv
+peers-venv: $(PEERS_STAMP)
+
+peers: $(PEERS_STAMP)
+	$(PEERS_VENV)/bin/python experiments/peers.py --peers $(PEERS) --sequences $(PEERS_SEQ) --data $(DATA)
