@@ -20,7 +20,7 @@ venv: $(STAMP)
 
 ## make test: the whole test suite (under 10 minutes on 2 CPU cores)
 test: $(STAMP)
-	$(PY) -m pytest tests
+	$(PY) -m pytest -n 2 --durations=15 tests
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
 demo: $(STAMP)

@@ -27,19 +27,25 @@ def _config(name, *args):
 def test_xcorr_registered_shapes_and_range():
     m = matchers.get("xcorr")
     assert isinstance(m, XCorrMatcher) and m.learned
-    p = m.init_params(jax.random.PRNGKey(0))
+    p = jax.eval_shape(m.init_params, jax.random.PRNGKey(0))
     n = sum(x.size for x in jax.tree_util.tree_leaves(p))
     assert 15_000 < n < 60_000
-    t = jax.random.uniform(jax.random.PRNGKey(1), (48, 48, 3)) * 255
-    s = jax.random.uniform(jax.random.PRNGKey(2), (96, 96, 3)) * 255
-    te, se = m.embed_template(p, t), m.embed_search(p, s)
+    t = jax.ShapeDtypeStruct((48, 48, 3), jnp.float32)
+    s = jax.ShapeDtypeStruct((96, 96, 3), jnp.float32)
+    te, se = jax.eval_shape(m.embed_template, p, t), jax.eval_shape(m.embed_search, p, s)
     assert te.shape == (12, 12, 32) and se.shape == (24, 24, 32)
     assert m.corr_size == 13
-    h = m.head(p, te, se)
-    assert h.shape == (31, 31)
-    assert float(h.min()) >= 0 and float(h.max()) <= 1
-    np.testing.assert_allclose(np.asarray(jax.nn.sigmoid(m.logits(p, te, se))), np.asarray(h),
-                               atol=1e-6)
+    assert jax.eval_shape(m.head, p, te, se).shape == (31, 31)
+    # values on a small net of the same geometry
+    small = XCorrMatcher(template_size=16, search_size=32, channels=(4, 4, 4, 4))
+    ps = small.init_params(jax.random.PRNGKey(0))
+    ts = jax.random.uniform(jax.random.PRNGKey(1), (16, 16, 3)) * 255
+    ss = jax.random.uniform(jax.random.PRNGKey(2), (32, 32, 3)) * 255
+    te, se = jax.jit(small.embed_template)(ps, ts), jax.jit(small.embed_search)(ps, ss)
+    h = jax.jit(small.head)(ps, te, se)
+    assert h.shape == (31, 31) and float(h.min()) >= 0 and float(h.max()) <= 1
+    np.testing.assert_allclose(np.asarray(jax.nn.sigmoid(jax.jit(small.logits)(ps, te, se))),
+                               np.asarray(h), atol=1e-6)
     # one pixel scale on both crops, and the span the valid correlation covers
     assert m.template_size / (1 + m.template_context) == m.search_size / m.search_factor
     assert m.map_span == (m.search_size - m.template_size) / m.search_size
@@ -56,18 +62,18 @@ def _ref_corr(t, s):
 
 def test_correlate_matches_reference_value_and_gradient():
     k1, k2 = jax.random.split(jax.random.PRNGKey(3))
-    s = jax.random.normal(k1, (9, 10, 3))
-    t = jax.random.normal(k2, (4, 5, 3))
-    np.testing.assert_allclose(np.asarray(correlate(t, s)), np.asarray(_ref_corr(t, s)),
-                               atol=1e-4)
+    s = jax.random.normal(k1, (7, 8, 3))
+    t = jax.random.normal(k2, (3, 4, 3))
+    np.testing.assert_allclose(np.asarray(jax.jit(correlate)(t, s)),
+                               np.asarray(jax.jit(_ref_corr)(t, s)), atol=1e-4)
     f = lambda fn: (lambda a, b: jnp.sin(fn(a, b)).sum())
-    g = jax.grad(f(correlate), argnums=(0, 1))(t, s)
-    r = jax.grad(f(_ref_corr), argnums=(0, 1))(t, s)
+    g = jax.jit(jax.grad(f(correlate), argnums=(0, 1)))(t, s)
+    r = jax.jit(jax.grad(f(_ref_corr), argnums=(0, 1)))(t, s)
     for a, b in zip(g, r):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
     # a template cut out of the search map peaks where it was cut
-    t2 = s[3:7, 2:7]
-    c = np.asarray(correlate(t2, s))
+    t2 = s[3:6, 2:6]
+    c = np.asarray(jax.jit(correlate)(t2, s))
     assert np.unravel_index(c.argmax(), c.shape) == (3, 2)
 
 
@@ -182,6 +188,7 @@ def test_train_step_runs_and_overfits_a_batch():
 
 def test_interrupted_run_resumes_to_identical_params(tmp_path):
     cfg = _config("matching_smoke")
+    cfg.val_every = 0          # held-out pairs only at the end: keeps the test short
     full = train_matching.train(cfg, tmp_path / "full", progress=False)
     assert full["step"] == cfg.num_steps and full["stopped"] is None
 
