@@ -25,7 +25,10 @@ from rdt_jax.api import Tracker
 
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, **over):
     t = Tracker.from_pretrained(matcher=matcher, variant=variant, policy_weights=policy_weights, **over)
-    tag = f"{matcher}-{variant}-{t.config.digest()}" + (f"-{Path(policy_weights).stem}" if policy_weights and variant == "rdt" else "")
+    tag = f"{matcher}-{variant}-{t.config.digest()}"
+    if policy_weights and variant == "rdt":  # the policy file's content, not its name
+        import hashlib
+        tag += "-" + hashlib.sha1(Path(policy_weights).read_bytes()).hexdigest()[:10]
     scores, per, fps = [], {}, []
     for p in seq_paths:
         with warnings.catch_warnings():
