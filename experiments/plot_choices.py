@@ -31,13 +31,26 @@ def main():
         t = Tracker.from_pretrained(matcher=a.matcher, variant=variant, policy_weights=a.policy_weights)
         t.init(seq.frame(0), seq.gt[0])
         boxes, chosen, score, ages = [seq.gt[0]], [0], [np.nan], [0]
+        pairs = []   # (pi, IoU of that template's box with GT) for every valid template
         for i in range(1, len(seq)):
             boxes.append(t.update(seq.frame(i)))
             c = int(t.info.chosen)
             chosen.append(c)
             score.append(float(t.info.probs[c]))
+            if seq.valid[i]:
+                from rdt_jax.tracker import cxcywh_to_xywh
+                tb = np.asarray(cxcywh_to_xywh(t.info.boxes))
+                ious = metrics.iou(tb, np.repeat(seq.gt[i][None], len(tb), 0))
+                v = np.asarray(t.info.valid)
+                if v.sum() > 1:
+                    pairs += [(float(t.info.probs[k]), float(ious[k]), k == c, k == 0) for k in np.where(v)[0]]
         sc = metrics.evaluate_sequence(np.asarray(boxes), seq.gt, seq.valid)
         runs[variant] = (np.asarray(chosen), np.asarray(score), sc)
+        ch = np.asarray(chosen[1:])
+        pr = np.asarray(pairs) if pairs else np.zeros((0, 4))
+        corr = np.corrcoef(pr[:, 0], pr[:, 1])[0, 1] if len(pr) > 2 else float("nan")
+        print(f"{variant}: AUC {sc.auc:.3f}; initial template chosen in {np.mean(ch == 0):.1%} of frames; "
+              f"corr(pi, IoU of the template's box) over {len(pr)} template-frames = {corr:.3f}")
     fig, ax = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True)
     for variant, (chosen, score, sc) in runs.items():
         ax[0].step(np.arange(len(chosen)), chosen, where="post", label=f"{variant}")
