@@ -140,8 +140,8 @@ class Tracker:
         self.weights_note = ""
         rng = jax.random.PRNGKey(seed)
         self._rng, k_m, k_p = jax.random.split(rng, 3)
+        self.policy_net = policy.PolicyNet()   # _load_params replaces it from the policy file
         self.params = params or self._load_params(weights, k_m, k_p, policy_weights)
-        self.policy_net = getattr(self, "policy_net", policy.PolicyNet())
         self.state: Optional[tracker.TrackerState] = None
         self.info: Optional[tracker.StepInfo] = None
 

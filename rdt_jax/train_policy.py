@@ -122,7 +122,10 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
 
     seqs = []
     for name in tqdm(list(cfg.train_sequences), desc="loading", disable=not progress, leave=False):
-        seqs.append(letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas)))
+        c = letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas))
+        # on the device once per sequence, not once per update
+        seqs.append(Canvas(c.name, jnp.asarray(c.frames), c.gt))
+    gts = {c.name: jnp.asarray(c.gt) for c in seqs}
     rs = np.random.RandomState(cfg.seed * 100003 + int(ts.step))   # resumes deterministically
     stop = {"flag": False}
 
@@ -142,8 +145,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             horizon = bucket(int(lengths.max()) - 1)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
             t0 = time.time()
-            ro = reinforce.rollout(params._replace(policy=ts.params), jnp.asarray(c.frames),
-                                   jnp.asarray(c.gt), jnp.asarray(starts), jnp.asarray(lengths),
+            ro = reinforce.rollout(params._replace(policy=ts.params), c.frames,
+                                   gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
                                    rng, m, tcfg, horizon, net)
             ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
             met = {k: float(v) for k, v in met.items()}
