@@ -12,6 +12,11 @@ so it cannot tell the initial template from a drifted one whose map looks as con
 With ``n_extra > 0`` a few per-template scalars (``template_features``: is-initial flag,
 age, IoU of its box with the initial template's box) are concatenated to the conv
 features before fc 128. Measured against the paper's policy, never replacing it.
+
+Extension (off by default, ``PolicyNet(softmax=True)``): pi = softmax of the logits instead
+of the ratio of sigmoids. With the ratio, a saturated sigmoid (score near 1 for every
+template) leaves pi near uniform and d log pi / d logit = 1 - sigma near zero; the softmax
+keeps a gradient of (onehot - pi) however confident the scores are.
 """
 from __future__ import annotations
 
@@ -28,6 +33,7 @@ class PolicyNet(nn.Module):
     keep_prob: float = 0.7
     fc_relu: bool = False
     n_extra: int = 0
+    softmax: bool = False
 
     @nn.compact
     def __call__(self, m: jax.Array, train: bool = False, extra: jax.Array | None = None) -> jax.Array:
@@ -67,9 +73,9 @@ def init_policy(rng: jax.Array, net: PolicyNet = PolicyNet()):
     return net.init(rng, jnp.zeros((31, 31)))["params"]
 
 
-def scores(params, maps: jax.Array, net: PolicyNet = PolicyNet(), train: bool = False,
+def logits(params, maps: jax.Array, net: PolicyNet = PolicyNet(), train: bool = False,
            rng: jax.Array | None = None, extra: jax.Array | None = None) -> jax.Array:
-    """Sigmoid scores ``(N,)`` of a pool's maps ``(N, 31, 31)`` (``extra``: ``(N, F)``)."""
+    """Logits ``(N,)`` of a pool's maps ``(N, 31, 31)`` (``extra``: ``(N, F)``)."""
     if extra is None:
         extra = jnp.zeros((maps.shape[0], max(net.n_extra, 1)))
     if train and rng is not None:
@@ -78,7 +84,13 @@ def scores(params, maps: jax.Array, net: PolicyNet = PolicyNet(), train: bool = 
                                                    rngs={"dropout": k}))(maps, extra, keys)
     else:
         logit = jax.vmap(lambda m, e: net.apply({"params": params}, m, False, e))(maps, extra)
-    return jax.nn.sigmoid(logit)
+    return logit
+
+
+def scores(params, maps: jax.Array, net: PolicyNet = PolicyNet(), train: bool = False,
+           rng: jax.Array | None = None, extra: jax.Array | None = None) -> jax.Array:
+    """Sigmoid scores ``(N,)`` of a pool's maps ``(N, 31, 31)`` (``extra``: ``(N, F)``)."""
+    return jax.nn.sigmoid(logits(params, maps, net, train, rng, extra))
 
 
 def probabilities(sc: jax.Array, valid: jax.Array) -> jax.Array:
@@ -87,8 +99,19 @@ def probabilities(sc: jax.Array, valid: jax.Array) -> jax.Array:
     return s / jnp.maximum(s.sum(), 1e-12)
 
 
+def policy_probabilities(logit: jax.Array, valid: jax.Array, net: PolicyNet = PolicyNet()) -> jax.Array:
+    """pi over the valid templates from the logits: the paper's sigmoid ratio, or the
+    softmax when ``net.softmax``; ``(N,)``, zero where invalid."""
+    if net.softmax:
+        return jax.nn.softmax(jnp.where(valid, logit, -jnp.inf))
+    return probabilities(jax.nn.sigmoid(logit), valid)
+
+
 def log_prob(params, maps, valid, action, net: PolicyNet = PolicyNet(), train=False, rng=None,
              extra=None):
     """log pi(action | maps) for one decision."""
-    p = probabilities(scores(params, maps, net, train, rng, extra), valid)
+    lg = logits(params, maps, net, train, rng, extra)
+    if net.softmax:
+        return jax.nn.log_softmax(jnp.where(valid, lg, -jnp.inf))[action]
+    p = probabilities(jax.nn.sigmoid(lg), valid)
     return jnp.log(jnp.maximum(p[action], 1e-12))

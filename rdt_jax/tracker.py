@@ -128,12 +128,13 @@ def init_state(params: Params, frame: jax.Array, box_xywh: jax.Array, rng: jax.A
     )
 
 
-def select(cfg: TrackerConfig, out, sc, valid, rng, gt_box):
-    """The template index for this frame, by variant (Algorithm 1, line 10)."""
+def select(cfg: TrackerConfig, out, sc, valid, rng, gt_box, p=None):
+    """The template index for this frame, by variant (Algorithm 1, line 10); ``p``: pi
+    for sampling (default: the sigmoid ratio of ``sc``)."""
     neg = jnp.float32(-jnp.inf)
     if cfg.variant == "rdt":
         if cfg.sample:
-            p = policy.probabilities(sc, valid)
+            p = policy.probabilities(sc, valid) if p is None else p
             return jax.random.choice(rng, p.shape[0], p=p)
         return jnp.argmax(jnp.where(valid, sc, neg))
     if cfg.variant == "ml":
@@ -174,12 +175,17 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)
     extra = policy.template_features(state.valid, state.ages, out.boxes, cfg.interval)
     if params.policy is not None and cfg.variant == "rdt":
-        sc = policy.scores(params.policy, out.maps, policy_net, extra=extra)
+        lg = policy.logits(params.policy, out.maps, policy_net, extra=extra)
+        sc = jax.nn.sigmoid(lg)
+        pi = policy.policy_probabilities(lg, state.valid, policy_net)
     else:
         sc = out.peaks
+        pi = None
     sc = jnp.where(state.valid, sc, 0.0)
+    if pi is None:
+        pi = policy.probabilities(sc, state.valid)
     gt = xywh_to_cxcywh(jnp.asarray(gt_box, jnp.float32)) if gt_box is not None else state.box
-    a = select(cfg, out, sc, state.valid, k_sel, gt).astype(jnp.int32)
+    a = select(cfg, out, sc, state.valid, k_sel, gt, pi).astype(jnp.int32)
     box = sanitize_box(out.boxes[a], state.box, f.shape[:2], cfg.min_size)
     idx = state.frame_index + 1
     new = state.replace(box=box, frame_index=idx, ages=state.ages + 1, rng=rng)
@@ -188,6 +194,6 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
             crop = matcher.crop_template(f, box, fill)
             return add_template(s, matcher.embed_template(params.matcher, crop), crop, cfg)
         new = jax.lax.cond(idx % cfg.interval == 0, do_add, lambda s: s, new)
-    info = StepInfo(a, sc, policy.probabilities(sc, state.valid), out.peaks, out.boxes,
+    info = StepInfo(a, sc, pi, out.peaks, out.boxes,
                     out.maps, state.valid, extra)
     return new, cxcywh_to_xywh(box), info

@@ -108,7 +108,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     tcfg = TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
                          scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty, variant="rdt")
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
-    net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)))
+    net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
+                           softmax=bool(cfg.get("policy_softmax", False)))
     opt = reinforce.make_optimizer(cfg.lr)
     ts = reinforce.init_train_state(jax.random.PRNGKey(cfg.seed), opt, cfg.pool_size,
                                     cfg.replay_success, cfg.replay_failure, net)
@@ -171,7 +172,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             signal.signal(s, h)
     out = weights.save(work / f"policy_{m.name}.npz", m.name, {}, None,
                        policy_params=jax.device_get(ts.params), kind="policy",
-                       policy_kwargs={"n_extra": net.n_extra},
+                       policy_kwargs={"n_extra": net.n_extra, "softmax": net.softmax},
                        episodes=episodes, updates=int(ts.step), config=json.loads(cfg.to_json()))
     return {"episodes": episodes, "updates": int(ts.step), "weights": str(out),
             "interrupted": stop["flag"]}

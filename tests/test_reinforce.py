@@ -102,3 +102,32 @@ def test_extended_policy_features_and_net():
     a = policy.scores(p, maps, net, extra=f)
     b = policy.scores(p, maps, net, extra=f.at[:, 0].set(0.0))
     assert a.shape == (4,) and not np.allclose(a[0], b[0])
+
+
+def test_softmax_policy_probabilities_and_gradient_when_saturated():
+    valid = jnp.array([True, True, True, False])
+    lg = jnp.array([20.0, 21.0, 19.0, 50.0])     # every sigmoid saturated at ~1
+    ratio = policy.policy_probabilities(lg, valid, policy.PolicyNet())
+    soft = policy.policy_probabilities(lg, valid, policy.PolicyNet(softmax=True))
+    np.testing.assert_allclose(np.asarray(ratio), [1 / 3, 1 / 3, 1 / 3, 0], atol=1e-6)
+    e = np.exp([20.0, 21.0, 19.0])
+    np.testing.assert_allclose(np.asarray(soft), list(e / e.sum()) + [0.0], rtol=1e-5)
+    # d log pi_1 / d logit: ~0 for the sigmoid ratio, (onehot - pi) for the softmax
+    g_ratio = jax.grad(lambda z: jnp.log(policy.policy_probabilities(z, valid)[1]))(lg)
+    g_soft = jax.grad(lambda z: jnp.log(policy.policy_probabilities(
+        z, valid, policy.PolicyNet(softmax=True))[1]))(lg)
+    assert float(jnp.abs(g_ratio).max()) < 1e-6
+    np.testing.assert_allclose(np.asarray(g_soft[:3]), np.array([0, 1, 0]) - e / e.sum(), rtol=1e-4)
+
+
+@pytest.mark.parametrize("success", [True, False])
+def test_update_sign_softmax_policy(success):
+    net = policy.PolicyNet(softmax=True)
+    opt = reinforce.make_optimizer(0.05)
+    ts = reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4, capacity_success=8,
+                                    capacity_failure=8, policy_net=net)
+    ro = _one_decision_rollout(success)
+    before = float(policy.log_prob(ts.params, ro.maps[0, 0], ro.valid[0, 0], 2, net))
+    ts, m = reinforce.update(ts, ro, opt, 0.95, 0, policy_net=net, dropout=False)
+    after = float(policy.log_prob(ts.params, ro.maps[0, 0], ro.valid[0, 0], 2, net))
+    assert (after > before) if success else (after < before), (before, after)

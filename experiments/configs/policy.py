@@ -29,6 +29,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.scale_penalty = 1.0
     c.canvas = (480, 360)       # training frames letterboxed to one size (W, H)
     c.policy_extra = 0          # 0: the paper's policy (map only); 3: + template features
+    c.policy_softmax = False    # False: pi = sigma_i / sum sigma_j (paper); True: softmax of logits
     c.ckpt_every = 5            # updates
     c.train_sequences = splits.TRAIN
     c.validation_sequences = splits.VALIDATION
