@@ -137,6 +137,7 @@ class Tracker:
         self.config = cfg
         self.matcher = matchers.get(matcher) if not isinstance(matcher, matchers.Matcher) else matcher
         self.color = color
+        self.seed = seed
         self.weights_note = ""
         rng = jax.random.PRNGKey(seed)
         self._rng, k_m, k_p = jax.random.split(rng, 3)
@@ -232,6 +233,19 @@ class Tracker:
                 g = gt[i] if gt is not None else None
                 out.append(np.asarray(self.update(frame, g), np.float64))
         return np.stack(out) if out else np.zeros((0, 4))
+
+    def fingerprint(self) -> str:
+        """Short hash of everything that decides the boxes: matcher, config, policy net and
+        every parameter's bytes (the key of result caches)."""
+        import hashlib
+        import json
+        h = hashlib.sha1(json.dumps({"matcher": self.matcher.name, "config": self.config.to_dict(),
+                                     "policy": repr(self.policy_net), "seed": self.seed}, sort_keys=True).encode())
+        for leaf in jax.tree_util.tree_leaves(self.params):
+            a = np.asarray(leaf)
+            h.update(str((a.shape, a.dtype)).encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()[:12]
 
     @property
     def description(self) -> str:

@@ -328,11 +328,36 @@ class ResultCache:
         return sorted(d.name for d in self.root.iterdir() if d.is_dir()) if self.root.is_dir() else []
 
 
+class _DecodedOnce:
+    """A sequence whose frames are decoded once and kept (TRE and SRE revisit every frame
+    up to 20 times), when they fit in ``limit`` bytes; otherwise decoded on each visit."""
+
+    def __init__(self, seq, limit: float = 1.5e9):
+        self._seq, self._frames = seq, {}
+        w, h = seq.size
+        self._keep = len(seq) * w * h * 3 <= limit
+
+    def __getattr__(self, k):
+        return getattr(self._seq, k)
+
+    def __len__(self):
+        return len(self._seq)
+
+    def frame(self, i: int):
+        if not self._keep:
+            return self._seq.frame(i)
+        if i not in self._frames:
+            self._frames[i] = self._seq.frame(i)
+        return self._frames[i]
+
+
 def run_protocol(tracker, seq, protocol: str, name: str = "", key: str = "",
                  use_gt: bool = False, on_run: Optional[Callable[[int], None]] = None) -> SeqResult:
     """Every run of ``protocol`` on ``seq`` with ``tracker`` (``init``/``update``)."""
     from rdt_jax import evaluation
     runs = protocol_runs(protocol, seq)
+    if len(runs) > 1:
+        seq = _DecodedOnce(seq)
     boxes, times = [], []
     for i, run in enumerate(runs):
         r = evaluation.run_sequence(tracker, seq, init_box=np.asarray(run.init_box), start=run.start,
@@ -390,9 +415,12 @@ def read_otb_results(folder, sequences: Optional[Iterable[str]] = None) -> Dict[
             if want is not None and seq not in want:
                 continue
             try:
-                res[seq] = np.atleast_2d(datasets.parse_boxes(f))
-            except Exception as e:  # noqa: BLE001 - one line, naming the file
+                boxes = np.atleast_2d(datasets.parse_boxes(f))
+            except datasets.DatasetError as e:
                 raise BenchmarkError(f"{f}: not an OTB result file ({e})") from None
+            if boxes.size == 0 or not np.isfinite(boxes).all(axis=1).any():
+                raise BenchmarkError(f"{f}: not an OTB result file (no x,y,w,h line)")
+            res[seq] = boxes
         if res:
             out[tdir.name] = res
     return out

@@ -120,7 +120,8 @@ def machine_string() -> str:
 
 
 def cmd_eval(args) -> int:
-    from rdt_jax import datasets, evaluation
+    from rdt_jax import benchmark, datasets, evaluation, metrics
+    protocol = benchmark.check_protocol(args.protocol)
     paths: List[Path] = []
     for r in args.roots:
         if not Path(r).exists():
@@ -133,30 +134,58 @@ def cmd_eval(args) -> int:
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     variant = trk.config.variant
-    outdir = Path(args.output_dir) / (args.name or variant)
-    seqs, results = [], []
+    name = args.name or variant
+    outdir = Path(args.output_dir) / name
+    cache = benchmark.ResultCache(args.output_dir)     # OUTPUT_DIR/NAME/PROTOCOL/SEQ.npz
+    key = trk.fingerprint()
+    seqs, results, n_cached = [], [], 0
     from tqdm import tqdm
+    bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False,
+               disable=not sys.stderr.isatty())
     try:
-        for p in tqdm(paths, desc=f"eval {variant}", unit="seq", leave=False,
-                      disable=not sys.stderr.isatty()):
+        for p in bar:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", datasets.DatasetWarning)
                 seq = datasets.load_sequence(p)
-            res = evaluation.run_sequence(trk, seq, init_box=evaluation.first_valid_box(seq),
-                                          use_gt=variant == "oracle")
-            evaluation.write_boxes(outdir / f"{seq.name}.txt", res.boxes)
+            bar.set_postfix_str(seq.name)
+            res, cached = benchmark.cached_run(cache, lambda: trk, seq, protocol, name, key,
+                                               args.force, use_gt=variant == "oracle")
+            n_cached += cached
+            if protocol == "ope":
+                evaluation.write_boxes(outdir / f"{seq.name}.txt", res.boxes[0])
             seqs.append(seq)
             results.append(res)
     except KeyboardInterrupt:
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
-    summary = evaluation.summarize(results, seqs, machine_string())
-    summary.update(matcher=trk.matcher.name, variant=variant, config=trk.config.to_dict())
-    evaluation.write_json(outdir / "summary.json", summary)
-    print(f"{'sequence':<16} {'AUC':>6} {'P@20':>6} {'fps':>7}")
-    for name, v in summary["sequences"].items():
-        print(f"{name:<16} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
-    print(f"{'mean':<16} {summary['auc']:6.3f} {summary['precision20']:6.3f} {summary['fps']:7.1f}")
-    print(f"-> {outdir}/summary.json")
+    finally:
+        bar.close()
+    scores = [r.score(s) for r, s in zip(results, seqs)]
+    agg = metrics.aggregate(scores) if scores else {}
+    summary = {
+        "protocol": protocol,
+        "auc": float(agg.get("auc", float("nan"))),
+        "precision20": float(agg.get("precision20", float("nan"))),
+        "fps": benchmark.fps_of(results),
+        "success_curve": [float(v) for v in agg.get("success_curve", [])],
+        "precision_curve": [float(v) for v in agg.get("precision_curve", [])],
+        "sequences": {s.name: {"auc": float(sc.auc), "precision20": float(sc.precision20),
+                               "fps": benchmark.fps_of([r]), "runs": len(r.runs),
+                               "frames": int(sc.n_scored)}
+                      for s, sc, r in zip(seqs, scores, results)},
+        "machine": machine_string(), "matcher": trk.matcher.name, "variant": variant,
+        "config": trk.config.to_dict(), "fingerprint": key,
+    }
+    out_json = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
+    evaluation.write_json(out_json, summary)
+    print(f"{'sequence':<16} {'runs':>4} {'AUC':>6} {'P@20':>6} {'fps':>7}")
+    for sname, v in summary["sequences"].items():
+        print(f"{sname:<16} {v['runs']:>4} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
+    print(f"{'mean (' + protocol.upper() + ')':<21} {summary['auc']:6.3f} {summary['precision20']:6.3f} "
+          f"{summary['fps']:7.1f}")
+    if n_cached:
+        print(f"({n_cached} of {len(results)} sequences from the cache in {args.output_dir}; "
+              "--force recomputes)")
+    print(f"-> {out_json}")
     return 130 if len(results) < len(paths) else 0
 
 
@@ -197,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--output-dir", required=True)
     e.add_argument("--name", default=None, help="results subfolder (default: the variant)")
     e.add_argument("--limit", type=int, default=None, help="only the first N sequences")
+    e.add_argument("--protocol", default="ope", help="ope | tre | sre (OTB toolkit rules)")
+    e.add_argument("--force", action="store_true", help="recompute results found in the cache")
     _add_tracker_args(e)
     e.set_defaults(func=cmd_eval)
     d = sub.add_parser("demo", help="track the shipped clip (or --seq) and write a strip and video")
@@ -222,7 +253,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         except (CLIError, InputError, DatasetError, FrameError, OSError) as e:
             print(f"rdt: error: {e}", file=sys.stderr)
             return 2
-        except ValueError as e:
+        except ValueError as e:   # includes benchmark.BenchmarkError
             print(f"rdt: error: {e}", file=sys.stderr)
             return 2
     except KeyboardInterrupt:

@@ -51,6 +51,25 @@ def test_eval_writes_results_and_summary(seqdir, tmp_path):
     assert "mean" in r.stdout
 
 
+def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
+    from rdt_jax import benchmark
+    args = ("eval", seqdir / "syn1", "--matcher", "ncc", "--variant", "ml", "--protocol", "tre",
+            "--output-dir", tmp_path)
+    r = run(*args)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "ml" / "summary_tre.json").read_text())
+    gt = datasets.load_sequence(seqdir / "syn1").gt
+    assert s["protocol"] == "tre" and s["sequences"]["syn1"]["runs"] == len(benchmark.tre_starts(gt))
+    assert (tmp_path / "ml" / "tre" / "syn1.npz").is_file()
+    r2 = run(*args)
+    assert r2.returncode == 0 and "from the cache" in r2.stdout
+    assert json.loads((tmp_path / "ml" / "summary_tre.json").read_text())["auc"] == s["auc"]
+    r3 = run(*args, "--force")
+    assert r3.returncode == 0 and "from the cache" not in r3.stdout
+    r4 = run("eval", seqdir, "--matcher", "ncc", "--protocol", "xyz", "--output-dir", tmp_path)
+    assert r4.returncode == 2 and "unknown protocol" in r4.stderr and "Traceback" not in r4.stderr
+
+
 def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     seq = datasets.load_sequence(seqdir / "syn1")
     vid = tmp_path / "clip.avi"
