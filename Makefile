@@ -106,3 +106,38 @@ peers-venv: $(PEERS_STAMP)
 
 peers: $(PEERS_STAMP)
 	$(PEERS_VENV)/bin/python experiments/peers.py --peers $(PEERS) --sequences $(PEERS_SEQ) --data $(DATA)
+
+## make bench [OURS='nanotrack-single ncc-ml'] [PEERS='csrt nanotrack'] [PROTOCOLS='ope tre sre']
+##            [BENCH_SEQ=VALIDATION|ALL|ATTRIBUTED|names] [FORCE=1]: OTB protocols, cached in
+## results/bench/<tracker>/<protocol>/<sequence>.npz (a rerun computes only what is missing)
+OURS      ?= nanotrack-single
+PEERS_B   ?=
+PROTOCOLS ?= ope tre sre
+BENCH_SEQ ?= VALIDATION
+.PHONY: bench report
+bench: $(STAMP)
+	$(if $(OURS),$(PY) experiments/bench.py --ours $(OURS) --protocols $(PROTOCOLS) --sequences $(BENCH_SEQ) $(if $(FORCE),--force),)
+	$(if $(PEERS_B),$(MAKE) peers-venv && $(PEERS_VENV)/bin/python experiments/bench.py --peers $(PEERS_B) --protocols $(PROTOCOLS) --sequences $(BENCH_SEQ) $(if $(FORCE),--force),)
+
+## make report [EXTERNAL=dir-of-OTB-result-folders]: runs what the cache lacks, then writes
+## reports/REPORT.md with its figures. OPE for every tracker below; TRE and SRE for the
+## *_DEEP ones (the others cost about an hour each on 2 CPU cores); per-attribute OPE on
+## the sequences of ../shared/data/otb_attributes.csv for trackers not trained on them.
+REPORT_SEQ        ?= VALIDATION
+REPORT_OURS       ?= nanotrack-single nanotrack-ml nanotrack-rdt ncc-ml xcorr-ml
+REPORT_OURS_DEEP  ?= nanotrack-single nanotrack-rdt
+REPORT_OURS_ATTR  ?= nanotrack-single nanotrack-ml ncc-ml
+REPORT_PEERS      ?= nanotrack csrt kcf mil mosse medianflow tld
+REPORT_PEERS_DEEP ?= nanotrack kcf mosse medianflow
+EXTERNAL          ?=
+report: $(STAMP) $(PEERS_STAMP)
+	$(PY) experiments/bench.py --ours $(REPORT_OURS) --protocols ope --sequences $(REPORT_SEQ)
+	$(PY) experiments/bench.py --ours $(REPORT_OURS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
+	$(PY) experiments/bench.py --ours $(REPORT_OURS_ATTR) --protocols ope --sequences ATTRIBUTED
+	$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences $(REPORT_SEQ)
+	$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
+	$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences ATTRIBUTED
+	$(PY) experiments/report.py --sequences $(REPORT_SEQ) --protocols ope tre sre \
+	  --trackers $(addprefix rdt-,$(REPORT_OURS)) $(addprefix cv2-,$(REPORT_PEERS)) \
+	  --attr-trackers $(addprefix rdt-,$(REPORT_OURS_ATTR)) $(addprefix cv2-,$(REPORT_PEERS)) \
+	  $(if $(EXTERNAL),--external $(EXTERNAL)) --commands "make report" --out reports

@@ -30,9 +30,16 @@ from experiments.configs import splits  # noqa: E402
 from rdt_jax import benchmark, datasets, metrics  # noqa: E402
 
 
-def resolve_sequences(spec) -> list[str]:
+ATTRIBUTES_CSV = ROOT.parent / "shared/data/otb_attributes.csv"
+
+
+def resolve_sequences(spec, attributes=ATTRIBUTES_CSV) -> list[str]:
+    """VALIDATION | TRAIN | ALL (``experiments/configs/splits.py``), ATTRIBUTED (the
+    sequences listed in the attribute CSV), or sequence names."""
     if len(spec) == 1 and spec[0].upper() in ("VALIDATION", "ALL", "TRAIN"):
         return list(getattr(splits, spec[0].upper()))
+    if len(spec) == 1 and spec[0].upper() == "ATTRIBUTED":
+        return list(benchmark.load_attributes(attributes))
     return list(spec)
 
 
@@ -136,7 +143,9 @@ def main(argv=None) -> int:
     ap.add_argument("--peers", nargs="*", default=[], help="OpenCV trackers: csrt kcf mil mosse "
                     "medianflow tld nanotrack")
     ap.add_argument("--protocols", nargs="+", default=["ope"])
-    ap.add_argument("--sequences", nargs="+", default=["VALIDATION"])
+    ap.add_argument("--sequences", nargs="+", default=["VALIDATION"],
+                    help="VALIDATION | TRAIN | ALL | ATTRIBUTED | names")
+    ap.add_argument("--attributes", default=str(ATTRIBUTES_CSV), help="for ATTRIBUTED")
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("--cache", default=str(ROOT / "results" / "bench"))
     ap.add_argument("--policy", action="append", default=[], help="MATCHER=policy.npz")
@@ -144,7 +153,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         protocols = [benchmark.check_protocol(p) for p in a.protocols]
-        names = resolve_sequences(a.sequences)
+        names = resolve_sequences(a.sequences, a.attributes)
         paths = [Path(a.data) / s for s in names]
         missing = [str(p) for p in paths if not p.is_dir()]
         if missing:

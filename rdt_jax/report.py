@@ -258,20 +258,22 @@ def _legend_rows(n: int, ncol: int) -> int:
 
 
 def _curve_axes(ax, entries: Sequence[Entry], styles: Mapping[str, dict], curve: str,
-                score: str, x: np.ndarray, fontsize: float, ncol: int) -> List[str]:
+                score: str, x: np.ndarray, fontsize: float, ncol: int,
+                handlelength: float = 3.2) -> List[str]:
     """Draw the complete entries on ``ax`` with a legend ``label [score]`` (best first,
     read down the columns) below the axes, so that it never hides a curve; returns the
     trackers drawn, in legend order."""
     drawn = _ranked(entries, score)
     for e in drawn:
         ax.plot(x, e.curves[curve], label=f"{e.label} [{getattr(e, score):.3f}]",
-                **styles[e.tracker])
+                clip_on=False, zorder=3, **styles[e.tracker])   # visible along y = 1 too
     ax.set_xlim(x[0], x[-1])
     ax.set_ylim(0, 1)
     ax.grid(True, linestyle=":", linewidth=0.6, color="0.7")
     if drawn:
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=ncol,
-                  fontsize=fontsize, frameon=False, handlelength=3.2, columnspacing=1.2,
+                  fontsize=fontsize, frameon=False, handlelength=handlelength,
+                  columnspacing=handlelength / 3,
                   borderaxespad=0.0)
     return [e.tracker for e in drawn]
 
@@ -286,7 +288,7 @@ def _single_plot(entries, path, title, styles, curve, score, x, xlabel, ylabel) 
     ax.set_xlabel(xlabel, fontsize=11)
     ax.set_ylabel(ylabel, fontsize=11)
     ax.tick_params(labelsize=9)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, bbox_inches="tight", pad_inches=0.1)
     return drawn
 
 
@@ -332,9 +334,9 @@ def plot_attributes(per_attr: Mapping[str, dict], path,
             ax.text(0.5, 0.5, "no sequence with this attribute", ha="center", va="center",
                     fontsize=9, color="0.4", transform=ax.transAxes)
         drawn[a] = _curve_axes(ax, list(d["entries"].values()) if n else [], styles,
-                               "success_curve", "auc", metrics.IOU_THRESHOLDS, 6.0, 2)
+                               "success_curve", "auc", metrics.IOU_THRESHOLDS, 6.0, 2, 2.6)
     fig.suptitle("Success plots of OPE per attribute", fontsize=12)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight", pad_inches=0.1)
     return drawn
 
 
