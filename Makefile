@@ -45,13 +45,15 @@ PMATCHER ?= $(or $(MATCHER),ncc)
 train-policy: $(STAMP)
 	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir runs/policy-$(PMATCHER) matcher=$(PMATCHER)
 
-## make internal-comparison [MATCHER=ncc]: rdt / ml / rand / single / oracle on validation
+## make internal-comparison [MATCHER=ncc] [POLICY=file.npz]: rdt / ml / rand / single / oracle
+## on validation (rdt uses the shipped policy of the matcher unless POLICY is given)
+POLICY ?=
 internal-comparison: $(STAMP)
-	$(PY) experiments/internal_comparison.py --matcher $(PMATCHER)
+	$(PY) experiments/internal_comparison.py --matcher $(PMATCHER) $(if $(POLICY),--policy-weights $(POLICY))
 
-## make ablation-interval [MATCHER=ncc]: the paper's Table 4 (K = 20, 50, 100, 300)
+## make ablation-interval [MATCHER=ncc] [POLICY=file.npz]: the paper's Table 4 (K = 20, 50, 100, 300)
 ablation-interval: $(STAMP)
-	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag K$$k || exit 1; done
+	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag K$$k $(if $(POLICY),--policy-weights $(POLICY)) || exit 1; done
 
 ## make vot-test: `vot test rdt` (VOT toolkit 0.9, TraX) in its own venv, .venv-vot (Python 3.11)
 PYTHON311 ?= python3.11
