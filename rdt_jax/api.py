@@ -100,6 +100,12 @@ def default_policy(matcher: str) -> Optional[Path]:
     return p if p.is_file() else None
 
 
+# The best non-oracle variant of each matcher on the validation sequences (README,
+# "Internal comparison"): a shipped policy is used by ``variant="rdt"`` but is the default
+# only where it validated best.
+BEST_VARIANT = {"nanotrack": "single", "ncc": "single", "xcorr": "ml", "ycnn": "ml"}
+
+
 def _default_matcher() -> str:
     """Best validated matcher shipped with the package (see README)."""
     for name in ("nanotrack", "xcorr", "ycnn"):
@@ -153,7 +159,7 @@ class Tracker:
         """The shipped weights; the default matcher is the best validated one."""
         name = matcher or _default_matcher()
         if variant is None:
-            variant = "rdt" if default_policy(name) else "single" if name == "nanotrack" else "ml"
+            variant = BEST_VARIANT.get(name, "ml")
         return cls(matcher=name, variant=variant, **kw)
 
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:
