@@ -142,4 +142,9 @@ report: $(STAMP) $(PEERS_STAMP)
 	$(PY) experiments/report.py --sequences $(REPORT_SEQ) --protocols ope tre sre \
 	  --trackers $(addprefix rdt-,$(REPORT_OURS)) $(addprefix cv2-,$(REPORT_PEERS)) \
 	  --attr-trackers $(addprefix rdt-,$(REPORT_OURS_ATTR)) $(addprefix cv2-,$(REPORT_PEERS)) \
-	  $(if $(EXTERNAL),--external $(EXTERNAL)) --commands "make report" --out reports
+	  $(if $(EXTERNAL),--external $(EXTERNAL)) --out reports \
+	  --commands "make report REPORT_SEQ=$(REPORT_SEQ)" \
+	  --note "Main tables and plots: the $(REPORT_SEQ) sequences (experiments/configs/splits.py); no tracker here trained on them." \
+	  --note "TRE and SRE ran for $(REPORT_OURS_DEEP) (ours) and $(REPORT_PEERS_DEEP) (OpenCV) only: each costs about 24x the frames of OPE, about an hour per slow tracker on 2 CPU cores." \
+	  --note "Attribute plots: OPE on the sequences of otb_attributes.csv, for trackers that never trained on them ($(REPORT_OURS_ATTR) and the OpenCV peers); xcorr and the policies trained on most of these sequences and are left out there." \
+	  --note "fps: updates per second of tracker time on this shared machine, image decoding and each run's first update excluded; the trackers ran at different times under different load, so compare speed with docs/peers.md (one process, interleaved rounds)."
