@@ -164,3 +164,44 @@ def test_external_otb_results(tmp_path):
     (tmp_path / "Broken" / f"{s.name}.txt").write_text("not,a,box\n")
     with pytest.raises(bm.BenchmarkError):
         bm.read_otb_results(tmp_path)
+
+
+def test_bench_run_keeps_finished_results_on_ctrl_c(tmp_path):
+    """experiments/bench.py: Ctrl-C in the middle keeps every finished (tracker, protocol,
+    sequence) result in the cache, and a rerun computes only the rest."""
+    from experiments import bench
+    seqs = [synthetic.make_sequence(k, n_frames=25, size=(96, 72), target_size=(16, 12),
+                                    name=f"s{k}") for k in range(3)]
+    for s in seqs:
+        d = tmp_path / "data" / s.name / "img"
+        d.mkdir(parents=True)
+        import cv2
+        for i in range(len(s)):
+            cv2.imwrite(str(d / f"{i + 1:04d}.jpg"), s.frame(i)[:, :, ::-1])
+        np.savetxt(tmp_path / "data" / s.name / "groundtruth_rect.txt", s.gt, fmt="%.2f",
+                   delimiter=",")
+    calls = {"n": 0}
+
+    class Boom(_GTTracker):
+        inits = 0
+
+        def init(self, frame, box):
+            Boom.inits += 1
+            if Boom.inits == 2:          # Ctrl-C while tracking the second sequence
+                raise KeyboardInterrupt
+            super().init(frame, box)
+
+    def make():
+        calls["n"] += 1
+        return Boom(seqs[0])
+    entry = bench.Entry("fake", "Fake", "ours", "k", make)
+    cache = bm.ResultCache(tmp_path / "cache")
+    paths = [tmp_path / "data" / s.name for s in seqs]
+    with pytest.raises(KeyboardInterrupt):
+        bench.run([entry], paths, ["ope"], cache, progress=False)
+    assert cache.load("fake", "ope", "s0", "k") is not None
+    assert cache.load("fake", "ope", "s1", "k") is None
+    assert (tmp_path / "cache" / "fake" / "info.json").is_file()
+    out = bench.run([entry], paths, ["ope"], cache, progress=False)    # resumes
+    assert [r.sequence for _, r in out[("fake", "ope")]] == ["s0", "s1", "s2"]
+    assert Boom.inits == 4                      # s0 came from the cache
