@@ -34,13 +34,8 @@ ATTRIBUTES_CSV = ROOT.parent / "shared/data/otb_attributes.csv"
 
 
 def resolve_sequences(spec, attributes=ATTRIBUTES_CSV) -> list[str]:
-    """VALIDATION | TRAIN | ALL (``experiments/configs/splits.py``), ATTRIBUTED (the
-    sequences listed in the attribute CSV), or sequence names."""
-    if len(spec) == 1 and spec[0].upper() in ("VALIDATION", "ALL", "TRAIN"):
-        return list(getattr(splits, spec[0].upper()))
-    if len(spec) == 1 and spec[0].upper() == "ATTRIBUTED":
-        return list(benchmark.load_attributes(attributes))
-    return list(spec)
+    """VALIDATION | TRAIN | ALL | ATTRIBUTED | names (``splits.resolve``)."""
+    return splits.resolve(spec, attributes)
 
 
 class Entry:

@@ -150,9 +150,7 @@ def available(kind: str) -> tuple[bool, str]:
 
 
 def resolve_sequences(spec) -> list[str]:
-    if len(spec) == 1 and spec[0].upper() in ("VALIDATION", "ALL", "TRAIN"):
-        return list(getattr(splits, spec[0].upper()))
-    return list(spec)
+    return splits.resolve(spec)
 
 
 def _load(path: Path):

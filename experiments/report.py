@@ -32,7 +32,6 @@ if str(ROOT) not in sys.path:
 from experiments.configs import splits  # noqa: E402
 from rdt_jax import benchmark, datasets, report  # noqa: E402
 
-SPLITS = ("VALIDATION", "ALL", "TRAIN")
 
 
 class ReportError(Exception):
@@ -44,11 +43,9 @@ class _Parser(argparse.ArgumentParser):
         raise ReportError(message)
 
 
-def resolve_sequences(spec) -> list:
-    """``["VALIDATION"]`` / ``["ALL"]`` / ``["TRAIN"]`` (``configs/splits.py``) or names."""
-    if len(spec) == 1 and spec[0].upper() in SPLITS:
-        return list(getattr(splits, spec[0].upper()))
-    return list(spec)
+def resolve_sequences(spec, attributes=None) -> list:
+    """VALIDATION | TRAIN | ALL | ATTRIBUTED | names (``configs/splits.resolve``)."""
+    return splits.resolve(spec, attributes)
 
 
 def machine_description() -> str:
@@ -95,8 +92,8 @@ def build(a) -> Path:
     if not trackers and not a.external:
         raise ReportError(f"no tracker folder with info.json in {cache.root} (pass --trackers)")
     attrs = benchmark.load_attributes(a.attributes)
-    names = resolve_sequences(a.sequences)
-    attr_names = (resolve_sequences(a.attr_sequences) if a.attr_sequences
+    names = resolve_sequences(a.sequences, a.attributes)
+    attr_names = (resolve_sequences(a.attr_sequences, a.attributes) if a.attr_sequences
                   else [s for s in attrs if (data / s).is_dir()])
     seqs = _load_sequences(data, names)
     attr_seqs = _load_sequences(data, attr_names)

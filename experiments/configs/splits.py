@@ -16,3 +16,18 @@ ALL = (
 )
 
 TRAIN = tuple(s for s in ALL if s not in VALIDATION)
+
+
+def resolve(spec, attributes=None) -> list:
+    """Sequence names from a command line: ``["VALIDATION"]``, ``["TRAIN"]``, ``["ALL"]``,
+    ``["ATTRIBUTED"]`` (the sequences listed in the attribute CSV ``attributes``) or names."""
+    spec = list(spec)
+    key = spec[0].upper() if len(spec) == 1 else ""
+    if key in ("VALIDATION", "TRAIN", "ALL"):
+        return list(globals()[key])
+    if key == "ATTRIBUTED":
+        from rdt_jax import benchmark
+        if attributes is None:
+            raise ValueError("ATTRIBUTED needs an attribute file")
+        return list(benchmark.load_attributes(attributes))
+    return spec
