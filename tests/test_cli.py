@@ -61,13 +61,9 @@ def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
     gt = datasets.load_sequence(seqdir / "syn1").gt
     assert s["protocol"] == "tre" and s["sequences"]["syn1"]["runs"] == len(benchmark.tre_starts(gt))
     assert (tmp_path / "ml" / "tre" / "syn1.npz").is_file()
-    r2 = run(*args)
+    r2 = run(*args)                   # --force is checked in test_benchmark (cached_run)
     assert r2.returncode == 0 and "from the cache" in r2.stdout
     assert json.loads((tmp_path / "ml" / "summary_tre.json").read_text())["auc"] == s["auc"]
-    r3 = run(*args, "--force")
-    assert r3.returncode == 0 and "from the cache" not in r3.stdout
-    r4 = run("eval", seqdir, "--matcher", "ncc", "--protocol", "xyz", "--output-dir", tmp_path)
-    assert r4.returncode == 2 and "unknown protocol" in r4.stderr and "Traceback" not in r4.stderr
 
 
 def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
@@ -95,6 +91,7 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--matcher", "bogus"], "unknown matcher"),
     (["track", "{seq}", "--output", "x.txt", "--variant", "best", "--matcher", "ncc"], "unknown variant"),
     (["eval", "/no/such", "--output-dir", "o"], "no such"),
+    (["eval", "{seq}", "--output-dir", "o", "--protocol", "xyz", "--matcher", "ncc"], "unknown protocol"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ycnn", "--weights", "/no/w.npz"], "not found"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
