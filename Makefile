@@ -130,7 +130,7 @@ REPORT_OURS       ?= nanotrack-single nanotrack-ml nanotrack-rdt ncc-ml xcorr-ml
 REPORT_OURS_DEEP  ?= nanotrack-single nanotrack-rdt
 REPORT_OURS_ATTR  ?= nanotrack-single nanotrack-ml ncc-ml
 REPORT_PEERS      ?= nanotrack csrt kcf mil mosse medianflow tld
-REPORT_PEERS_DEEP ?= nanotrack kcf mosse medianflow
+REPORT_PEERS_DEEP ?= nanotrack csrt kcf mosse medianflow
 EXTERNAL          ?=
 report: $(STAMP) $(PEERS_STAMP)
 	$(PY) experiments/bench.py --ours $(REPORT_OURS) --protocols ope --sequences $(REPORT_SEQ)
@@ -145,6 +145,6 @@ report: $(STAMP) $(PEERS_STAMP)
 	  $(if $(EXTERNAL),--external $(EXTERNAL)) --out reports \
 	  --commands "make report REPORT_SEQ=$(REPORT_SEQ)" \
 	  --note "Main tables and plots: the $(REPORT_SEQ) sequences (experiments/configs/splits.py); no tracker here trained on them." \
-	  --note "TRE and SRE ran for $(REPORT_OURS_DEEP) (ours) and $(REPORT_PEERS_DEEP) (OpenCV) only: each costs about 24x the frames of OPE, about an hour per slow tracker on 2 CPU cores." \
+	  --note "TRE and SRE ran for $(REPORT_OURS_DEEP) (ours) and $(REPORT_PEERS_DEEP) (OpenCV) only: each costs about 23x the frames of OPE, about an hour per slow tracker on 2 CPU cores." \
 	  --note "Attribute plots: OPE on the sequences of otb_attributes.csv, for trackers that never trained on them ($(REPORT_OURS_ATTR) and the OpenCV peers); xcorr and the policies trained on most of these sequences and are left out there." \
 	  --note "fps: updates per second of tracker time on this shared machine, image decoding and each run's first update excluded; the trackers ran at different times under different load, so compare speed with docs/peers.md (one process, interleaved rounds)."
