@@ -3,8 +3,9 @@
     python experiments/internal_comparison.py --matcher ncc [--variants rdt ml rand single oracle]
         [--policy-weights runs/policy-ncc/policy_ncc.npz] [--interval 50] [--out reports]
 
-Each (matcher, variant, config, sequence) result is cached under results/cache, so a rerun
-only computes what changed (``--force`` recomputes). Writes ``OUT/internal_<matcher>.json``
+Each (matcher, variant, fingerprint, sequence) result is cached under results/cache
+(``benchmark.ResultCache``), so a rerun only computes what changed (``--force``
+recomputes). Writes ``OUT/internal_<matcher>.json``
 and a markdown table; ``oracle`` reads the ground truth (the headroom of selection).
 """
 import argparse
@@ -19,35 +20,25 @@ from common import ROOT  # noqa: F401
 import numpy as np
 
 from experiments.configs import splits
-from rdt_jax import datasets, evaluation, metrics
+from rdt_jax import benchmark, datasets, metrics
 from rdt_jax.api import Tracker
 
 
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, **over):
     t = Tracker.from_pretrained(matcher=matcher, variant=variant, policy_weights=policy_weights, **over)
-    tag = f"{matcher}-{variant}-{t.config.digest()}"
-    if policy_weights and variant == "rdt":  # the policy file's content, not its name
-        import hashlib
-        tag += "-" + hashlib.sha1(Path(policy_weights).read_bytes()).hexdigest()[:10]
+    key = t.fingerprint()              # config, weights and policy: what decides the boxes
+    name = f"{matcher}-{variant}-{key}"
     scores, per, fps = [], {}, []
     for p in seq_paths:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             seq = datasets.load_sequence(p)
-        f = cache / tag / f"{seq.name}.npz"
-        if f.is_file() and not force:
-            z = np.load(f)
-            boxes, seq_fps = z["boxes"], float(z["fps"])
-        else:
-            r = evaluation.run_sequence(t, seq, init_box=evaluation.first_valid_box(seq),
-                                        use_gt=variant == "oracle")
-            boxes, seq_fps = r.boxes, r.fps
-            f.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(f, boxes=boxes, fps=seq_fps)
-        sc = metrics.evaluate_sequence(boxes, seq.gt[: len(boxes)], seq.valid[: len(boxes)])
+        r, _ = benchmark.cached_run(cache, lambda: t, seq, "ope", name, key, force,
+                                    use_gt=variant == "oracle")
+        sc = r.score(seq)
         scores.append(sc)
         per[seq.name] = round(float(sc.auc), 4)
-        fps.append(seq_fps)
+        fps.append(benchmark.fps_of([r]))
     agg = metrics.aggregate(scores)
     return {"auc": float(agg["auc"]), "precision20": float(agg["precision20"]),
             "fps": float(np.median(fps)), "per_sequence": per, "description": t.description}
@@ -74,7 +65,7 @@ def main():
     res = {}
     for v in a.variants:
         t0 = time.time()
-        res[v] = run_variant(a.matcher, v, paths, ROOT / "results" / "cache", a.force,
+        res[v] = run_variant(a.matcher, v, paths, benchmark.ResultCache(ROOT / "results" / "cache"), a.force,
                              a.policy_weights, **over)
         print(f"{a.matcher:>10} {v:>7}: AUC {res[v]['auc']:.3f}  P@20 {res[v]['precision20']:.3f}  "
               f"fps {res[v]['fps']:.1f}  ({time.time() - t0:.0f} s)", flush=True)

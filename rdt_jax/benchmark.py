@@ -189,8 +189,7 @@ def score_runs(run_boxes: Sequence[np.ndarray], runs: Sequence[Run], gt: np.ndar
         g = gt[run.start: run.start + len(boxes)]
         v = valid[run.start: run.start + len(boxes)]
         sc = metrics.evaluate_sequence(boxes, g, v)
-        with np.errstate(invalid="ignore"):               # the frames that were scored
-            ok = v & np.all(np.isfinite(g), axis=1) & (g[:, 2] > 0) & (g[:, 3] > 0)
+        ok = metrics.scored_mask(g, v)
         ious.append(np.nan_to_num(sc.ious[ok], nan=-1.0))  # NaN prediction -> failure
         errs.append(np.nan_to_num(sc.errors[ok], nan=np.inf))
     iou_all = np.concatenate(ious) if ious else np.zeros(0)

@@ -14,7 +14,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
-from rdt_jax import datasets, metrics
+from rdt_jax import datasets
 
 
 @dataclass
@@ -87,28 +87,6 @@ def write_boxes(path: Path, boxes: np.ndarray) -> None:
 
 def read_boxes(path: Path) -> np.ndarray:
     return datasets.parse_boxes(path)
-
-
-def summarize(results: List[RunResult], seqs, machine: str = "") -> dict:
-    """Scores per sequence and averaged (each sequence weighs the same)."""
-    per = {}
-    scores = []
-    for r, s in zip(results, seqs):
-        sc = metrics.evaluate_sequence(r.boxes, s.gt[: len(r.boxes)], s.valid[: len(r.boxes)])
-        scores.append(sc)
-        per[r.name] = {"auc": float(sc.auc), "precision20": float(sc.precision20),
-                       "fps": r.fps, "frames": int(len(r.boxes))}
-    agg = metrics.aggregate(scores) if scores else {}
-    all_t = np.concatenate([r.times[1:] for r in results if len(r.times) > 1] or [np.zeros(0)])
-    return {
-        "auc": float(agg.get("auc", float("nan"))),
-        "precision20": float(agg.get("precision20", float("nan"))),
-        "fps": float(len(all_t) / all_t.sum()) if all_t.size and all_t.sum() > 0 else float("nan"),
-        "success_curve": [float(v) for v in agg.get("success_curve", [])],
-        "precision_curve": [float(v) for v in agg.get("precision_curve", [])],
-        "sequences": per,
-        "machine": machine,
-    }
 
 
 def write_json(path: Path, obj) -> None:

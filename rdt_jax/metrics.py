@@ -30,7 +30,7 @@ from typing import Mapping, Optional, Sequence, Union
 import numpy as np
 
 __all__ = ["iou", "center_error", "success_curve", "precision_curve", "auc",
-           "precision20", "SeqScore", "evaluate_sequence", "aggregate",
+           "precision20", "SeqScore", "scored_mask", "evaluate_sequence", "aggregate",
            "IOU_THRESHOLDS", "CE_THRESHOLDS"]
 
 N_IOU = 21
@@ -140,6 +140,20 @@ class SeqScore:
         return float(self.success_curve[N_IOU // 2])
 
 
+def scored_mask(gt: np.ndarray, valid: Optional[np.ndarray] = None) -> np.ndarray:
+    """``(N,)`` bool: the frames that enter the curves, i.e. ground truth finite with
+    w > 0 and h > 0, and ``valid`` where given."""
+    gt = _boxes(gt)
+    with np.errstate(invalid="ignore"):
+        usable = np.all(np.isfinite(gt), axis=1) & (gt[:, 2] > 0) & (gt[:, 3] > 0)
+    if valid is not None:
+        valid = np.asarray(valid, dtype=bool).reshape(-1)
+        if valid.shape[0] != gt.shape[0]:
+            raise ValueError(f"valid has {valid.shape[0]} entries for {gt.shape[0]} frames")
+        usable &= valid
+    return usable
+
+
 def evaluate_sequence(pred: np.ndarray, gt: np.ndarray, valid: Optional[np.ndarray] = None,
                       replace_first: bool = True, name: str = "") -> SeqScore:
     """Score one sequence's predictions like got10k's ``ExperimentOTB.report``.
@@ -163,13 +177,7 @@ def evaluate_sequence(pred: np.ndarray, gt: np.ndarray, valid: Optional[np.ndarr
     if pred.shape != gt.shape:
         raise ValueError(f"{name or 'sequence'}: predictions {pred.shape} vs ground truth "
                          f"{gt.shape}")
-    with np.errstate(invalid="ignore"):
-        usable = np.all(np.isfinite(gt), axis=1) & (gt[:, 2] > 0) & (gt[:, 3] > 0)
-    if valid is not None:
-        valid = np.asarray(valid, dtype=bool).reshape(-1)
-        if valid.shape[0] != gt.shape[0]:
-            raise ValueError(f"valid has {valid.shape[0]} entries for {gt.shape[0]} frames")
-        usable &= valid
+    usable = scored_mask(gt, valid)
     if replace_first and len(pred):
         pred[0] = gt[0]
     with np.errstate(invalid="ignore"):
