@@ -96,6 +96,14 @@ def matcher_params(m, weights_path: Optional[str] = None):
     return m.init_params(jax.random.PRNGKey(0))
 
 
+def export(path: Path, m, ts, net, episodes: int, cfg) -> Path:
+    """Write the policy weights file (the format ``--policy-weights`` reads)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return weights.save(path, m.name, {}, None, policy_params=jax.device_get(ts.params),
+                        kind="policy", policy_kwargs={"n_extra": net.n_extra, "softmax": net.softmax},
+                        episodes=episodes, updates=int(ts.step), config=json.loads(cfg.to_json()))
+
+
 def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     """Train (or resume) a policy; returns the final metrics. ``cfg``: a ConfigDict."""
     import orbax.checkpoint as ocp
@@ -161,6 +169,10 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
             if int(ts.step) % cfg.ckpt_every == 0:
                 mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}))
+            snap = int(cfg.get("snapshot_every", 0) or 0)
+            if snap and int(ts.step) % snap == 0:   # weights files along the way (curves)
+                export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
+                       episodes, cfg)
     finally:
         bar.close()
         if int(ts.step) not in mgr.all_steps():
@@ -170,9 +182,6 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
         log.close()
         for s, h in old.items():
             signal.signal(s, h)
-    out = weights.save(work / f"policy_{m.name}.npz", m.name, {}, None,
-                       policy_params=jax.device_get(ts.params), kind="policy",
-                       policy_kwargs={"n_extra": net.n_extra, "softmax": net.softmax},
-                       episodes=episodes, updates=int(ts.step), config=json.loads(cfg.to_json()))
+    out = export(work / f"policy_{m.name}.npz", m, ts, net, episodes, cfg)
     return {"episodes": episodes, "updates": int(ts.step), "weights": str(out),
             "interrupted": stop["flag"]}

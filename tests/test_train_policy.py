@@ -27,6 +27,9 @@ def test_smoke_run_and_resume(tmp_path):
     assert m is None and p is not None and meta["matcher"] == "ncc"
     log = (tmp_path / "run" / "log.jsonl").read_text().strip().splitlines()
     assert len(log) == 2
+    snaps = sorted(p.name for p in (tmp_path / "run" / "snapshots").glob("*.npz"))
+    assert snaps == ["policy_ncc_ep00002.npz", "policy_ncc_ep00004.npz"]   # one per update
+    assert weights.load(tmp_path / "run" / "snapshots" / snaps[0])[0]["episodes"] == 2
 
 
 def test_letterbox_keeps_boxes_on_the_target():

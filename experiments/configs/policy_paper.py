@@ -5,4 +5,5 @@ from experiments.configs import policy
 def get_config():
     c = policy.get_config()
     c.episodes = 50_000
+    c.snapshot_every = 250      # a weights file every 2,000 episodes
     return c

@@ -14,5 +14,6 @@ def get_config():
     c.replay_samples = 4
     c.canvas = (128, 96)
     c.ckpt_every = 1
+    c.snapshot_every = 1
     c.train_sequences = ("syn1", "syn2")
     return c
