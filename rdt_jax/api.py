@@ -181,7 +181,7 @@ class Tracker:
                 if m.learned:
                     self.weights_note = f"{m.name} with RANDOM weights (none shipped)"
         elif m.learned:
-            weights.check_like(path, m.init_params(k_m), m_params, "matcher")
+            weights.check_like(path, m.export_params(m.init_params(k_m)), m_params, "matcher")
         self.policy_net = policy.PolicyNet()
         policy_path = Path(policy_path) if policy_path else (
             None if p_params is not None else default_policy(m.name))

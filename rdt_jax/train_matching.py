@@ -417,7 +417,8 @@ def _write_state(path: Path, st: dict):
 def export(cfg, workdir, matcher, params, path: Path, **meta) -> Path:
     """Weights file (float16) with the matcher's constructor arguments and provenance."""
     return weights.save(path, matcher.name, matcher_kwargs(matcher),
-                        jax.tree_util.tree_map(np.asarray, params), dtype="float16",
+                        jax.tree_util.tree_map(np.asarray, matcher.export_params(params)),
+                        dtype="float16",
                         train_sequences=list(cfg.train_sequences),
                         val_sequences=list(cfg.val_sequences), **meta)
 

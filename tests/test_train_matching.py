@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rdt_jax import crops, matchers, pairs, synthetic, train_matching, weights
-from rdt_jax.matchers.xcorr import XCorrMatcher, correlate, resize_matrix
+from rdt_jax.matchers.xcorr import XCorrMatcher, XCorrNanoMatcher, correlate, resize_matrix
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -51,6 +51,31 @@ def test_xcorr_registered_shapes_and_range():
     assert m.map_span == (m.search_size - m.template_size) / m.search_size
     with pytest.raises(ValueError):
         XCorrMatcher(map_span=1.0)
+
+
+def test_xcorr_nano_shapes_frozen_backbone_and_export():
+    m = matchers.get("xcorr_nano")
+    assert isinstance(m, XCorrNanoMatcher) and m.learned and m.stride == 16
+    assert m.template_size / (1 + m.template_context) == m.search_size / m.search_factor == 64
+    p = m.init_params(jax.random.PRNGKey(0))
+    t = jax.random.uniform(jax.random.PRNGKey(1), (128, 128, 3)) * 255
+    s = jax.random.uniform(jax.random.PRNGKey(2), (256, 256, 3)) * 255
+    te, se = m.embed_template(p, t), m.embed_search(p, s)
+    assert te.shape == (8, 8, 64) and se.shape == (16, 16, 64) and m.corr_size == 9
+    h = m.head(p, te, se)
+    assert h.shape == (31, 31) and 0 <= float(h.min()) <= float(h.max()) <= 1
+
+    def loss(q):
+        return m.logits(q, m.embed_template(q, t), m.embed_search(q, s)).sum()
+
+    g = jax.grad(loss)(p)
+    bb = max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g["backbone"]))
+    ad = max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g["features"]))
+    assert bb == 0.0 and ad > 0.0                    # only the adjust layers learn
+    # a weights file stores the trained layers; the backbone comes from the shipped file
+    q = m.export_params(p)
+    assert "backbone" not in q and set(q) == {"features", "gain", "bias"}
+    np.testing.assert_allclose(np.asarray(m.embed_search(q, s)), np.asarray(se), atol=1e-5)
 
 
 def _ref_corr(t, s):

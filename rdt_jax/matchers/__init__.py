@@ -14,8 +14,9 @@ except ImportError:  # pragma: no cover
     pass
 
 try:
-    from rdt_jax.matchers.xcorr import XCorrMatcher  # noqa: F401
+    from rdt_jax.matchers.xcorr import XCorrMatcher, XCorrNanoMatcher  # noqa: F401
     _REGISTRY["xcorr"] = XCorrMatcher
+    _REGISTRY["xcorr_nano"] = XCorrNanoMatcher
 except ImportError:  # pragma: no cover
     pass
 

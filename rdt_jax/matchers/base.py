@@ -73,6 +73,10 @@ class Matcher:
         del rng
         return {}
 
+    def export_params(self, params: Params) -> Params:
+        """The part of ``params`` a weights file stores (default: all of it)."""
+        return params
+
     # ----- geometry -----------------------------------------------------------------
     def template_window(self, box: Array) -> Array:
         """Crop window ``(cx, cy, w, h)`` of the template for target ``box`` (centre form)."""

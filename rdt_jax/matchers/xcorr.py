@@ -131,8 +131,8 @@ class XCorrMatcher(Matcher):
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
-        if self.template_size % STRIDE or self.search_size % STRIDE:
-            raise ValueError(f"template_size and search_size must be multiples of {STRIDE}")
+        if self.template_size % self.stride or self.search_size % self.stride:
+            raise ValueError(f"template_size and search_size must be multiples of {self.stride}")
         if self.search_size <= self.template_size:
             raise ValueError("search_size must exceed template_size")
         # the span the valid correlation covers follows from the sizes; keep them consistent
@@ -145,13 +145,18 @@ class XCorrMatcher(Matcher):
                              "template_size / (1 + template_context) == search_size / search_factor")
 
     @property
+    def stride(self) -> int:
+        """Search-crop pixels per feature cell."""
+        return STRIDE
+
+    @property
     def module(self) -> Features:
         return Features(self.channels)
 
     @property
     def corr_size(self) -> int:
         """Side of the raw correlation map (cells)."""
-        return (self.search_size - self.template_size) // STRIDE + 1
+        return (self.search_size - self.template_size) // self.stride + 1
 
     def init_params(self, rng):
         x = jnp.zeros((self.search_size, self.search_size, 3))
@@ -169,11 +174,11 @@ class XCorrMatcher(Matcher):
         return f
 
     def embed_template(self, params, template, train=False, rng=None):
-        """``(T, T, 3)`` -> ``(T/4, T/4, C)`` features."""
+        """``(T, T, 3)`` -> ``(T/stride, T/stride, C)`` features."""
         return self._features(params, template, train, rng)
 
     def embed_search(self, params, search, train=False, rng=None):
-        """``(S, S, 3)`` -> ``(S/4, S/4, C)`` features."""
+        """``(S, S, 3)`` -> ``(S/stride, S/stride, C)`` features."""
         return self._features(params, search, train, rng)
 
     def logits(self, params, t_emb, s_emb, train=False, rng=None):
@@ -186,3 +191,84 @@ class XCorrMatcher(Matcher):
 
     def head(self, params, t_emb, s_emb, train=False, rng=None):
         return jax.nn.sigmoid(self.logits(params, t_emb, s_emb, train, rng))
+
+
+_NANO_BACKBONE = []
+
+
+def _nano_backbone():
+    """The shipped NanoTrack v2 backbone parameters (loaded once)."""
+    if not _NANO_BACKBONE:
+        from rdt_jax.matchers.nanotrack import load_nanotrack_params
+        _NANO_BACKBONE.append(load_nanotrack_params()["backbone"])
+    return _NANO_BACKBONE[0]
+
+
+class Adjust(nn.Module):
+    """Trainable 1×1 layers on frozen backbone features: ``(h, w, 48) -> (h, w, C)``."""
+
+    channels: Tuple[int, ...] = (96, 64)
+
+    @nn.compact
+    def __call__(self, x):
+        for i, c in enumerate(self.channels):
+            x = nn.Dense(c, name=f"adjust{i + 1}")(x)
+            if i + 1 < len(self.channels):
+                x = nn.relu(x)
+        return x                                     # linear last: signed features
+
+
+@dataclasses.dataclass(frozen=True)
+class XCorrNanoMatcher(XCorrMatcher):
+    """The correlation matcher on NanoTrack v2's pretrained backbone (frozen).
+
+    Transfer, not training from scratch: the features are NanoTrack v2's MobileNetV3
+    backbone (ported, Apache-2.0, trained on large tracking datasets), kept frozen; only
+    the 1×1 ``Adjust`` layers and the map's gain and bias are trained here, with the same
+    pairs, loss and trainer as ``xcorr``. It measures how much of ``xcorr``'s gap to the
+    peers is the features (i.e. the training data) rather than the correlation head.
+
+    Geometry: template = the box enlarged by 100 % (``template_context=1``) -> 128×128,
+    search = 4 × the box -> 256×256 (64 px per target side, NanoTrack's own scale);
+    stride 16 -> 8×8 and 16×16 features, 9×9 valid offsets over the middle half of the
+    search crop, resampled to 31×31 as in ``xcorr``.
+    """
+
+    name: str = "xcorr_nano"
+    template_size: int = 128
+    search_size: int = 256
+    template_context: float = 1.0
+    search_factor: float = 4.0
+    map_span: float = 0.5
+    channels: Tuple[int, ...] = (96, 64)
+
+    @property
+    def stride(self) -> int:
+        return 16
+
+    @property
+    def module(self) -> Adjust:
+        return Adjust(self.channels)
+
+    def init_params(self, rng):
+        backbone = _nano_backbone()
+        adjust = self.module.init(rng, jnp.zeros((1, 1, 48)))["params"]
+        return {"backbone": backbone, "features": adjust, "gain": jnp.asarray(10.0, jnp.float32),
+                "bias": jnp.asarray(-4.0, jnp.float32)}
+
+    def export_params(self, params):
+        """What a weights file stores: the trained layers only (the backbone is the shipped
+        NanoTrack v2 file's, read back by ``_features`` when a params tree lacks it)."""
+        return {k: v for k, v in params.items() if k != "backbone"}
+
+    def _features(self, params, x, train, rng):
+        from rdt_jax.matchers.nanotrack import NanoTrackMatcher
+        bb = params["backbone"] if "backbone" in params else _nano_backbone()
+        bb = jax.lax.stop_gradient(bb)                           # frozen
+        f = NanoTrackMatcher().backbone({"backbone": bb}, x)
+        f = self.module.apply({"params": params["features"]}, f)
+        if train and rng is not None and self.dropout_rate > 0:
+            keep = 1.0 - self.dropout_rate
+            mask = jax.random.bernoulli(rng, keep, f.shape)
+            f = jnp.where(mask, f / keep, 0.0)
+        return f
