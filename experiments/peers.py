@@ -3,22 +3,23 @@
     python experiments/peers.py --peers nanotrack csrt --sequences VALIDATION|ALL|NAME...
         [--data ../shared/data/sequences] [--tag T] [--force]
 
-Every peer is run with ``rdt_jax.evaluation.run_sequence`` (initial box = the first valid
+Every peer is run with ``rdt_jax.evaluation.run_sequence`` (through ``benchmark.run_protocol``) (initial box = the first valid
 ground truth, fps = updates per second of tracker time, first update excluded, image
 decoding excluded) and scored with ``rdt_jax.metrics`` (OTB one-pass evaluation), exactly
 as our own variants are in ``internal_comparison.py``.
 
-Boxes are cached per (peer, sequence) in ``results/peers/<peer>/<seq>.txt`` (one ``x,y,w,h``
-line per frame) with its timing in ``<seq>.json``; a cache made by another OpenCV version
-is recomputed. ``results/peers/<peer>/summary.json`` holds AUC, P@20, fps and the
-per-sequence scores (``summary_<tag>.json`` for a sequence set other than VALIDATION).
+Results go through the benchmark's result cache (``rdt_jax.benchmark.cached_run``), shared
+with ``experiments/bench.py``: ``results/bench/cv2-<peer>/ope/<seq>.npz`` (boxes and
+per-frame times), keyed by the OpenCV version (another version's results are recomputed).
+``results/peers/<peer>/summary.json`` holds AUC, P@20, fps and the per-sequence scores
+(``summary_<tag>.json`` for a sequence set other than VALIDATION).
 
 Kinds: csrt, kcf, mil (``cv2`` or ``cv2.legacy``), mosse, medianflow, tld (``cv2.legacy``,
 opencv-contrib only), nanotrack (``cv2.TrackerNano`` with the NanoTrack v2 ONNX files in
 ``../shared/peers/nanotrackv2``). A kind the installed cv2 lacks is reported and skipped.
 
-This module imports only ``rdt_jax.datasets``, ``rdt_jax.metrics`` and
-``rdt_jax.evaluation`` (no JAX), so it runs in the light ``.venv-peers`` (``make peers``).
+This module imports only ``rdt_jax.datasets``, ``rdt_jax.metrics``, ``rdt_jax.benchmark``
+and ``rdt_jax.evaluation`` (no JAX), so it runs in the light ``.venv-peers`` (``make peers``).
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from experiments.configs import splits  # noqa: E402
-from rdt_jax import datasets, evaluation, metrics  # noqa: E402
+from rdt_jax import benchmark, datasets, evaluation, metrics  # noqa: E402
 
 NANO_DIR = ROOT.parent / "shared" / "peers" / "nanotrackv2"
 KINDS = ("csrt", "kcf", "mil", "mosse", "medianflow", "tld", "nanotrack")
@@ -159,41 +160,41 @@ def _load(path: Path):
         return datasets.load_sequence(path)
 
 
-def run_peer(kind: str, seqs, out_dir: Path, force: bool = False, log=print) -> dict:
-    """Track every sequence with one peer (cached) -> summary dict."""
-    d = out_dir / kind
-    scores, per = [], {}
-    tot_n, tot_t = 0, 0.0
+def peer_name(kind: str) -> str:
+    """The peer's name in the result cache (the same as ``experiments/bench.py``'s)."""
+    return f"cv2-{kind}"
+
+
+def peer_key() -> str:
+    """Cache key of every peer: results made by another OpenCV version are recomputed."""
+    return f"cv2-{cv2.__version__}"
+
+
+def run_peer(kind: str, seqs, cache: benchmark.ResultCache, force: bool = False, log=print) -> dict:
+    """Track every sequence with one peer (OPE, through the shared result cache) -> summary."""
+    scores, per, results = [], {}, []
     for seq in seqs:
-        fb, fm = d / f"{seq.name}.txt", d / f"{seq.name}.json"
-        meta = json.loads(fm.read_text()) if fm.is_file() else {}
-        if fb.is_file() and meta.get("cv2") == cv2.__version__ and not force:
-            boxes = np.atleast_2d(evaluation.read_boxes(fb))
-            cached = True
-        else:
-            tr = OpenCVTracker(kind)
-            r = evaluation.run_sequence(tr, seq, init_box=evaluation.first_valid_box(seq))
-            boxes = r.boxes
-            t = r.times[1:] if len(r.times) > 1 else r.times
-            meta = {"cv2": cv2.__version__, "fps": r.fps, "timed_updates": int(len(t)),
-                    "tracker_seconds": float(t.sum()), "failures": int(tr.failures),
-                    "bad_frames": list(map(int, r.bad_frames)), "frames": int(len(boxes))}
-            evaluation.write_boxes(fb, boxes)
-            evaluation.write_json(fm, meta)
-            cached = False
-        sc = metrics.evaluate_sequence(boxes, seq.gt[: len(boxes)], seq.valid[: len(boxes)])
+        made = []
+
+        def make():
+            made.append(OpenCVTracker(kind))
+            return made[-1]
+
+        r, cached = benchmark.cached_run(cache, make, seq, "ope", peer_name(kind), peer_key(), force)
+        sc = r.score(seq)
+        fps = benchmark.fps_of([r])
         scores.append(sc)
-        tot_n += meta["timed_updates"]
-        tot_t += meta["tracker_seconds"]
+        results.append(r)
         per[seq.name] = {"auc": round(float(sc.auc), 4), "precision20": round(float(sc.precision20), 4),
-                         "fps": round(float(meta["fps"]), 1), "frames": int(len(boxes)),
-                         "failures": meta.get("failures", 0)}
+                         "fps": round(float(fps), 1), "frames": int(len(r.boxes[0])),
+                         # frames where the peer gave no usable box (known for fresh runs only)
+                         "failures": int(made[-1].failures) if made else None}
         log(f"  {kind:>10} {seq.name:>14}: AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  "
-            f"fps {meta['fps']:7.1f}{'  (cached)' if cached else ''}")
+            f"fps {fps:7.1f}{'  (cached)' if cached else ''}")
     agg = metrics.aggregate(scores)
     return {"peer": kind, "cv2": cv2.__version__, "auc": float(agg["auc"]),
             "precision20": float(agg["precision20"]),
-            "fps": float(tot_n / tot_t) if tot_t > 0 else float("nan"),
+            "fps": benchmark.fps_of(results),
             "fps_median_sequence": float(np.median([p["fps"] for p in per.values()])),
             "sequences": list(per), "per_sequence_auc": {s.name: float(c.auc) for s, c in zip(seqs, scores)},
             "per_sequence": per,
@@ -207,7 +208,9 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", nargs="+", default=["VALIDATION"],
                     help="VALIDATION | ALL | TRAIN | sequence names")
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
-    ap.add_argument("--out", default=str(ROOT / "results" / "peers"))
+    ap.add_argument("--out", default=str(ROOT / "results" / "peers"), help="summaries")
+    ap.add_argument("--cache", default=str(ROOT / "results" / "bench"),
+                    help="result cache, shared with experiments/bench.py")
     ap.add_argument("--tag", default=None, help="summary_<tag>.json (default: by sequence set)")
     ap.add_argument("--force", action="store_true", help="recompute cached boxes")
     a = ap.parse_args(argv)
@@ -230,7 +233,8 @@ def main(argv=None) -> int:
             print(f"skipping {why}", flush=True)
             skipped[k] = why
             continue
-        res[k] = run_peer(k, seqs, out, a.force, log=lambda s: print(s, flush=True))
+        res[k] = run_peer(k, seqs, benchmark.ResultCache(a.cache), a.force,
+                          log=lambda s: print(s, flush=True))
         evaluation.write_json(out / k / (f"summary_{tag}.json" if tag else "summary.json"), res[k])
     lines = [f"| peer | AUC | P@20 | fps | sequences |", "|---|---|---|---|---|"]
     lines += [f"| {k} | {r['auc']:.3f} | {r['precision20']:.3f} | {r['fps']:.1f} | {len(r['sequences'])} |"
