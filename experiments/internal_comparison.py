@@ -52,6 +52,8 @@ def main():
     ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION))
     ap.add_argument("--policy-weights", default=None)
     ap.add_argument("--interval", type=int, default=None)
+    ap.add_argument("--scale-lr", type=float, default=None, help="TrackerConfig.scale_lr")
+    ap.add_argument("--scale-penalty", type=float, default=None, help="TrackerConfig.scale_penalty")
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
@@ -62,6 +64,8 @@ def main():
         print(f"error: missing sequences: {', '.join(missing)}", file=sys.stderr)
         return 2
     over = {"interval": a.interval} if a.interval else {}
+    over.update({k: v for k, v in (("scale_lr", a.scale_lr), ("scale_penalty", a.scale_penalty))
+                 if v is not None})
     res = {}
     for v in a.variants:
         t0 = time.time()
