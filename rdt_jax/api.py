@@ -120,7 +120,7 @@ class Tracker:
     """RDT tracker over any registered matcher.
 
     Args:
-      matcher: registry name (``ncc``, ``ycnn``, ``xcorr``, ``nanotrack``) or instance.
+      matcher: registry name (``ncc``, ``ycnn``, ``xcorr``, ``xcorr_nano``, ``nanotrack``) or instance.
       variant: ``rdt`` (policy), ``ml`` (highest peak), ``rand``, ``single``; ``oracle``
         needs ground truth (``update(image, gt_box=...)``) and is a diagnostic only.
       config: a ``TrackerConfig``; keyword overrides go to ``config.replace``.

@@ -32,7 +32,7 @@ def _parse_box(text: str):
 
 def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", default=None,
-                   help="ncc | ycnn | xcorr | nanotrack (default: the best shipped one)")
+                   help="ncc | ycnn | xcorr | xcorr_nano | nanotrack (default: the best shipped one)")
     p.add_argument("--variant", default=None,
                    help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
     p.add_argument("--weights", default=None, help="weights file (.npz) for the matcher/policy")

@@ -50,7 +50,7 @@ class TrackerRDT:
     """OpenCV-style wrapper around ``rdt_jax.Tracker``.
 
     Args:
-      matcher: matcher name (``ncc``, ``ycnn``, ``xcorr``, ``nanotrack``); None = the best
+      matcher: matcher name (``ncc``, ``ycnn``, ``xcorr``, ``xcorr_nano``, ``nanotrack``); None = the best
         shipped one (``Tracker.from_pretrained``).
       variant: ``rdt`` | ``ml`` | ``rand`` | ``single``; None = the default for the matcher.
       peak_threshold: ``ok`` is False when the chosen template's map peak is below this;

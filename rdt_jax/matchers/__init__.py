@@ -26,7 +26,7 @@ def names() -> list[str]:
 
 
 def get(name: str, **kw) -> Matcher:
-    """Matcher instance by registry name (``ncc``, ``ycnn``, ``xcorr``, ``nanotrack``)."""
+    """Matcher instance by registry name (``ncc``, ``ycnn``, ``xcorr``, ``xcorr_nano``, ``nanotrack``)."""
     if isinstance(name, Matcher):
         return name
     if name not in _REGISTRY:

@@ -44,7 +44,7 @@ class Matcher:
     """Base class; subclasses are frozen dataclasses (hashable, so usable as jit statics).
 
     Attributes:
-      name: registry name (``ncc``, ``ycnn``, ``xcorr``, ``nanotrack``).
+      name: registry name (``ncc``, ``ycnn``, ``xcorr``, ``xcorr_nano``, ``nanotrack``).
       template_size: side of the template crop fed to ``embed_template`` (pixels).
       search_size: side of the search crop fed to ``embed_search`` (pixels).
       map_size: side of the confidence map returned by ``head`` (cells); the policy
