@@ -129,3 +129,10 @@ def test_mismatched_weights_named(tmp_path):
     path = weights.save(tmp_path / "small.npz", "ycnn", {}, p, dtype="float16")
     with pytest.raises(InputError, match="small.npz.*fc1_kernel"):
         Tracker(matcher="ycnn", weights=str(path))
+
+
+def test_every_matcher_has_a_validated_default_variant():
+    from rdt_jax import api, matchers
+    from rdt_jax.config import VARIANTS
+    assert set(api.BEST_VARIANT) == set(matchers.names())
+    assert all(v in VARIANTS and v != "oracle" for v in api.BEST_VARIANT.values())
