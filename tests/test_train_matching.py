@@ -58,24 +58,30 @@ def test_xcorr_nano_shapes_frozen_backbone_and_export():
     assert isinstance(m, XCorrNanoMatcher) and m.learned and m.stride == 16
     assert m.template_size / (1 + m.template_context) == m.search_size / m.search_factor == 64
     p = m.init_params(jax.random.PRNGKey(0))
-    t = jax.random.uniform(jax.random.PRNGKey(1), (128, 128, 3)) * 255
-    s = jax.random.uniform(jax.random.PRNGKey(2), (256, 256, 3)) * 255
-    te, se = m.embed_template(p, t), m.embed_search(p, s)
+    t = jax.ShapeDtypeStruct((128, 128, 3), jnp.float32)
+    s = jax.ShapeDtypeStruct((256, 256, 3), jnp.float32)
+    te, se = jax.eval_shape(m.embed_template, p, t), jax.eval_shape(m.embed_search, p, s)
     assert te.shape == (8, 8, 64) and se.shape == (16, 16, 64) and m.corr_size == 9
-    h = m.head(p, te, se)
+    assert jax.eval_shape(m.head, p, te, se).shape == (31, 31)
+    # values on small crops of the same geometry (the backbone is fully convolutional)
+    small = XCorrNanoMatcher(template_size=32, search_size=64)
+    t = jax.random.uniform(jax.random.PRNGKey(1), (32, 32, 3)) * 255
+    s = jax.random.uniform(jax.random.PRNGKey(2), (64, 64, 3)) * 255
+
+    @jax.jit
+    def logits(q):
+        return small.logits(q, small.embed_template(q, t), small.embed_search(q, s))
+
+    h = jax.nn.sigmoid(logits(p))
     assert h.shape == (31, 31) and 0 <= float(h.min()) <= float(h.max()) <= 1
-
-    def loss(q):
-        return m.logits(q, m.embed_template(q, t), m.embed_search(q, s)).sum()
-
-    g = jax.grad(loss)(p)
+    g = jax.jit(jax.grad(lambda q: logits(q).sum()))(p)
     bb = max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g["backbone"]))
     ad = max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g["features"]))
     assert bb == 0.0 and ad > 0.0                    # only the adjust layers learn
     # a weights file stores the trained layers; the backbone comes from the shipped file
-    q = m.export_params(p)
+    q = small.export_params(p)
     assert "backbone" not in q and set(q) == {"features", "gain", "bias"}
-    np.testing.assert_allclose(np.asarray(m.embed_search(q, s)), np.asarray(se), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(logits(q)), np.asarray(logits(p)), rtol=1e-5, atol=1e-5)
 
 
 def _ref_corr(t, s):
