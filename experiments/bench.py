@@ -72,7 +72,7 @@ def peer_entry(kind: str) -> Entry:
     if not ok:
         raise RuntimeError(why)
     label = "OpenCV TrackerNano (NanoTrack v2)" if kind == "nanotrack" else f"OpenCV {kind.upper()}"
-    return Entry(f"cv2-{kind}", label, "peer", f"cv2-{cv2.__version__}",
+    return Entry(peers.peer_name(kind), label, "peer", peers.peer_key(),
                  lambda: peers.OpenCVTracker(kind), f"opencv {cv2.__version__} {kind}")
 
 

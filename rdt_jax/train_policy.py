@@ -148,6 +148,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     params = tracker.Params(mparams, None)
     t_start = time.time()
     recent = []
+    snap = int(cfg.get("snapshot_every", 0) or 0)     # weights files every `snap` updates
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
@@ -169,7 +170,6 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
             if int(ts.step) % cfg.ckpt_every == 0:
                 mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}))
-            snap = int(cfg.get("snapshot_every", 0) or 0)
             if snap and int(ts.step) % snap == 0:   # weights files along the way (curves)
                 export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
                        episodes, cfg)

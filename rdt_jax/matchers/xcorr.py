@@ -20,6 +20,7 @@ template as the kernel (or a grouped convolution) is 10-100× slower on CPU.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Tuple
 
 import flax.linen as nn
@@ -165,8 +166,12 @@ class XCorrMatcher(Matcher):
         return {"features": feats, "gain": jnp.asarray(10.0, jnp.float32),
                 "bias": jnp.asarray(-4.0, jnp.float32)}
 
+    def _raw_features(self, params, x):
+        """The shared branch without dropout."""
+        return self.module.apply({"params": params["features"]}, x)
+
     def _features(self, params, x, train, rng):
-        f = self.module.apply({"params": params["features"]}, x)
+        f = self._raw_features(params, x)
         if train and rng is not None and self.dropout_rate > 0:
             keep = 1.0 - self.dropout_rate
             mask = jax.random.bernoulli(rng, keep, f.shape)
@@ -193,15 +198,11 @@ class XCorrMatcher(Matcher):
         return jax.nn.sigmoid(self.logits(params, t_emb, s_emb, train, rng))
 
 
-_NANO_BACKBONE = []
-
-
+@functools.lru_cache(maxsize=1)
 def _nano_backbone():
     """The shipped NanoTrack v2 backbone parameters (loaded once)."""
-    if not _NANO_BACKBONE:
-        from rdt_jax.matchers.nanotrack import load_nanotrack_params
-        _NANO_BACKBONE.append(load_nanotrack_params()["backbone"])
-    return _NANO_BACKBONE[0]
+    from rdt_jax.matchers.nanotrack import load_nanotrack_params
+    return load_nanotrack_params()["backbone"]
 
 
 class Adjust(nn.Module):
@@ -261,14 +262,9 @@ class XCorrNanoMatcher(XCorrMatcher):
         NanoTrack v2 file's, read back by ``_features`` when a params tree lacks it)."""
         return {k: v for k, v in params.items() if k != "backbone"}
 
-    def _features(self, params, x, train, rng):
+    def _raw_features(self, params, x):
         from rdt_jax.matchers.nanotrack import NanoTrackMatcher
         bb = params["backbone"] if "backbone" in params else _nano_backbone()
         bb = jax.lax.stop_gradient(bb)                           # frozen
         f = NanoTrackMatcher().backbone({"backbone": bb}, x)
-        f = self.module.apply({"params": params["features"]}, f)
-        if train and rng is not None and self.dropout_rate > 0:
-            keep = 1.0 - self.dropout_rate
-            mask = jax.random.bernoulli(rng, keep, f.shape)
-            f = jnp.where(mask, f / keep, 0.0)
-        return f
+        return self.module.apply({"params": params["features"]}, f)
