@@ -116,6 +116,26 @@ def _default_matcher() -> str:
     return "ncc"
 
 
+def _matcher_for(name: str, path=None) -> matchers.Matcher:
+    """The matcher ``name``, rebuilt with the constructor arguments its weights file
+    (``path``, else the shipped one) stores, so a file trained with non-default options
+    (e.g. ``xcorr_nano`` with ``head_kind="dw"``) loads into the network it was trained on."""
+    p = Path(path) if path else default_weights(name)
+    kw = {}
+    if p is not None and p.is_file():
+        try:
+            meta = weights.load(p)[0]
+        except InputError:
+            meta = {}                       # reported with its reason by _load_params
+        if meta.get("matcher") == name:
+            kw = {k: tuple(v) if isinstance(v, list) else v
+                  for k, v in (meta.get("matcher_kwargs") or {}).items()}
+    try:
+        return matchers.get(name, **kw)
+    except TypeError as e:
+        raise InputError(f"weights file {p}: matcher options do not fit {name!r} ({e})") from None
+
+
 class Tracker:
     """RDT tracker over any registered matcher.
 
@@ -141,7 +161,7 @@ class Tracker:
         except (TypeError, ValueError) as e:
             raise InputError(str(e)) from None
         self.config = cfg
-        self.matcher = matchers.get(matcher) if not isinstance(matcher, matchers.Matcher) else matcher
+        self.matcher = matcher if isinstance(matcher, matchers.Matcher) else _matcher_for(matcher, weights)
         self.color = color
         self.seed = seed
         self.weights_note = ""

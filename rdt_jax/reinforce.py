@@ -9,6 +9,9 @@
 - ``update``: one jitted step: the gradient of
   ``-sum_i sign_i * w_i * log pi(a_i | s_i)`` over the batch's decisions plus
   ``replay_samples`` decisions drawn from each memory, applied with Adagrad.
+- ``update_frame_iou`` (extension, ``reward="iou"``, measured against the paper's
+  update): a per-frame reward instead of the episode's success, the IoU each template's
+  box has with the ground truth, known for every action at once.
 
 The matcher is frozen; only the policy parameters change.
 """
@@ -41,6 +44,7 @@ class Rollout(NamedTuple):
     boxes: jax.Array     # (B, T, 4) x, y, w, h
     ious: jax.Array      # (B, T) IoU with ground truth (NaN where it is invalid)
     success: jax.Array   # (B,) bool
+    template_ious: Any = None   # (B, T, N) IoU of each template's box with ground truth
 
 
 def success_of(ious: jax.Array, mask: jax.Array, last_n: int = LAST_N,
@@ -95,17 +99,19 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
             g = gt[idx]
             g_ok = jnp.all(jnp.isfinite(g)) & (g[2] > 0) & (g[3] > 0)
             iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), tracker.xywh_to_cxcywh(jnp.nan_to_num(g)))
+            g_c = tracker.xywh_to_cxcywh(jnp.nan_to_num(g))
+            t_iou = tracker.box_iou(info.boxes, g_c[None])           # every template's box
             out = (info.maps, info.valid, info.chosen, t < length, info.extra, box,
-                   jnp.where(g_ok, iou, jnp.nan))
+                   jnp.where(g_ok, iou, jnp.nan), jnp.where(g_ok & info.valid, t_iou, jnp.nan))
             return st, out
 
         _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
         return outs
 
     keys = jax.random.split(rng, starts.shape[0])
-    maps, valid, acts, mask, extra, boxes, ious = jax.vmap(one)(starts, lengths, keys)
+    maps, valid, acts, mask, extra, boxes, ious, t_ious = jax.vmap(one)(starts, lengths, keys)
     succ = jax.vmap(success_of)(ious, mask)
-    return Rollout(maps, valid, acts, mask, extra, boxes, ious, succ)
+    return Rollout(maps, valid, acts, mask, extra, boxes, ious, succ, t_ious)
 
 
 # ----- replay memories ------------------------------------------------------------------
@@ -237,6 +243,53 @@ def update(ts: PolicyTrainState, ro: Rollout, optimizer, beta: float = 0.95,
                "decisions": (ro.mask & real.reshape(B, T)).sum(),
                "grad_norm": optax.tree.norm(grads)}
     return PolicyTrainState(params, opt_state, replay, ts.step + 1, rng), metrics
+
+
+def frame_iou_loss(pparams, maps, valid, t_iou, rng,
+                   policy_net: policy.PolicyNet = policy.PolicyNet(), train: bool = True,
+                   extra=None):
+    """One decision's loss for the per-frame reward (extension): ``-sum_i pi_i * A_i``
+    with ``A_i = IoU_i - mean_j IoU_j`` over the pool's valid templates.
+
+    The rollout knows the box every template would have given, so the expected reward
+    ``sum_i pi_i IoU_i`` of this frame's choice is exact (no sampling); its gradient moves
+    pi towards the templates whose box overlaps the ground truth best. Zero when every
+    template gives the same box, or where the ground truth is missing.
+    """
+    ok = valid & jnp.isfinite(t_iou)
+    r = jnp.where(ok, jnp.nan_to_num(t_iou), 0.0)
+    adv = jnp.where(ok, r - r.sum() / jnp.maximum(ok.sum(), 1), 0.0)
+    lg = policy.logits(pparams, maps, policy_net, train, rng, extra)
+    pi = policy.policy_probabilities(lg, valid, policy_net)
+    return -(pi * jax.lax.stop_gradient(adv)).sum()
+
+
+@functools.partial(jax.jit, static_argnames=("optimizer", "policy_net", "dropout"),
+                   donate_argnums=(0,))
+def update_frame_iou(ts: PolicyTrainState, ro: Rollout, optimizer,
+                     policy_net: policy.PolicyNet = policy.PolicyNet(), dropout: bool = True):
+    """Extension (``reward="iou"``): one Adagrad step on the mean of ``frame_iou_loss``
+    over the batch's real decisions (more than one template, ground truth present). The
+    replay memories are not read (nor written): every decision of the batch already
+    carries the reward of every action. Returns ``(new_state, metrics)``."""
+    rng, k_d = jax.random.split(ts.rng)
+    B, T = ro.actions.shape
+    flat = lambda x: x.reshape((B * T,) + x.shape[2:])
+    maps, valid, ex, tiou = flat(ro.maps), flat(ro.valid), flat(ro.extra), flat(ro.template_ious)
+    real = flat(ro.mask) & (valid.sum(-1) > 1)
+    keys = jax.random.split(k_d, B * T)
+
+    def total(p):
+        losses = jax.vmap(lambda m, v, r, k, e: frame_iou_loss(p, m, v, r, k, policy_net,
+                                                               dropout, e))(maps, valid, tiou, keys, ex)
+        return jnp.where(real, losses, 0.0).sum() / jnp.maximum(real.sum(), 1)
+
+    loss, grads = jax.value_and_grad(total)(ts.params)
+    upd, opt_state = optimizer.update(grads, ts.opt_state, ts.params)
+    params = optax.apply_updates(ts.params, upd)
+    metrics = {"loss": loss, "success_rate": ro.success.mean(), "decisions": real.sum(),
+               "grad_norm": optax.tree.norm(grads)}
+    return PolicyTrainState(params, opt_state, ts.replay, ts.step + 1, rng), metrics
 
 
 def init_train_state(rng, optimizer, pool: int, capacity_success: int = 5000,

@@ -149,6 +149,9 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     t_start = time.time()
     recent = []
     snap = int(cfg.get("snapshot_every", 0) or 0)     # weights files every `snap` updates
+    reward = str(cfg.get("reward", "episode"))
+    if reward not in ("episode", "iou"):
+        raise ValueError(f"reward must be 'episode' (the paper's) or 'iou', not {reward!r}")
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
@@ -158,7 +161,10 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             ro = reinforce.rollout(params._replace(policy=ts.params), c.frames,
                                    gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
                                    rng, m, tcfg, horizon, net)
-            ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
+            if reward == "iou":
+                ts, met = reinforce.update_frame_iou(ts, ro, opt, net)
+            else:
+                ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
             met = {k: float(v) for k, v in met.items()}
             episodes += cfg.batch
             recent = (recent + [met["success_rate"]])[-20:]

@@ -136,3 +136,19 @@ def test_every_matcher_has_a_validated_default_variant():
     from rdt_jax.config import VARIANTS
     assert set(api.BEST_VARIANT) == set(matchers.names())
     assert all(v in VARIANTS and v != "oracle" for v in api.BEST_VARIANT.values())
+
+
+def test_matcher_rebuilt_from_the_weights_files_options(tmp_path):
+    import jax
+    from rdt_jax import weights
+    from rdt_jax.matchers.xcorr import XCorrNanoMatcher
+    from rdt_jax.train_matching import matcher_kwargs
+    m = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8)
+    p = m.export_params(m.init_params(jax.random.PRNGKey(0)))
+    path = weights.save(tmp_path / "dw.npz", m.name, matcher_kwargs(m), p, dtype="float16")
+    t = Tracker(matcher="xcorr_nano", weights=str(path), variant="single")
+    assert t.matcher == m
+    # a file of another matcher's options that the class does not take: one clear error
+    bad = weights.save(tmp_path / "bad.npz", "ncc", {"no_such_option": 1}, {})
+    with pytest.raises(InputError, match="bad.npz"):
+        Tracker(matcher="ncc", weights=str(bad))

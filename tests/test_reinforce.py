@@ -131,3 +131,45 @@ def test_update_sign_softmax_policy(success):
     ts, m = reinforce.update(ts, ro, opt, 0.95, 0, policy_net=net, dropout=False)
     after = float(policy.log_prob(ts.params, ro.maps[0, 0], ro.valid[0, 0], 2, net))
     assert (after > before) if success else (after < before), (before, after)
+
+
+def test_frame_iou_update_moves_pi_towards_the_best_template():
+    """The per-frame reward (extension): the expected IoU sum_i pi_i IoU_i rises, and so
+    does pi of the best template; a decision where every template agrees has no gradient."""
+    opt = reinforce.make_optimizer(0.05)
+    ts = reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4, capacity_success=8,
+                                    capacity_failure=8)
+    ro = _one_decision_rollout(True)._replace(
+        template_ious=jnp.array([[[0.1, 0.8, 0.3, jnp.nan]]]),
+        valid=jnp.array([[[True, True, True, False]]]))
+    maps, valid = ro.maps[0, 0], ro.valid[0, 0]
+    pi0 = policy.probabilities(policy.scores(ts.params, maps), valid)
+    ts, m = reinforce.update_frame_iou(ts, ro, opt, dropout=False)
+    pi1 = policy.probabilities(policy.scores(ts.params, maps), valid)
+    r = jnp.array([0.1, 0.8, 0.3, 0.0])
+    assert float(pi1[1]) > float(pi0[1]) and float(pi1 @ r) > float(pi0 @ r), (pi0, pi1)
+    assert float(pi1[3]) == 0.0 and np.isfinite(float(m["loss"]))
+    assert int(m["decisions"]) == 1
+    # same IoU everywhere (or none valid): zero loss gradient
+    g = jax.grad(reinforce.frame_iou_loss)(ts.params, maps, valid, jnp.array([0.5, 0.5, 0.5, 0.0]),
+                                           None, train=False)
+    assert max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g)) == 0.0
+    g = jax.grad(reinforce.frame_iou_loss)(ts.params, maps, valid, jnp.full(4, jnp.nan),
+                                           None, train=False)
+    assert max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g)) == 0.0
+
+
+def test_rollout_records_every_templates_iou():
+    seq = synthetic.make_sequence(5, n_frames=30, size=(128, 96), target_size=(24, 24))
+    frames = jnp.asarray(np.stack([seq.frame(i) for i in range(len(seq))]))
+    gt = jnp.asarray(seq.gt, jnp.float32)
+    params = tracker.Params({}, policy.init_policy(jax.random.PRNGKey(0)))
+    ro = reinforce.rollout(params, frames, gt, jnp.array([0]), jnp.array([21]),
+                           jax.random.PRNGKey(1), matchers.get("ncc"), TrackerConfig(interval=5), 20)
+    t = np.asarray(ro.template_ious)
+    v = np.asarray(ro.valid)
+    assert t.shape == (1, 20, 4)
+    assert np.all(np.isnan(t[~v])) and np.all((t[v] >= 0) & (t[v] <= 1))
+    # the chosen template's IoU is the tracker's own IoU for that frame
+    chosen = np.take_along_axis(t, np.asarray(ro.actions)[..., None], -1)[..., 0]
+    np.testing.assert_allclose(chosen, np.asarray(ro.ious), atol=1e-4)

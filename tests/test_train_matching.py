@@ -84,6 +84,38 @@ def test_xcorr_nano_shapes_frozen_backbone_and_export():
     np.testing.assert_allclose(np.asarray(logits(q)), np.asarray(logits(p)), rtol=1e-5, atol=1e-5)
 
 
+def test_xcorr_nano_dw_head_shapes_gradients_and_export():
+    from rdt_jax.matchers.xcorr import dw_correlate
+    k1, k2 = jax.random.split(jax.random.PRNGKey(5))
+    s = jax.random.normal(k1, (7, 8, 3))
+    t = jax.random.normal(k2, (3, 4, 3))
+    d = jax.jit(dw_correlate)(t, s)
+    assert d.shape == (5, 5, 3)
+    np.testing.assert_allclose(np.asarray(d.sum(-1)), np.asarray(jax.jit(_ref_corr)(t, s)), atol=1e-4)
+    np.testing.assert_allclose(float(d[1, 2, 0]), float((t[..., 0] * s[1:4, 2:6, 0]).sum()), rtol=1e-5)
+    with pytest.raises(ValueError):
+        XCorrNanoMatcher(head_kind="fc")
+    small = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8)
+    p = small.init_params(jax.random.PRNGKey(0))
+    assert p["head"]["dw1"]["kernel"].shape == (64, 8)
+    ti = jax.random.uniform(jax.random.PRNGKey(1), (32, 32, 3)) * 255
+    si = jax.random.uniform(jax.random.PRNGKey(2), (64, 64, 3)) * 255
+
+    @jax.jit
+    def logits(q):
+        return small.logits(q, small.embed_template(q, ti), small.embed_search(q, si))
+
+    z = logits(p)
+    assert z.shape == (31, 31) and bool(jnp.all(jnp.isfinite(z)))
+    assert abs(float(z.mean()) + 4.0) < 0.5          # starts near sigmoid(-4)
+    g = jax.jit(jax.grad(lambda q: logits(q).sum()))(p)
+    bb = max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g["backbone"]))
+    hd = max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g["head"]))
+    ad = max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g["features"]))
+    assert bb == 0.0 and hd > 0.0 and ad > 0.0
+    assert set(small.export_params(p)) == {"features", "head"}
+
+
 def _ref_corr(t, s):
     h, w, _ = t.shape
     oy, ox = s.shape[0] - h + 1, s.shape[1] - w + 1

@@ -31,10 +31,15 @@ VAL_SEQUENCES = list(splits.VALIDATION)
 TRAIN_SEQUENCES = list(splits.TRAIN)
 
 
+# presets: ``--config=experiments/configs/matching.py:<preset>`` -> (matcher, kwargs)
+PRESETS = {"xcorr_nano_dw": ("xcorr_nano", {"head_kind": "dw"})}
+
+
 def get_config(matcher: str = "xcorr") -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
-    c.matcher = matcher                  # xcorr | ycnn
-    c.matcher_kwargs = ml_collections.ConfigDict()   # constructor overrides (defaults ship)
+    matcher, kwargs = PRESETS.get(matcher, (matcher, {}))
+    c.matcher = matcher                  # xcorr | ycnn | xcorr_nano (or a preset name above)
+    c.matcher_kwargs = ml_collections.ConfigDict(kwargs)   # constructor overrides (defaults ship)
     c.workdir = ""                       # default: runs/matching-<matcher>
     c.seed = 0
 

@@ -30,6 +30,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.canvas = (480, 360)       # training frames letterboxed to one size (W, H)
     c.policy_extra = 0          # 0: the paper's policy (map only); 3: + template features
     c.policy_softmax = False    # False: pi = sigma_i / sum sigma_j (paper); True: softmax of logits
+    c.reward = "episode"        # "episode": +-1 per episode (paper); "iou": per-frame IoU of every template
     c.ckpt_every = 5            # updates
     c.snapshot_every = 10       # updates: a policy weights file in WORKDIR/snapshots (0: off)
     c.train_sequences = splits.TRAIN

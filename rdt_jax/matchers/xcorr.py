@@ -219,6 +219,29 @@ class Adjust(nn.Module):
         return x                                     # linear last: signed features
 
 
+def dw_correlate(t: jax.Array, s: jax.Array) -> jax.Array:
+    """Channel-wise (depthwise) valid correlation: ``(h, w, C)``, ``(H, W, C)`` ->
+    ``(H - h + 1, W - w + 1, C)``, ``out[y, x, c] = sum_{i, j} t[i, j, c] s[y + i, x + j, c]``
+    (``correlate`` is its sum over ``c``)."""
+    h, w, _ = t.shape
+    H, W, _ = s.shape
+    oy, ox = H - h + 1, W - w + 1
+    return sum(t[i, j] * s[i:i + oy, j:j + ox] for i in range(h) for j in range(w))
+
+
+class DWHead(nn.Module):
+    """1×1 tower on the depthwise correlation: ``(oy, ox, C) -> (oy, ox)`` logits."""
+
+    hidden: int = 64
+
+    @nn.compact
+    def __call__(self, d):
+        x = nn.relu(nn.Dense(self.hidden, name="dw1")(d))
+        # start near the Gaussian target's mean (~1.5 % of cells): sigmoid(-4) = 0.018
+        return nn.Dense(1, name="dw2", kernel_init=nn.initializers.normal(1e-3),
+                        bias_init=nn.initializers.constant(-4.0))(x)[..., 0]
+
+
 @dataclasses.dataclass(frozen=True)
 class XCorrNanoMatcher(XCorrMatcher):
     """The correlation matcher on NanoTrack v2's pretrained backbone (frozen).
@@ -233,6 +256,10 @@ class XCorrNanoMatcher(XCorrMatcher):
     search = 4 × the box -> 256×256 (64 px per target side, NanoTrack's own scale);
     stride 16 -> 8×8 and 16×16 features, 9×9 valid offsets over the middle half of the
     search crop, resampled to 31×31 as in ``xcorr``.
+
+    ``head="dw"`` (option): instead of one correlation summed over channels, a depthwise
+    correlation (9×9×C) read by a trained 1×1 tower (``DWHead``, C -> ``dw_hidden`` ->
+    1), so the head can weigh and combine channels the way SiamRPN++-style heads do.
     """
 
     name: str = "xcorr_nano"
@@ -242,6 +269,13 @@ class XCorrNanoMatcher(XCorrMatcher):
     search_factor: float = 4.0
     map_span: float = 0.5
     channels: Tuple[int, ...] = (96, 64)
+    head_kind: str = "xcorr"
+    dw_hidden: int = 64
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.head_kind not in ("xcorr", "dw"):
+            raise ValueError(f"head_kind must be 'xcorr' or 'dw', not {self.head_kind!r}")
 
     @property
     def stride(self) -> int:
@@ -253,9 +287,23 @@ class XCorrNanoMatcher(XCorrMatcher):
 
     def init_params(self, rng):
         backbone = _nano_backbone()
-        adjust = self.module.init(rng, jnp.zeros((1, 1, 48)))["params"]
+        k_a, k_h = jax.random.split(rng)
+        adjust = self.module.init(k_a, jnp.zeros((1, 1, 48)))["params"]
+        if self.head_kind == "dw":
+            head = DWHead(self.dw_hidden).init(k_h, jnp.zeros((1, 1, self.channels[-1])))["params"]
+            return {"backbone": backbone, "features": adjust, "head": head}
         return {"backbone": backbone, "features": adjust, "gain": jnp.asarray(10.0, jnp.float32),
                 "bias": jnp.asarray(-4.0, jnp.float32)}
+
+    def logits(self, params, t_emb, s_emb, train=False, rng=None):
+        """``(31, 31)`` pre-sigmoid map (``head_kind="dw"``: the depthwise tower's)."""
+        if self.head_kind == "xcorr":
+            return super().logits(params, t_emb, s_emb, train, rng)
+        h, w, _ = t_emb.shape
+        d = dw_correlate(t_emb, s_emb) / float(h * w)
+        z = DWHead(self.dw_hidden).apply({"params": params["head"]}, d)
+        m = jnp.asarray(resize_matrix(z.shape[0], self.map_size))
+        return m @ z @ m.T
 
     def export_params(self, params):
         """What a weights file stores: the trained layers only (the backbone is the shipped
