@@ -265,7 +265,12 @@ class Tracker:
         every parameter's bytes (the key of result caches)."""
         import hashlib
         import json
-        h = hashlib.sha1(json.dumps({"matcher": self.matcher.name, "config": self.config.to_dict(),
+        m = self.matcher
+        try:     # the name alone for a default-built matcher (keeps existing cache keys)
+            mkey = m.name if m == type(m)() else repr(m)
+        except Exception:   # noqa: BLE001 - a matcher class without defaults
+            mkey = repr(m)
+        h = hashlib.sha1(json.dumps({"matcher": mkey, "config": self.config.to_dict(),
                                      "policy": repr(self.policy_net), "seed": self.seed}, sort_keys=True).encode())
         for leaf in jax.tree_util.tree_leaves(self.params):
             a = np.asarray(leaf)

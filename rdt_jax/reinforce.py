@@ -268,8 +268,10 @@ def frame_iou_loss(pparams, maps, valid, t_iou, rng,
                    donate_argnums=(0,))
 def update_frame_iou(ts: PolicyTrainState, ro: Rollout, optimizer,
                      policy_net: policy.PolicyNet = policy.PolicyNet(), dropout: bool = True):
-    """Extension (``reward="iou"``): one Adagrad step on the mean of ``frame_iou_loss``
-    over the batch's real decisions (more than one template, ground truth present). The
+    """Extension (``reward="iou"``): one Adagrad step on the sum of ``frame_iou_loss``
+    over the batch's real decisions (more than one template, ground truth present), a sum
+    like the paper's loss (a mean over ~1,000 decisions leaves gradients so small that
+    Adagrad's initial accumulator of 0.1 all but stops the weights). The
     replay memories are not read (nor written): every decision of the batch already
     carries the reward of every action. Returns ``(new_state, metrics)``."""
     rng, k_d = jax.random.split(ts.rng)
@@ -282,7 +284,7 @@ def update_frame_iou(ts: PolicyTrainState, ro: Rollout, optimizer,
     def total(p):
         losses = jax.vmap(lambda m, v, r, k, e: frame_iou_loss(p, m, v, r, k, policy_net,
                                                                dropout, e))(maps, valid, tiou, keys, ex)
-        return jnp.where(real, losses, 0.0).sum() / jnp.maximum(real.sum(), 1)
+        return jnp.where(real, losses, 0.0).sum()
 
     loss, grads = jax.value_and_grad(total)(ts.params)
     upd, opt_state = optimizer.update(grads, ts.opt_state, ts.params)

@@ -152,3 +152,11 @@ def test_matcher_rebuilt_from_the_weights_files_options(tmp_path):
     bad = weights.save(tmp_path / "bad.npz", "ncc", {"no_such_option": 1}, {})
     with pytest.raises(InputError, match="bad.npz"):
         Tracker(matcher="ncc", weights=str(bad))
+
+
+def test_fingerprint_tells_matcher_options_and_configs_apart():
+    from rdt_jax.matchers.ncc import NCCMatcher
+    a = Tracker(matcher="ncc", variant="ml").fingerprint()
+    assert a == Tracker(matcher=NCCMatcher(), variant="ml").fingerprint()
+    assert a != Tracker(matcher=NCCMatcher(template_size=40), variant="ml").fingerprint()
+    assert a != Tracker(matcher="ncc", variant="single").fingerprint()
