@@ -24,8 +24,10 @@ from rdt_jax import benchmark, datasets, metrics
 from rdt_jax.api import Tracker
 
 
-def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, **over):
-    t = Tracker.from_pretrained(matcher=matcher, variant=variant, policy_weights=policy_weights, **over)
+def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, weights=None,
+                **over):
+    t = Tracker.from_pretrained(matcher=matcher, variant=variant, policy_weights=policy_weights,
+                                weights=weights, **over)
     key = t.fingerprint()              # config, weights and policy: what decides the boxes
     name = f"{matcher}-{variant}-{key}"
     scores, per, fps = [], {}, []
@@ -51,6 +53,7 @@ def main():
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION))
     ap.add_argument("--policy-weights", default=None)
+    ap.add_argument("--weights", default=None, help="matcher weights file (default: the shipped one)")
     ap.add_argument("--interval", type=int, default=None)
     ap.add_argument("--scale-lr", type=float, default=None, help="TrackerConfig.scale_lr")
     ap.add_argument("--scale-penalty", type=float, default=None, help="TrackerConfig.scale_penalty")
@@ -70,7 +73,7 @@ def main():
     for v in a.variants:
         t0 = time.time()
         res[v] = run_variant(a.matcher, v, paths, benchmark.ResultCache(ROOT / "results" / "cache"), a.force,
-                             a.policy_weights, **over)
+                             a.policy_weights, a.weights, **over)
         print(f"{a.matcher:>10} {v:>7}: AUC {res[v]['auc']:.3f}  P@20 {res[v]['precision20']:.3f}  "
               f"fps {res[v]['fps']:.1f}  ({time.time() - t0:.0f} s)", flush=True)
     out = Path(a.out)

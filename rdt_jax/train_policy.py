@@ -152,6 +152,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     reward = str(cfg.get("reward", "episode"))
     if reward not in ("episode", "iou"):
         raise ValueError(f"reward must be 'episode' (the paper's) or 'iou', not {reward!r}")
+    iou_steps = max(1, int(cfg.get("iou_steps", 1)))
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
@@ -161,8 +162,9 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             ro = reinforce.rollout(params._replace(policy=ts.params), c.frames,
                                    gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
                                    rng, m, tcfg, horizon, net)
-            if reward == "iou":
-                ts, met = reinforce.update_frame_iou(ts, ro, opt, net)
+            if reward == "iou":      # exact per-state objective: several steps on one rollout
+                for _ in range(iou_steps):
+                    ts, met = reinforce.update_frame_iou(ts, ro, opt, net)
             else:
                 ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
             met = {k: float(v) for k, v in met.items()}
@@ -174,9 +176,10 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             log.flush()
             bar.update(cfg.batch)
             bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
-            if int(ts.step) % cfg.ckpt_every == 0:
+            n_ro = episodes // cfg.batch          # rollouts so far (= updates, unless iou_steps > 1)
+            if n_ro % cfg.ckpt_every == 0:
                 mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}))
-            if snap and int(ts.step) % snap == 0:   # weights files along the way (curves)
+            if snap and n_ro % snap == 0:   # weights files along the way (curves)
                 export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
                        episodes, cfg)
     finally:

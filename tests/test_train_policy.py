@@ -39,3 +39,21 @@ def test_letterbox_keeps_boxes_on_the_target():
     np.testing.assert_allclose(c.gt[0, 2:], s.gt[0, 2:] * 0.5)
     np.testing.assert_allclose(c.gt[0, 1], s.gt[0, 1] * 0.5 + 25)
     assert train_policy.bucket(49) == 50 and train_policy.bucket(51) == 100 and train_policy.bucket(301) == 400
+
+
+def test_smoke_run_frame_iou_reward(tmp_path):
+    data = tmp_path / "data"
+    for s in (1, 2):
+        synthetic.write_sequence(synthetic.make_sequence(s, n_frames=30, size=(128, 96),
+                                                         target_size=(24, 24), name=f"syn{s}"),
+                                 data / f"syn{s}")
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"),
+                      ["episodes=2", "reward=iou", "iou_steps=3", "policy_softmax=True"])
+    r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
+    assert r["episodes"] == 2 and r["updates"] == 3        # 3 optimiser steps on one rollout
+    assert weights.load(r["weights"])[0]["policy_kwargs"]["softmax"] is True
+    assert (tmp_path / "run" / "snapshots" / "policy_ncc_ep00002.npz").is_file()
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["reward=bogus"])
+    import pytest
+    with pytest.raises(ValueError, match="reward"):
+        train_policy.train(cfg, str(tmp_path / "run2"), str(data), progress=False)
