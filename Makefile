@@ -39,11 +39,11 @@ convert-nanotrack: $(STAMP)
 clean:
 	rm -rf $(OUT) .pytest_cache
 
-## make train-policy [MATCHER=ncc CONFIG=experiments/configs/policy.py]: resumable
+## make train-policy [MATCHER=ncc POLICY_CONFIG=experiments/configs/policy.py POLICY_ARGS="key=value ..."]: resumable
 POLICY_CONFIG ?= experiments/configs/policy.py
 PMATCHER ?= $(or $(MATCHER),ncc)
 train-policy: $(STAMP)
-	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir runs/policy-$(PMATCHER) matcher=$(PMATCHER)
+	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir runs/policy-$(PMATCHER) matcher=$(PMATCHER) $(POLICY_ARGS)
 
 ## make internal-comparison [MATCHER=ncc] [POLICY=file.npz]: rdt / ml / rand / single / oracle
 ## on validation (rdt uses the shipped policy of the matcher unless POLICY is given)
