@@ -16,7 +16,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from common import ROOT  # noqa: F401
+from common import ROOT, sequence_paths  # noqa: F401
 
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -80,11 +80,7 @@ def main():
     ap.add_argument("--margin", type=float, default=0.1)
     ap.add_argument("--out", default=str(ROOT / "reports"))
     a = ap.parse_args()
-    paths = [Path(a.data) / s for s in a.sequences]
-    missing = [str(p) for p in paths if not p.is_dir()]
-    if missing:
-        print(f"error: missing sequences: {', '.join(missing)}", file=sys.stderr)
-        return 2
+    paths = sequence_paths(a.data, a.sequences)
     res = {}
     for w in a.policy_weights:
         r = judge(a.matcher, w, paths, a.margin)

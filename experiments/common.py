@@ -11,6 +11,17 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+def sequence_paths(data, names) -> list:
+    """``data / name`` for each sequence name; prints one error line and exits 2 when any
+    folder is missing."""
+    paths = [Path(data) / s for s in names]
+    missing = [str(p) for p in paths if not p.is_dir()]
+    if missing:
+        print(f"error: missing sequences: {', '.join(missing)}", file=sys.stderr)
+        raise SystemExit(2)
+    return paths
+
+
 def load_config(path: str, overrides):
     spec = importlib.util.spec_from_file_location("exp_config", path)
     mod = importlib.util.module_from_spec(spec)

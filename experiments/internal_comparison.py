@@ -15,7 +15,7 @@ import time
 import warnings
 from pathlib import Path
 
-from common import ROOT  # noqa: F401
+from common import ROOT, sequence_paths  # noqa: F401
 
 import numpy as np
 
@@ -61,11 +61,7 @@ def main():
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args()
-    paths = [Path(a.data) / s for s in a.sequences]
-    missing = [str(p) for p in paths if not p.is_dir()]
-    if missing:
-        print(f"error: missing sequences: {', '.join(missing)}", file=sys.stderr)
-        return 2
+    paths = sequence_paths(a.data, a.sequences)
     over = {"interval": a.interval} if a.interval else {}
     over.update({k: v for k, v in (("scale_lr", a.scale_lr), ("scale_penalty", a.scale_penalty))
                  if v is not None})

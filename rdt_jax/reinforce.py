@@ -98,8 +98,8 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
             st, box, info = tracker.step(params, st, frames[idx], matcher, cfg, None, policy_net)
             g = gt[idx]
             g_ok = jnp.all(jnp.isfinite(g)) & (g[2] > 0) & (g[3] > 0)
-            iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), tracker.xywh_to_cxcywh(jnp.nan_to_num(g)))
             g_c = tracker.xywh_to_cxcywh(jnp.nan_to_num(g))
+            iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), g_c)
             t_iou = tracker.box_iou(info.boxes, g_c[None])           # every template's box
             out = (info.maps, info.valid, info.chosen, t < length, info.extra, box,
                    jnp.where(g_ok, iou, jnp.nan), jnp.where(g_ok & info.valid, t_iou, jnp.nan))

@@ -148,7 +148,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     params = tracker.Params(mparams, None)
     t_start = time.time()
     recent = []
-    snap = int(cfg.get("snapshot_every", 0) or 0)     # weights files every `snap` updates
+    snap = int(cfg.get("snapshot_every", 0) or 0)     # weights files every `snap` rollouts
     reward = str(cfg.get("reward", "episode"))
     if reward not in ("episode", "iou"):
         raise ValueError(f"reward must be 'episode' (the paper's) or 'iou', not {reward!r}")

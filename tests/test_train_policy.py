@@ -11,12 +11,17 @@ sys.path.insert(0, str(ROOT / "experiments"))
 from common import load_config  # noqa: E402
 
 
-def test_smoke_run_and_resume(tmp_path):
+def _synthetic_data(tmp_path):
     data = tmp_path / "data"
     for s in (1, 2):
         synthetic.write_sequence(synthetic.make_sequence(s, n_frames=30, size=(128, 96),
                                                          target_size=(24, 24), name=f"syn{s}"),
                                  data / f"syn{s}")
+    return data
+
+
+def test_smoke_run_and_resume(tmp_path):
+    data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=2"])
     r1 = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
     assert r1["episodes"] == 2 and r1["updates"] == 1
@@ -42,11 +47,7 @@ def test_letterbox_keeps_boxes_on_the_target():
 
 
 def test_smoke_run_frame_iou_reward(tmp_path):
-    data = tmp_path / "data"
-    for s in (1, 2):
-        synthetic.write_sequence(synthetic.make_sequence(s, n_frames=30, size=(128, 96),
-                                                         target_size=(24, 24), name=f"syn{s}"),
-                                 data / f"syn{s}")
+    data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"),
                       ["episodes=2", "reward=iou", "iou_steps=3", "policy_softmax=True"])
     r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)

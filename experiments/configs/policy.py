@@ -32,8 +32,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.policy_softmax = False    # False: pi = sigma_i / sum sigma_j (paper); True: softmax of logits
     c.reward = "episode"        # "episode": +-1 per episode (paper); "iou": per-frame IoU of every template
     c.iou_steps = 1             # reward="iou": optimiser steps per rollout (its objective is exact per state)
-    c.ckpt_every = 5            # updates
-    c.snapshot_every = 10       # updates: a policy weights file in WORKDIR/snapshots (0: off)
+    c.ckpt_every = 5            # rollouts (= updates unless reward="iou" with iou_steps > 1)
+    c.snapshot_every = 10       # rollouts: a policy weights file in WORKDIR/snapshots (0: off)
     c.train_sequences = splits.TRAIN
     c.validation_sequences = splits.VALIDATION
     return c

@@ -190,7 +190,10 @@ class XCorrMatcher(Matcher):
         """``(31, 31)`` pre-sigmoid map."""
         h, w, c = t_emb.shape
         corr = correlate(t_emb, s_emb) / float(h * w * c)
-        z = params["gain"] * corr + params["bias"]
+        return self._resample(params["gain"] * corr + params["bias"])
+
+    def _resample(self, z):
+        """Raw ``(k, k)`` correlation logits -> ``(map_size, map_size)``, corner-aligned."""
         m = jnp.asarray(resize_matrix(z.shape[0], self.map_size))
         return m @ z @ m.T
 
@@ -257,7 +260,7 @@ class XCorrNanoMatcher(XCorrMatcher):
     stride 16 -> 8×8 and 16×16 features, 9×9 valid offsets over the middle half of the
     search crop, resampled to 31×31 as in ``xcorr``.
 
-    ``head="dw"`` (option): instead of one correlation summed over channels, a depthwise
+    ``head_kind="dw"`` (option): instead of one correlation summed over channels, a depthwise
     correlation (9×9×C) read by a trained 1×1 tower (``DWHead``, C -> ``dw_hidden`` ->
     1), so the head can weigh and combine channels the way SiamRPN++-style heads do.
     """
@@ -301,13 +304,11 @@ class XCorrNanoMatcher(XCorrMatcher):
             return super().logits(params, t_emb, s_emb, train, rng)
         h, w, _ = t_emb.shape
         d = dw_correlate(t_emb, s_emb) / float(h * w)
-        z = DWHead(self.dw_hidden).apply({"params": params["head"]}, d)
-        m = jnp.asarray(resize_matrix(z.shape[0], self.map_size))
-        return m @ z @ m.T
+        return self._resample(DWHead(self.dw_hidden).apply({"params": params["head"]}, d))
 
     def export_params(self, params):
         """What a weights file stores: the trained layers only (the backbone is the shipped
-        NanoTrack v2 file's, read back by ``_features`` when a params tree lacks it)."""
+        NanoTrack v2 file's, read back by ``_raw_features`` when a params tree lacks it)."""
         return {k: v for k, v in params.items() if k != "backbone"}
 
     def _raw_features(self, params, x):
