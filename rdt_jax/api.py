@@ -116,7 +116,7 @@ def _default_matcher() -> str:
     return "ncc"
 
 
-def _matcher_for(name: str, path=None) -> matchers.Matcher:
+def matcher_for(name: str, path=None) -> matchers.Matcher:
     """The matcher ``name``, rebuilt with the constructor arguments its weights file
     (``path``, else the shipped one) stores, so a file trained with non-default options
     (e.g. ``xcorr_nano`` with ``head_kind="dw"``) loads into the network it was trained on."""
@@ -161,7 +161,7 @@ class Tracker:
         except (TypeError, ValueError) as e:
             raise InputError(str(e)) from None
         self.config = cfg
-        self.matcher = matcher if isinstance(matcher, matchers.Matcher) else _matcher_for(matcher, weights)
+        self.matcher = matcher if isinstance(matcher, matchers.Matcher) else matcher_for(matcher, weights)
         self.color = color
         self.seed = seed
         self.weights_note = ""

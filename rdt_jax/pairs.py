@@ -52,7 +52,7 @@ import numpy as np
 from rdt_jax import datasets
 
 __all__ = ["Geometry", "PairOptions", "Batch", "RegionCache", "StillSet", "PairSampler",
-           "gaussian_map", "target_cell", "load_sources", "matplotlib_stills"]
+           "gaussian_map", "box_iou_np", "target_cell", "load_sources", "matplotlib_stills"]
 
 
 # --------------------------------------------------------------------------- geometry
@@ -98,6 +98,14 @@ def target_cell(target_xy: np.ndarray, window: np.ndarray, geo: Geometry) -> np.
     """
     off = (np.asarray(target_xy, np.float64) - window[:2]) / window[2:]
     return (off / geo.map_span + 0.5) * (geo.map_size - 1)
+
+
+def box_iou_np(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two centre-form boxes ``(cx, cy, w, h)``."""
+    iw = max(0.0, min(a[0] + a[2] / 2, b[0] + b[2] / 2) - max(a[0] - a[2] / 2, b[0] - b[2] / 2))
+    ih = max(0.0, min(a[1] + a[3] / 2, b[1] + b[3] / 2) - max(a[1] - a[3] / 2, b[1] - b[3] / 2))
+    inter = iw * ih
+    return float(inter / max(a[2] * a[3] + b[2] * b[3] - inter, 1e-12))
 
 
 def gaussian_map(cell_xy: np.ndarray, n: int, sigma: float) -> np.ndarray:
@@ -152,6 +160,14 @@ class PairOptions:
     p_sequence: float = 0.6          # source weights (normalised)
     p_still: float = 0.4
     p_negative: float = 0.05         # template from another image, target all zero
+    # misaligned templates (off by default): with probability ``p_misalign`` a sequence
+    # pair's template is cropped from a box shifted by up to ``misalign_shift`` target sides
+    # (and rescaled by up to ``misalign_scale``), and its target peaks where that crop's
+    # content sits in the search frame with height IoU(shifted box, true box), so a
+    # template cut from a drifted box answers with a lower peak (what ``ml`` compares)
+    p_misalign: float = 0.0
+    misalign_shift: float = 0.5
+    misalign_scale: float = 1.25
     # augmentation
     colour_jitter: float = 0.25      # brightness / contrast / saturation amplitude
     p_gray: float = 0.1
@@ -315,6 +331,8 @@ class Batch:
     templates: ``(B, T, T, 3)`` float32 in [0, 255]; searches: ``(B, S, S, 3)``;
     targets: ``(B, m, m)`` float32 Gaussian maps (all zero for negatives);
     cells: ``(B, 2)`` true ``(col, row)`` map coordinates (NaN for negatives);
+    heights: ``(B,)`` peak of each target map (1, the template's IoU when misaligned, 0
+    for negatives);
     cell_px: ``(B, 2)`` frame pixels per map cell along x and y (for peak errors in pixels);
     box_wh: ``(B, 2)`` target size in frame pixels.
     """
@@ -325,6 +343,7 @@ class Batch:
     cells: np.ndarray
     cell_px: np.ndarray
     box_wh: np.ndarray
+    heights: Optional[np.ndarray] = None
 
     def arrays(self) -> dict:
         """The arrays the jitted step sees."""
@@ -363,20 +382,24 @@ class PairSampler:
         t = np.stack([o[0] for o in out])
         s = np.stack([o[1] for o in out])
         cells = np.stack([o[2] for o in out])
+        heights = np.array([o[5] if np.all(np.isfinite(c)) else 0.0
+                            for o, c in zip(out, cells)], np.float32)
         targets = np.stack([
-            gaussian_map(c, g.map_size, self.opts.sigma) if np.all(np.isfinite(c))
-            else np.zeros((g.map_size, g.map_size), np.float32) for c in cells])
+            h * gaussian_map(c, g.map_size, self.opts.sigma) if np.all(np.isfinite(c))
+            else np.zeros((g.map_size, g.map_size), np.float32) for c, h in zip(cells, heights)])
         return Batch(t, s, targets, cells.astype(np.float32),
                      np.stack([o[3] for o in out]).astype(np.float32),
-                     np.stack([o[4] for o in out]).astype(np.float32))
+                     np.stack([o[4] for o in out]).astype(np.float32), heights)
 
     def pair(self, rng: np.random.Generator):
-        """One pair: ``(template, search, cell (2,), cell_px (2,), box_wh (2,))``."""
+        """One pair: ``(template, search, cell (2,), cell_px (2,), box_wh (2,), height)``."""
         o, g = self.opts, self.geo
         use_seq = self._seq_p is not None and rng.uniform() < self._p_seq
         flip = o.augment and rng.uniform() < o.p_flip
+        height = 1.0
         if use_seq:
-            tmpl, search, tgt, win, wh = self._sequence_pair(rng, flip)
+            misalign = o.augment and o.p_misalign > 0 and rng.uniform() < o.p_misalign
+            tmpl, search, tgt, win, wh, height = self._sequence_pair(rng, flip, misalign)
         else:
             tmpl, search, tgt, win, wh = self._still_pair(rng, flip)
         cell = target_cell(tgt, win, g)
@@ -388,7 +411,7 @@ class PairSampler:
         if o.augment:
             tmpl, search = self._augment(rng, tmpl, search, cell)
         cell_px = win[2:] * g.map_span / (g.map_size - 1)
-        return tmpl, search, cell, cell_px, wh
+        return tmpl, search, cell, cell_px, wh, float(height)
 
     # ----- sources
     def _search_window(self, rng, box: np.ndarray) -> np.ndarray:
@@ -404,7 +427,7 @@ class PairSampler:
         win[:2] = box[:2] - off * win[2:]      # target sits at offset `off` of the crop's side
         return win
 
-    def _sequence_pair(self, rng, flip):
+    def _sequence_pair(self, rng, flip, misalign: bool = False):
         c, g, o = self.cache, self.geo, self.opts
         s = int(rng.choice(len(self._seq_p), p=self._seq_p))
         n = int(c.seq_len[s])
@@ -412,10 +435,22 @@ class PairSampler:
         d = int(rng.integers(-o.max_gap, o.max_gap + 1)) if n > 1 else 0
         u = int(np.clip(t + d, 0, n - 1))
         kt, ku = int(c.seq_start[s] + t), int(c.seq_start[s] + u)
-        tmpl = c.crop(kt, g.template_window(c.boxes[kt]), g.template_size, flip=flip)
-        win = self._search_window(rng, c.boxes[ku])
+        bt, bu = c.boxes[kt], c.boxes[ku].copy()
+        height = 1.0
+        if misalign:
+            # the template is cut from a drifted box; its content sits at the same
+            # relative offset from the target in the search frame
+            rel = rng.uniform(-1, 1, 2) * o.misalign_shift
+            sc = math.exp(rng.uniform(-1, 1) * math.log(max(o.misalign_scale, 1.0)))
+            tb = np.concatenate([bt[:2] + rel * bt[2:], bt[2:] * sc])
+            height = box_iou_np(tb, bt)
+            bu[:2] = bu[:2] + rel * bu[2:]
+        else:
+            tb = bt
+        tmpl = c.crop(kt, g.template_window(tb), g.template_size, flip=flip)
+        win = self._search_window(rng, bu)
         search = c.crop(ku, win, g.search_size, flip=flip)
-        return tmpl, search, c.boxes[ku][:2], win, c.boxes[ku][2:]
+        return tmpl, search, bu[:2], win, bu[2:], height
 
     def _random_box(self, rng, img_hw) -> np.ndarray:
         h_img, w_img = img_hw
@@ -458,7 +493,7 @@ class PairSampler:
 
     def _cache_patch_pair(self, rng, flip):
         # no stills: a random patch of a cached region, seen at another frame's jitter
-        return self._sequence_pair(rng, flip)
+        return self._sequence_pair(rng, flip)[:5]
 
     def _random_patch(self, rng, size: int) -> np.ndarray:
         """A crop of some other image (negatives and distractors)."""

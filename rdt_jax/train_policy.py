@@ -112,7 +112,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     work = Path(workdir).resolve()
     work.mkdir(parents=True, exist_ok=True)
     (work / "config.json").write_text(cfg.to_json(indent=2))
-    m = matchers.get(cfg.matcher)
+    from rdt_jax.api import matcher_for   # the matcher its weights file was trained as
+    m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
                          scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty, variant="rdt")
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))

@@ -283,3 +283,46 @@ def test_interrupted_run_resumes_to_identical_params(tmp_path):
     _, p2, _ = weights.load(out)
     for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(p2)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_misaligned_templates_peak_at_their_content_with_iou_height():
+    m = matchers.get("xcorr")
+    geo = pairs.Geometry.from_matcher(m)
+    opts = pairs.PairOptions(p_still=0.0, p_negative=0.0, p_misalign=1.0, misalign_scale=1.0,
+                             max_gap=0)
+    _, cache = _synthetic_cache(geo, opts, n_seq=1)
+    smp = pairs.PairSampler(geo, opts, cache, None, seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        tmpl, _, tgt, win, wh, h = smp._sequence_pair(rng, False, True)
+        # Δ = 0: the template was cut around `tgt` at the target's size, in the same frame
+        k = int(np.argmin([np.abs(b[2:] - wh).sum() + np.abs(
+            cache.crop(j, geo.template_window(np.r_[tgt, wh]), geo.template_size) - tmpl).mean()
+            for j, b in enumerate(cache.boxes)]))
+        np.testing.assert_allclose(
+            cache.crop(k, geo.template_window(np.r_[tgt, wh]), geo.template_size), tmpl)
+        assert h == pytest.approx(pairs.box_iou_np(np.r_[tgt, wh], cache.boxes[k]))
+        assert 0.0 < h <= 1.0
+    # batch targets peak at the pair's height (< 1 for a shifted crop); off: all heights 1
+    b = smp.batch(0, 16)
+    peak = b.targets.reshape(16, -1).max(1)     # the Gaussian's grid maximum is >= 0.89
+    assert np.all(peak <= b.heights + 1e-6) and np.all(peak >= 0.88 * b.heights)
+    assert b.heights.min() < 0.9 and b.heights.max() <= 1.0
+    off = pairs.PairSampler(geo, pairs.PairOptions(p_still=0.0, p_negative=0.0), cache, None, 3)
+    assert np.all(off.batch(0, 8).heights == 1.0)
+    assert pairs.box_iou_np(np.array([0, 0, 2, 2.0]), np.array([1, 0, 2, 2.0])) == pytest.approx(1 / 3)
+
+
+def test_xcorr_nano_head_only_params_work_inside_jit_first():
+    """A head-only weights file (the backbone is looked up from the shipped NanoTrack
+    file) evaluated first inside jit must not cache tracers (a second call would fail)."""
+    from rdt_jax.matchers import xcorr
+    m = XCorrNanoMatcher(head_kind="dw")
+    p = m.export_params(m.init_params(jax.random.PRNGKey(0)))
+    xcorr._nano_backbone.cache_clear()
+    assert "backbone" not in p
+    t = jnp.zeros((m.template_size, m.template_size, 3))
+    s = jnp.zeros((m.search_size, m.search_size, 3))
+    f = jax.jit(lambda p, t, s: m.head(p, m.embed_template(p, t), m.embed_search(p, s)))
+    assert f(p, t, s).shape == (31, 31)
+    assert jax.jit(lambda p, t: m.embed_template(p, t))(p, t + 1).shape[-1] > 0

@@ -203,9 +203,12 @@ class XCorrMatcher(Matcher):
 
 @functools.lru_cache(maxsize=1)
 def _nano_backbone():
-    """The shipped NanoTrack v2 backbone parameters (loaded once)."""
+    """The shipped NanoTrack v2 backbone parameters (loaded once, as host constants, so
+    a first call from inside a jit trace caches arrays and not tracers)."""
     from rdt_jax.matchers.nanotrack import load_nanotrack_params
-    return load_nanotrack_params()["backbone"]
+    with jax.ensure_compile_time_eval():
+        bb = load_nanotrack_params()["backbone"]
+    return jax.tree_util.tree_map(np.asarray, bb)
 
 
 class Adjust(nn.Module):
