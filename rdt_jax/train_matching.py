@@ -181,6 +181,20 @@ def peak_errors(maps: np.ndarray, batch: pairs.Batch) -> Dict[str, float]:
             "err_box": float(rel.mean()), "within_quarter": float((rel < 0.25).mean())}
 
 
+def peak_ranking(maps: np.ndarray, heights: np.ndarray, margin: float = 0.2) -> Dict[str, float]:
+    """Does a map's peak rank templates by their quality? Over every two pairs whose
+    target heights (template IoU) differ by more than ``margin``, the fraction where the
+    better template also gives the higher peak (0.5: peaks say nothing; ``ml`` picks by
+    peak), and the Pearson correlation of peak and height."""
+    pk = maps.reshape(len(maps), -1).max(-1).astype(np.float64)
+    h = np.asarray(heights, np.float64)
+    dh = h[:, None] - h[None, :]
+    sel = dh > margin
+    agree = float((pk[:, None] > pk[None, :])[sel].mean()) if sel.any() else float("nan")
+    corr = float(np.corrcoef(pk, h)[0, 1]) if pk.std() > 0 and h.std() > 0 else float("nan")
+    return {"rank_agreement": agree, "corr": corr, "pairs": int(sel.sum())}
+
+
 # --------------------------------------------------------------------------- tracking
 
 class _Head:

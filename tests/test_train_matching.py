@@ -326,3 +326,15 @@ def test_xcorr_nano_head_only_params_work_inside_jit_first():
     f = jax.jit(lambda p, t, s: m.head(p, m.embed_template(p, t), m.embed_search(p, s)))
     assert f(p, t, s).shape == (31, 31)
     assert jax.jit(lambda p, t: m.embed_template(p, t))(p, t + 1).shape[-1] > 0
+
+
+def test_peak_ranking_hand_computed():
+    maps = np.zeros((3, 2, 2), np.float32)
+    maps[0, 0, 0], maps[1, 1, 1], maps[2, 0, 1] = 0.9, 0.5, 0.7
+    # heights 1.0 > 0.6 > 0.3: comparisons with a gap > 0.2 are (0,1), (0,2), (1,2)
+    r = train_matching.peak_ranking(maps, np.array([1.0, 0.6, 0.3]))
+    assert r["pairs"] == 3
+    assert r["rank_agreement"] == pytest.approx(2 / 3)    # 0.9>0.5, 0.9>0.7, but 0.5<0.7
+    np.testing.assert_allclose(r["corr"], np.corrcoef([0.9, 0.5, 0.7], [1.0, 0.6, 0.3])[0, 1])
+    flipped = train_matching.peak_ranking(maps, np.array([0.3, 0.6, 1.0]))
+    assert flipped["rank_agreement"] == pytest.approx(1 / 3)
