@@ -33,7 +33,7 @@ import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -90,15 +90,51 @@ class TrainState(train_state.TrainState):
 
 
 @functools.lru_cache(maxsize=None)
-def _adam(learning_rate: float) -> optax.GradientTransformation:
-    # one object per rate: ``tx`` is a static field of the state, so an equal object lets
-    # a second run in the same process reuse the compiled step
-    return optax.adam(learning_rate)
+def _adam(learning_rate: float, trainable: Tuple[str, ...] = ()) -> optax.GradientTransformation:
+    # one object per setting: ``tx`` is a static field of the state, so an equal object
+    # lets a second run in the same process reuse the compiled step
+    if not trainable:
+        return optax.adam(learning_rate)
+
+    def labels(params):
+        return {k: jax.tree_util.tree_map(lambda _: "train" if k in trainable else "freeze", v)
+                for k, v in params.items()}
+
+    return optax.multi_transform({"train": optax.adam(learning_rate),
+                                  "freeze": optax.set_to_zero()}, labels)
+
+
+def trainable_keys(cfg) -> Tuple[str, ...]:
+    """``cfg.trainable``: comma-separated top-level parameter groups to train (empty: all)."""
+    return tuple(k.strip() for k in str(cfg.get("trainable", "") or "").split(",") if k.strip())
+
+
+def init_from_file(params, path) -> dict:
+    """``params`` with every group a weights file holds replaced by the file's (fine-tuning:
+    ``cfg.init_from``); groups the file lacks keep their fresh initialisation."""
+    meta, loaded, _ = weights.load(path)
+    if not loaded:
+        raise ValueError(f"{path} holds no matcher parameters")
+    out = dict(params)
+    for k, v in loaded.items():
+        if k not in params:
+            raise ValueError(f"{path}: parameter group {k!r} is not in this matcher")
+        want = jax.tree_util.tree_map(np.shape, params[k])
+        got = jax.tree_util.tree_map(np.shape, v)
+        if want != got:
+            raise ValueError(f"{path}: parameter group {k!r} has other shapes than this matcher's")
+        out[k] = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), v)
+    return out
 
 
 def create_state(matcher, cfg, rng: Array) -> TrainState:
     params = matcher.init_params(rng)
-    return TrainState.create(apply_fn=None, params=params, tx=_adam(float(cfg.learning_rate)))
+    keys = trainable_keys(cfg)
+    unknown = sorted(set(keys) - set(params))
+    if unknown:
+        raise ValueError(f"trainable groups {unknown} not in {sorted(params)}")
+    return TrainState.create(apply_fn=None, params=params,
+                             tx=_adam(float(cfg.learning_rate), keys))
 
 
 def _ckpt_tree(state: TrainState) -> dict:
@@ -473,6 +509,8 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
         state = state.replace(step=restored["step"], params=restored["params"],
                               opt_state=restored["opt_state"])
         start = int(restored["step"])
+    elif cfg.get("init_from"):
+        state = state.replace(params=init_from_file(state.params, cfg.init_from))
     log.write(kind="info", step=start, time=time.time(),
               event="resume" if start else "start", matcher=matcher.name,
               n_params=int(sum(x.size for x in jax.tree_util.tree_leaves(state.params))))

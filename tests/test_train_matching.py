@@ -338,3 +338,48 @@ def test_peak_ranking_hand_computed():
     np.testing.assert_allclose(r["corr"], np.corrcoef([0.9, 0.5, 0.7], [1.0, 0.6, 0.3])[0, 1])
     flipped = train_matching.peak_ranking(maps, np.array([0.3, 0.6, 1.0]))
     assert flipped["rank_agreement"] == pytest.approx(1 / 3)
+
+
+def test_quality_head_moves_peak_height_not_position_and_fine_tunes_alone(tmp_path):
+    import ml_collections
+    base = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8)
+    qm = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8,
+                          quality=True)
+    p = qm.init_params(jax.random.PRNGKey(0))
+    assert p["quality"]["q1"]["kernel"].shape == (64, 8)
+    assert p["quality"]["q2"]["kernel"].shape == (2 * 2 * 8, 32)
+    ti = jax.random.uniform(jax.random.PRNGKey(1), (32, 32, 3)) * 255
+    si = jax.random.uniform(jax.random.PRNGKey(2), (64, 64, 3)) * 255
+
+    def logits(m, q):
+        return m.logits(q, m.embed_template(q, ti), m.embed_search(q, si))
+
+    no_q = {k: v for k, v in p.items() if k != "quality"}
+    z0, zq = logits(base, no_q), logits(qm, p)
+    np.testing.assert_allclose(np.asarray(zq), np.asarray(z0), atol=1e-6)   # starts at 0
+    p2 = dict(p, quality=jax.tree_util.tree_map(lambda a: a, p["quality"]))
+    p2["quality"]["q3"] = dict(p["quality"]["q3"], bias=jnp.array([-1.5]))
+    z2 = logits(qm, p2)
+    np.testing.assert_allclose(np.asarray(z2 - z0), -1.5, atol=1e-5)        # a constant shift
+    assert int(jnp.argmax(z2)) == int(jnp.argmax(z0))
+    # fine-tuning: init_from a weights file without the group; only `quality` trains
+    w = weights.save(tmp_path / "w.npz", "xcorr_nano", {}, base.export_params(no_q))
+    cfg = ml_collections.ConfigDict({"learning_rate": 1e-2, "trainable": "quality"})
+    st = train_matching.create_state(qm, cfg, jax.random.PRNGKey(3))
+    st = st.replace(params=train_matching.init_from_file(st.params, w))
+    np.testing.assert_allclose(np.asarray(st.params["head"]["dw1"]["kernel"]),
+                               np.asarray(no_q["head"]["dw1"]["kernel"]), atol=1e-6)
+    batch = {"templates": np.asarray(ti)[None].repeat(2, 0), "searches": np.asarray(si)[None].repeat(2, 0),
+             "targets": np.stack([pairs.gaussian_map(np.array([15.0, 15.0]), 31, 1.5),
+                                  np.zeros((31, 31), np.float32)])}
+    new, _ = train_matching.make_train_step(qm, 0)(st, batch)
+    moved = {k: max(float(jnp.abs(a - b).max()) for a, b in zip(
+        jax.tree_util.tree_leaves(new.params[k]), jax.tree_util.tree_leaves(st.params[k])))
+        for k in st.params}
+    assert moved["quality"] > 0 and moved["head"] == moved["features"] == moved["backbone"] == 0.0
+    with pytest.raises(ValueError, match="not in"):
+        train_matching.create_state(qm, ml_collections.ConfigDict(
+            {"learning_rate": 1e-3, "trainable": "nope"}), jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="not in this matcher"):
+        train_matching.init_from_file(base.init_params(jax.random.PRNGKey(0)),
+                                      weights.save(tmp_path / "q.npz", "xcorr_nano", {}, qm.export_params(p)))

@@ -32,7 +32,8 @@ TRAIN_SEQUENCES = list(splits.TRAIN)
 
 
 # presets: ``--config=experiments/configs/matching.py:<preset>`` -> (matcher, kwargs)
-PRESETS = {"xcorr_nano_dw": ("xcorr_nano", {"head_kind": "dw"})}
+PRESETS = {"xcorr_nano_dw": ("xcorr_nano", {"head_kind": "dw"}),
+           "xcorr_nano_dwq": ("xcorr_nano", {"head_kind": "dw", "quality": True})}
 
 
 def get_config(matcher: str = "xcorr") -> ml_collections.ConfigDict:
@@ -64,6 +65,11 @@ def get_config(matcher: str = "xcorr") -> ml_collections.ConfigDict:
         misalign_scale=1.25, colour_jitter=0.25, p_gray=0.1,
         p_flip=0.5, p_blur=0.2, p_erase=0.3, p_distractor=0.3, rotate_deg=15.0,
         warp_scale=1.15, shear=0.1))
+
+    # fine-tuning: start from a weights file's groups (when the run has no checkpoint yet)
+    # and train only some groups (comma-separated top-level keys, e.g. "quality"; "": all)
+    c.init_from = ""
+    c.trainable = ""
 
     # optimisation (SPEC.md: Adam 1e-4, batch 64; dropout keep 0.8 is the matchers' default)
     c.batch_size = 64

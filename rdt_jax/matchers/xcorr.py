@@ -248,6 +248,24 @@ class DWHead(nn.Module):
                         bias_init=nn.initializers.constant(-4.0))(x)[..., 0]
 
 
+class QualityHead(nn.Module):
+    """A template's own score, added to every logit of its map: ``(h, w, C) -> ()``.
+
+    It sees the template's features alone (per cell C -> ``reduce``, flattened, -> ``hidden``
+    -> 1), so it can learn whether the crop is centred on the object (a template cut from
+    a drifted box is not). A constant over the map, it moves the peak's height and never
+    its position; it starts at exactly 0 (zero-initialised last layer)."""
+
+    reduce: int = 8
+    hidden: int = 32
+
+    @nn.compact
+    def __call__(self, t):
+        x = nn.relu(nn.Dense(self.reduce, name="q1")(t)).reshape(-1)
+        x = nn.relu(nn.Dense(self.hidden, name="q2")(x))
+        return nn.Dense(1, name="q3", kernel_init=nn.initializers.zeros)(x)[0]
+
+
 @dataclasses.dataclass(frozen=True)
 class XCorrNanoMatcher(XCorrMatcher):
     """The correlation matcher on NanoTrack v2's pretrained backbone (frozen).
@@ -266,6 +284,10 @@ class XCorrNanoMatcher(XCorrMatcher):
     ``head_kind="dw"`` (option): instead of one correlation summed over channels, a depthwise
     correlation (9×9×C) read by a trained 1×1 tower (``DWHead``, C -> ``dw_hidden`` ->
     1), so the head can weigh and combine channels the way SiamRPN++-style heads do.
+
+    ``quality=True`` (option): adds ``QualityHead``'s score of the template to its map's
+    logits, trained on misaligned templates (``PairOptions.p_misalign``) so that the peak
+    height, which ``ml`` compares across templates, says how well the template is centred.
     """
 
     name: str = "xcorr_nano"
@@ -277,6 +299,7 @@ class XCorrNanoMatcher(XCorrMatcher):
     channels: Tuple[int, ...] = (96, 64)
     head_kind: str = "xcorr"
     dw_hidden: int = 64
+    quality: bool = False
 
     def __post_init__(self):
         super().__post_init__()
@@ -297,17 +320,28 @@ class XCorrNanoMatcher(XCorrMatcher):
         adjust = self.module.init(k_a, jnp.zeros((1, 1, 48)))["params"]
         if self.head_kind == "dw":
             head = DWHead(self.dw_hidden).init(k_h, jnp.zeros((1, 1, self.channels[-1])))["params"]
-            return {"backbone": backbone, "features": adjust, "head": head}
-        return {"backbone": backbone, "features": adjust, "gain": jnp.asarray(10.0, jnp.float32),
-                "bias": jnp.asarray(-4.0, jnp.float32)}
+            out = {"backbone": backbone, "features": adjust, "head": head}
+        else:
+            out = {"backbone": backbone, "features": adjust, "gain": jnp.asarray(10.0, jnp.float32),
+                   "bias": jnp.asarray(-4.0, jnp.float32)}
+        if self.quality:
+            k_t = self.template_size // self.stride
+            out["quality"] = QualityHead().init(
+                jax.random.fold_in(k_h, 1), jnp.zeros((k_t, k_t, self.channels[-1])))["params"]
+        return out
 
     def logits(self, params, t_emb, s_emb, train=False, rng=None):
-        """``(31, 31)`` pre-sigmoid map (``head_kind="dw"``: the depthwise tower's)."""
+        """``(31, 31)`` pre-sigmoid map (``head_kind="dw"``: the depthwise tower's), plus
+        the template's quality score when ``quality``."""
         if self.head_kind == "xcorr":
-            return super().logits(params, t_emb, s_emb, train, rng)
-        h, w, _ = t_emb.shape
-        d = dw_correlate(t_emb, s_emb) / float(h * w)
-        return self._resample(DWHead(self.dw_hidden).apply({"params": params["head"]}, d))
+            z = super().logits(params, t_emb, s_emb, train, rng)
+        else:
+            h, w, _ = t_emb.shape
+            d = dw_correlate(t_emb, s_emb) / float(h * w)
+            z = self._resample(DWHead(self.dw_hidden).apply({"params": params["head"]}, d))
+        if self.quality:
+            z = z + QualityHead().apply({"params": params["quality"]}, t_emb)
+        return z
 
     def export_params(self, params):
         """What a weights file stores: the trained layers only (the backbone is the shipped
