@@ -3,11 +3,16 @@
     python experiments/peak_calibration.py --weights rdt_jax/weights/xcorr_nano.npz [W2 ...]
         [--batches 8] [--shift 0.5]
 
-On the validation sequences, pairs whose template is cut from a box shifted by up to
-``--shift`` target sides (``PairOptions.p_misalign``; no other augmentation) are scored by
-each weights file; the output is how often, of two templates whose IoU with the true box
-differs by more than 0.2, the better one gives the higher peak, and the correlation of
-peak and IoU (``train_matching.peak_ranking``).
+On the validation sequences, two measures per weights file:
+
+- *paired* (the ``ml`` decision): one search crop around frame u's target, and two
+  templates from frame t (|t - u| <= 100): one cut from the true box, one from a box
+  shifted by 0.25 to ``--shift`` target sides. How often the true template gives the
+  higher peak (``ml`` would pick it).
+- *pooled*: pairs with misaligned templates (``PairOptions.p_misalign``; no other
+  augmentation); of two templates whose IoU with the true box differs by more than 0.2,
+  how often the better one gives the higher peak, across different search crops, and the
+  correlation of peak and IoU (``train_matching.peak_ranking``).
 """
 import argparse
 import dataclasses
@@ -19,6 +24,34 @@ import numpy as np
 
 from rdt_jax import pairs, train_matching, weights
 from rdt_jax.api import matcher_for
+
+
+def paired(smp, predict, params, batches: int, shift: float):
+    """Per search crop: is the true template's peak above a shifted template's?"""
+    c, g = smp.cache, smp.geo
+    rng = np.random.default_rng(11)
+    wins, ious = [], []
+    for _ in range(batches):
+        ta, tb, ss = [], [], []
+        for _ in range(32):
+            s = int(rng.integers(len(c.seq_len)))
+            n = int(c.seq_len[s])
+            t = int(rng.integers(n))
+            u = int(np.clip(t + rng.integers(-100, 101), 0, n - 1))
+            kt, ku = int(c.seq_start[s] + t), int(c.seq_start[s] + u)
+            bt = c.boxes[kt]
+            ang = rng.uniform(0, 2 * np.pi)
+            rel = rng.uniform(0.25, shift) * np.array([np.cos(ang), np.sin(ang)])
+            shifted = np.concatenate([bt[:2] + rel * bt[2:], bt[2:]])
+            ious.append(pairs.box_iou_np(shifted, bt))
+            ta.append(c.crop(kt, g.template_window(bt), g.template_size))
+            tb.append(c.crop(kt, g.template_window(shifted), g.template_size))
+            ss.append(c.crop(ku, smp._search_window(rng, c.boxes[ku]), g.search_size))
+        ss = np.stack(ss)
+        pa = np.asarray(predict(params, np.stack(ta), ss)).reshape(len(ss), -1).max(-1)
+        pb = np.asarray(predict(params, np.stack(tb), ss)).reshape(len(ss), -1).max(-1)
+        wins.append(pa > pb)
+    return np.concatenate(wins), np.asarray(ious)
 
 
 def main():
@@ -50,9 +83,12 @@ def main():
             maps.append(np.asarray(predict(params, b.templates, b.searches)))
             hs.append(b.heights)
         r = train_matching.peak_ranking(np.concatenate(maps), np.concatenate(hs))
+        wins, ious = paired(smp, predict, params, a.batches, a.shift)
         rows.append((w, r))
-        print(f"{w}: better template has the higher peak in {100 * r['rank_agreement']:.1f} % "
-              f"of {r['pairs']} comparisons; corr(peak, IoU) {r['corr']:.3f}", flush=True)
+        print(f"{w}: paired: the true template's peak is higher in {100 * wins.mean():.1f} % of "
+              f"{len(wins)} searches (shifted templates' IoU {ious.mean():.2f}); pooled: "
+              f"{100 * r['rank_agreement']:.1f} % of {r['pairs']} comparisons, corr(peak, IoU) "
+              f"{r['corr']:.3f}", flush=True)
     return 0
 
 

@@ -653,7 +653,12 @@ def export_latest(cfg, workdir, out: Optional[Path] = None) -> Path:
     latest = mngr.latest_step()
     if latest is None:
         raise FileNotFoundError(f"no checkpoint in {workdir / 'checkpoints'}")
-    restored = mngr.restore(latest, args=ocp.args.StandardRestore(_ckpt_tree(state)))
-    mngr.close()
+    try:
+        restored = mngr.restore(latest, args=ocp.args.StandardRestore(_ckpt_tree(state)))
+    except ValueError:
+        raise ValueError(f"{workdir}: the checkpoint's layout differs from this config's (pass "
+                         f"the run's own --config.trainable and matcher options)") from None
+    finally:
+        mngr.close()
     out = Path(out) if out else workdir / f"{matcher.name}_last.npz"
     return export(cfg, workdir, matcher, restored["params"], out, step=int(restored["step"]))
