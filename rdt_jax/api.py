@@ -103,7 +103,7 @@ def default_policy(matcher: str) -> Optional[Path]:
 # The best non-oracle variant of each matcher on the validation sequences (README,
 # "Internal comparison"): a shipped policy is used by ``variant="rdt"`` but is the default
 # only where it validated best.
-BEST_VARIANT = {"nanotrack": "single", "ncc": "single", "xcorr": "ml", "xcorr_nano": "single", "ycnn": "ml"}
+BEST_VARIANT = {"nanotrack": "single", "ncc": "single", "xcorr": "ml", "xcorr_nano": "rdt", "ycnn": "ml"}
 
 
 def _default_matcher() -> str:

@@ -136,6 +136,10 @@ def test_every_matcher_has_a_validated_default_variant():
     from rdt_jax.config import VARIANTS
     assert set(api.BEST_VARIANT) == set(matchers.names())
     assert all(v in VARIANTS and v != "oracle" for v in api.BEST_VARIANT.values())
+    # a matcher that defaults to `rdt` ships its policy
+    for name, v in api.BEST_VARIANT.items():
+        if v == "rdt":
+            assert (api.WEIGHTS_DIR / f"policy_{name}.npz").is_file(), name
 
 
 def test_matcher_rebuilt_from_the_weights_files_options(tmp_path):
