@@ -1,4 +1,5 @@
 """Matching-network training: xcorr matcher, pair geometry, train step, exact resume."""
+import functools
 import importlib.util
 import os
 import signal
@@ -351,8 +352,12 @@ def test_quality_head_moves_peak_height_not_position_and_fine_tunes_alone(tmp_pa
     ti = jax.random.uniform(jax.random.PRNGKey(1), (32, 32, 3)) * 255
     si = jax.random.uniform(jax.random.PRNGKey(2), (64, 64, 3)) * 255
 
+    # the backbone and adjust layers are shared: embed once, compare the heads
+    te, se = jax.jit(qm.embed_template)(p, ti), jax.jit(qm.embed_search)(p, si)
+
+    @functools.partial(jax.jit, static_argnums=0)
     def logits(m, q):
-        return m.logits(q, m.embed_template(q, ti), m.embed_search(q, si))
+        return m.logits(q, te, se)
 
     no_q = {k: v for k, v in p.items() if k != "quality"}
     z0, zq = logits(base, no_q), logits(qm, p)
@@ -369,10 +374,8 @@ def test_quality_head_moves_peak_height_not_position_and_fine_tunes_alone(tmp_pa
     st = st.replace(params=train_matching.init_from_file(st.params, w))
     np.testing.assert_allclose(np.asarray(st.params["head"]["dw1"]["kernel"]),
                                np.asarray(no_q["head"]["dw1"]["kernel"]), atol=1e-6)
-    batch = {"templates": np.asarray(ti)[None].repeat(2, 0), "searches": np.asarray(si)[None].repeat(2, 0),
-             "targets": np.stack([pairs.gaussian_map(np.array([15.0, 15.0]), 31, 1.5),
-                                  np.zeros((31, 31), np.float32)])}
-    new, _ = train_matching.make_train_step(qm, 0)(st, batch)
+    # one optimiser step with a gradient on every parameter: only `quality` may move
+    new = jax.jit(lambda s: s.apply_gradients(grads=jax.tree_util.tree_map(jnp.ones_like, s.params)))(st)
     moved = {k: max(float(jnp.abs(a - b).max()) for a, b in zip(
         jax.tree_util.tree_leaves(new.params[k]), jax.tree_util.tree_leaves(st.params[k])))
         for k in st.params}
@@ -381,5 +384,5 @@ def test_quality_head_moves_peak_height_not_position_and_fine_tunes_alone(tmp_pa
         train_matching.create_state(qm, ml_collections.ConfigDict(
             {"learning_rate": 1e-3, "trainable": "nope"}), jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="not in this matcher"):
-        train_matching.init_from_file(base.init_params(jax.random.PRNGKey(0)),
-                                      weights.save(tmp_path / "q.npz", "xcorr_nano", {}, qm.export_params(p)))
+        train_matching.init_from_file(no_q, weights.save(tmp_path / "q.npz", "xcorr_nano", {},
+                                                         qm.export_params(p)))
