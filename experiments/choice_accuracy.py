@@ -22,18 +22,15 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from experiments.configs import splits  # noqa: E402
-from rdt_jax import datasets  # noqa: E402
+from rdt_jax import datasets, metrics  # noqa: E402
 from rdt_jax.api import Tracker  # noqa: E402
 
 
 def iou_cxcywh(boxes, g):
     """IoU of ``(N, 4)`` centre-form boxes with one ``(x, y, w, h)`` box."""
-    b0 = boxes[:, :2] - boxes[:, 2:] / 2
-    b1 = b0 + boxes[:, 2:]
-    g0, g1 = np.asarray(g[:2]), np.asarray(g[:2]) + np.asarray(g[2:])
-    wh = np.clip(np.minimum(b1, g1) - np.maximum(b0, g0), 0, None)
-    inter = wh[:, 0] * wh[:, 1]
-    return inter / np.maximum(boxes[:, 2] * boxes[:, 3] + g[2] * g[3] - inter, 1e-12)
+    b = np.asarray(boxes, np.float64)
+    xywh = np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, 2:]], 1)
+    return metrics.iou(xywh, np.broadcast_to(np.asarray(g, np.float64), xywh.shape))
 
 
 def judge(matcher, policy_weights, paths, margin):

@@ -62,20 +62,21 @@ def main():
     ap.add_argument("--max-region", type=int, default=384)
     a = ap.parse_args()
     cfg = load_config(str(ROOT / "experiments/configs/matching.py"), [])
-    rows = []
+    opts = dataclasses.replace(
+        train_matching.pair_options(cfg), p_still=0.0, p_sequence=1.0, p_negative=0.0,
+        p_misalign=1.0, misalign_shift=a.shift, colour_jitter=0.0, p_gray=0.0, p_flip=0.0,
+        p_blur=0.0, p_erase=0.0, p_distractor=0.0)
+    caches = {}                       # validation regions, loaded once per crop geometry
     for w in a.weights:
         meta, params, _ = weights.load(w)
         m = matcher_for(meta["matcher"], w)
         geo = pairs.Geometry.from_matcher(m)
-        opts = dataclasses.replace(
-            train_matching.pair_options(cfg), p_still=0.0, p_sequence=1.0, p_negative=0.0,
-            p_misalign=1.0, misalign_shift=a.shift, colour_jitter=0.0, p_gray=0.0, p_flip=0.0,
-            p_blur=0.0, p_erase=0.0, p_distractor=0.0)
-        cache, _ = pairs.load_sources(
-            train_matching.sequence_paths(cfg.data_root, cfg.val_sequences), geo, opts,
-            max_region=a.max_region, extra_stills=False, threads=1, seed=cfg.seed + 1000,
-            cache_dir=cfg.cache_dir)
-        smp = pairs.PairSampler(geo, opts, cache, None, seed=7)
+        if geo not in caches:
+            caches[geo] = pairs.load_sources(
+                train_matching.sequence_paths(cfg.data_root, cfg.val_sequences), geo, opts,
+                max_region=a.max_region, extra_stills=False, threads=1, seed=cfg.seed + 1000,
+                cache_dir=cfg.cache_dir)[0]
+        smp = pairs.PairSampler(geo, opts, caches[geo], None, seed=7)
         predict = train_matching.make_predict(m)
         maps, hs = [], []
         for i in range(a.batches):
@@ -84,7 +85,6 @@ def main():
             hs.append(b.heights)
         r = train_matching.peak_ranking(np.concatenate(maps), np.concatenate(hs))
         wins, ious = paired(smp, predict, params, a.batches, a.shift)
-        rows.append((w, r))
         print(f"{w}: paired: the true template's peak is higher in {100 * wins.mean():.1f} % of "
               f"{len(wins)} searches (shifted templates' IoU {ious.mean():.2f}); pooled: "
               f"{100 * r['rank_agreement']:.1f} % of {r['pairs']} comparisons, corr(peak, IoU) "

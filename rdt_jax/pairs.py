@@ -49,7 +49,7 @@ from typing import List, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
-from rdt_jax import datasets
+from rdt_jax import datasets, metrics
 
 __all__ = ["Geometry", "PairOptions", "Batch", "RegionCache", "StillSet", "PairSampler",
            "gaussian_map", "box_iou_np", "target_cell", "load_sources", "matplotlib_stills"]
@@ -101,11 +101,11 @@ def target_cell(target_xy: np.ndarray, window: np.ndarray, geo: Geometry) -> np.
 
 
 def box_iou_np(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two centre-form boxes ``(cx, cy, w, h)``."""
-    iw = max(0.0, min(a[0] + a[2] / 2, b[0] + b[2] / 2) - max(a[0] - a[2] / 2, b[0] - b[2] / 2))
-    ih = max(0.0, min(a[1] + a[3] / 2, b[1] + b[3] / 2) - max(a[1] - a[3] / 2, b[1] - b[3] / 2))
-    inter = iw * ih
-    return float(inter / max(a[2] * a[3] + b[2] * b[3] - inter, 1e-12))
+    """IoU of two centre-form boxes ``(cx, cy, w, h)`` (``metrics.iou`` of their x, y, w, h)."""
+    def xywh(c):
+        c = np.asarray(c, np.float64)
+        return np.concatenate([c[:2] - c[2:] / 2, c[2:]])
+    return float(metrics.iou(xywh(a), xywh(b))[0])
 
 
 def gaussian_map(cell_xy: np.ndarray, n: int, sigma: float) -> np.ndarray:

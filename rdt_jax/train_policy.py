@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rdt_jax import datasets, matchers, policy, reinforce, tracker, weights
+from rdt_jax import datasets, policy, reinforce, tracker, weights
+from rdt_jax.api import matcher_for   # the matcher as its weights file was trained
 from rdt_jax.config import TrackerConfig
 
 
@@ -112,7 +113,6 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     work = Path(workdir).resolve()
     work.mkdir(parents=True, exist_ok=True)
     (work / "config.json").write_text(cfg.to_json(indent=2))
-    from rdt_jax.api import matcher_for   # the matcher its weights file was trained as
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
                          scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty, variant="rdt")
