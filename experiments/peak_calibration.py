@@ -8,7 +8,9 @@ On the validation sequences, two measures per weights file:
 - *paired* (the ``ml`` decision): one search crop around frame u's target, and two
   templates from frame t (|t - u| <= 100): one cut from the true box, one from a box
   shifted by 0.25 to ``--shift`` target sides. How often the true template gives the
-  higher peak (``ml`` would pick it).
+  higher peak (``ml`` would pick it). With ``--recent G`` the shifted template is cut
+  from a frame within G of u instead, as in tracking: a template added a few frames ago
+  from a drifted box, against the initial template from long ago.
 - *pooled*: pairs with misaligned templates (``PairOptions.p_misalign``; no other
   augmentation); of two templates whose IoU with the true box differs by more than 0.2,
   how often the better one gives the higher peak, across different search crops, and the
@@ -26,7 +28,7 @@ from rdt_jax import pairs, train_matching, weights
 from rdt_jax.api import matcher_for
 
 
-def paired(smp, predict, params, batches: int, shift: float):
+def paired(smp, predict, params, batches: int, shift: float, recent: int = 0):
     """Per search crop: is the true template's peak above a shifted template's?"""
     c, g = smp.cache, smp.geo
     rng = np.random.default_rng(11)
@@ -42,10 +44,14 @@ def paired(smp, predict, params, batches: int, shift: float):
             bt = c.boxes[kt]
             ang = rng.uniform(0, 2 * np.pi)
             rel = rng.uniform(0.25, shift) * np.array([np.cos(ang), np.sin(ang)])
-            shifted = np.concatenate([bt[:2] + rel * bt[2:], bt[2:]])
-            ious.append(pairs.box_iou_np(shifted, bt))
+            ks = kt
+            if recent > 0:
+                ks = int(c.seq_start[s] + np.clip(u + rng.integers(-recent, recent + 1), 0, n - 1))
+            bs = c.boxes[ks]
+            shifted = np.concatenate([bs[:2] + rel * bs[2:], bs[2:]])
+            ious.append(pairs.box_iou_np(shifted, bs))
             ta.append(c.crop(kt, g.template_window(bt), g.template_size))
-            tb.append(c.crop(kt, g.template_window(shifted), g.template_size))
+            tb.append(c.crop(ks, g.template_window(shifted), g.template_size))
             ss.append(c.crop(ku, smp._search_window(rng, c.boxes[ku]), g.search_size))
         ss = np.stack(ss)
         pa = np.asarray(predict(params, np.stack(ta), ss)).reshape(len(ss), -1).max(-1)
@@ -59,6 +65,8 @@ def main():
     ap.add_argument("--weights", nargs="+", required=True)
     ap.add_argument("--batches", type=int, default=8)
     ap.add_argument("--shift", type=float, default=0.5)
+    ap.add_argument("--recent", type=int, default=0,
+                    help="cut the shifted template within this many frames of the search frame")
     ap.add_argument("--max-region", type=int, default=384)
     a = ap.parse_args()
     cfg = load_config(str(ROOT / "experiments/configs/matching.py"), [])
@@ -84,7 +92,7 @@ def main():
             maps.append(np.asarray(predict(params, b.templates, b.searches)))
             hs.append(b.heights)
         r = train_matching.peak_ranking(np.concatenate(maps), np.concatenate(hs))
-        wins, ious = paired(smp, predict, params, a.batches, a.shift)
+        wins, ious = paired(smp, predict, params, a.batches, a.shift, a.recent)
         print(f"{w}: paired: the true template's peak is higher in {100 * wins.mean():.1f} % of "
               f"{len(wins)} searches (shifted templates' IoU {ious.mean():.2f}); pooled: "
               f"{100 * r['rank_agreement']:.1f} % of {r['pairs']} comparisons, corr(peak, IoU) "

@@ -168,6 +168,9 @@ class PairOptions:
     p_misalign: float = 0.0
     misalign_shift: float = 0.5
     misalign_scale: float = 1.25
+    # |Δ| cap for misaligned pairs (0: ``max_gap``): a small cap pits recently cut, drifted
+    # templates (which match the current frame's appearance) against the initial one
+    misalign_gap: int = 0
     # augmentation
     colour_jitter: float = 0.25      # brightness / contrast / saturation amplitude
     p_gray: float = 0.1
@@ -432,7 +435,8 @@ class PairSampler:
         s = int(rng.choice(len(self._seq_p), p=self._seq_p))
         n = int(c.seq_len[s])
         t = int(rng.integers(n))
-        d = int(rng.integers(-o.max_gap, o.max_gap + 1)) if n > 1 else 0
+        gap = o.misalign_gap if (misalign and o.misalign_gap > 0) else o.max_gap
+        d = int(rng.integers(-gap, gap + 1)) if n > 1 else 0
         u = int(np.clip(t + d, 0, n - 1))
         kt, ku = int(c.seq_start[s] + t), int(c.seq_start[s] + u)
         bt, bu = c.boxes[kt], c.boxes[ku].copy()

@@ -386,3 +386,24 @@ def test_quality_head_moves_peak_height_not_position_and_fine_tunes_alone(tmp_pa
     with pytest.raises(ValueError, match="not in this matcher"):
         train_matching.init_from_file(no_q, weights.save(tmp_path / "q.npz", "xcorr_nano", {},
                                                          qm.export_params(p)))
+
+
+def test_misalign_gap_caps_only_misaligned_pairs():
+    """``misalign_gap`` bounds |Δ| for misaligned pairs; aligned pairs keep ``max_gap``."""
+    m = matchers.get("xcorr")
+    geo = pairs.Geometry.from_matcher(m)
+    opts = pairs.PairOptions(p_still=0.0, p_negative=0.0, max_gap=30, misalign_gap=2)
+    _, cache = _synthetic_cache(geo, opts, n_seq=1, n_frames=40)
+    smp = pairs.PairSampler(geo, opts, cache, None, seed=3)
+    calls, crop = [], cache.crop
+    cache.crop = lambda k, *a, **kw: calls.append(k) or crop(k, *a, **kw)
+    rng = np.random.default_rng(0)
+    gaps = {True: [], False: []}
+    for _ in range(40):
+        for mis in (True, False):
+            calls.clear()
+            smp._sequence_pair(rng, False, mis)
+            gaps[mis].append(abs(calls[1] - calls[0]))      # template frame, search frame
+    assert max(gaps[True]) <= 2 and max(gaps[False]) > 2
+    # 0 (the default) leaves the misaligned pairs' gap at max_gap
+    assert pairs.PairOptions().misalign_gap == 0
