@@ -25,6 +25,7 @@ import numpy as np
 from rdt_jax import datasets, policy, reinforce, tracker, weights
 from rdt_jax.api import matcher_for   # the matcher as its weights file was trained
 from rdt_jax.config import TrackerConfig
+from rdt_jax.errors import InputError
 
 
 @dataclass
@@ -97,6 +98,25 @@ def matcher_params(m, weights_path: Optional[str] = None):
     return m.init_params(jax.random.PRNGKey(0))
 
 
+def init_policy_params(path: Optional[str], net: policy.PolicyNet):
+    """Policy parameters to start from (fine-tuning): those of a policy weights file, which
+    must have been trained with the same policy options; ``None`` without a file. A
+    checkpoint in the workdir, when there is one, takes precedence (resume)."""
+    if not path:
+        return None
+    meta, _, pp = weights.load(path)
+    if pp is None:
+        raise InputError(f"{path} holds no policy parameters")
+    kw = meta.get("policy_kwargs", {})
+    want = {"n_extra": net.n_extra, "softmax": net.softmax}
+    got = {"n_extra": int(kw.get("n_extra", 0)), "softmax": bool(kw.get("softmax", False))}
+    if got != want:
+        raise InputError(f"{path} was trained with policy options {got}, this run uses {want}")
+    ref = policy.init_policy(jax.random.PRNGKey(0), net)
+    weights.check_like(path, ref, pp, "policy")
+    return jax.tree_util.tree_map(jnp.asarray, pp)
+
+
 def export(path: Path, m, ts, net, episodes: int, cfg) -> Path:
     """Write the policy weights file (the format ``--policy-weights`` reads)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -120,8 +140,9 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
                            softmax=bool(cfg.get("policy_softmax", False)))
     opt = reinforce.make_optimizer(cfg.lr)
+    init = init_policy_params(cfg.get("init_policy") or None, net)
     ts = reinforce.init_train_state(jax.random.PRNGKey(cfg.seed), opt, cfg.pool_size,
-                                    cfg.replay_success, cfg.replay_failure, net)
+                                    cfg.replay_success, cfg.replay_failure, net, params=init)
     mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
     episodes = 0
     if mgr.latest_step() is not None:

@@ -58,3 +58,28 @@ def test_smoke_run_frame_iou_reward(tmp_path):
     import pytest
     with pytest.raises(ValueError, match="reward"):
         train_policy.train(cfg, str(tmp_path / "run2"), str(data), progress=False)
+
+
+def test_init_policy_fine_tunes_from_a_file(tmp_path):
+    import jax
+    import pytest
+    from rdt_jax import policy
+    from rdt_jax.errors import InputError
+    net = policy.PolicyNet()
+    p = jax.tree_util.tree_map(lambda x: x + 0.5, policy.init_policy(jax.random.PRNGKey(5), net))
+    f = weights.save(tmp_path / "p.npz", "ncc", {}, None, policy_params=p, kind="policy",
+                     policy_kwargs={"n_extra": 0, "softmax": False})
+    assert train_policy.init_policy_params("", net) is None
+    got = train_policy.init_policy_params(str(f), net)
+    for a, b in zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves(got)):
+        np.testing.assert_allclose(a, b, atol=2e-3)            # float16 storage
+    with pytest.raises(InputError, match="policy options"):
+        train_policy.init_policy_params(str(f), policy.PolicyNet(n_extra=3))
+    # a run with no checkpoint starts from the file (0 episodes: the export is the start)
+    data = _synthetic_data(tmp_path)
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"),
+                      ["episodes=0", f"init_policy={f}"])
+    r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
+    out = weights.load(r["weights"])[2]
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(out)):
+        np.testing.assert_allclose(a, b, atol=2e-3)

@@ -14,6 +14,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.matcher = "ncc"
     c.matcher_weights = ""
     c.seed = 0
+    c.init_policy = ""          # a policy weights file to fine-tune from ("" : fresh init)
     c.episodes = 800
     c.batch = 8                 # episodes per update, tracked in lockstep
     c.min_len = 30
