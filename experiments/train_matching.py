@@ -52,6 +52,15 @@ def ship(cfg, work: Path, force: bool) -> int:
 
 
 def main(argv):
+    from rdt_jax.errors import InputError
+    try:
+        return _main(argv)
+    except InputError as e:                  # bad files or options: one line, exit 2
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(argv):
     del argv
     cfg = FLAGS.config
     from rdt_jax import train_matching

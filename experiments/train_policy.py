@@ -20,7 +20,12 @@ def main():
     cfg = load_config(a.config, a.overrides)
     from rdt_jax import train_policy
     work = a.workdir or str(ROOT / "runs" / f"policy-{cfg.matcher}")
-    res = train_policy.train(cfg, work, a.data)
+    from rdt_jax.errors import InputError
+    try:
+        res = train_policy.train(cfg, work, a.data)
+    except InputError as e:                  # bad files or options: one line, exit 2
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(res))
     return 130 if res["interrupted"] else 0
 

@@ -42,6 +42,7 @@ import optax
 from flax.training import train_state
 
 from rdt_jax import datasets, matchers, pairs, weights
+from rdt_jax.errors import InputError
 
 Array = jax.Array
 
@@ -652,11 +653,11 @@ def export_latest(cfg, workdir, out: Optional[Path] = None) -> Path:
     mngr = ocp.CheckpointManager(workdir / "checkpoints")
     latest = mngr.latest_step()
     if latest is None:
-        raise FileNotFoundError(f"no checkpoint in {workdir / 'checkpoints'}")
+        raise InputError(f"no checkpoint in {workdir / 'checkpoints'}")
     try:
         restored = mngr.restore(latest, args=ocp.args.StandardRestore(_ckpt_tree(state)))
     except ValueError:
-        raise ValueError(f"{workdir}: the checkpoint's layout differs from this config's (pass "
+        raise InputError(f"{workdir}: the checkpoint's layout differs from this config's (pass "
                          f"the run's own --config.trainable and matcher options)") from None
     finally:
         mngr.close()

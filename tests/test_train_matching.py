@@ -407,3 +407,9 @@ def test_misalign_gap_caps_only_misaligned_pairs():
     assert max(gaps[True]) <= 2 and max(gaps[False]) > 2
     # 0 (the default) leaves the misaligned pairs' gap at max_gap
     assert pairs.PairOptions().misalign_gap == 0
+
+
+def test_export_latest_without_a_checkpoint_is_an_input_error(tmp_path):
+    from rdt_jax.errors import InputError
+    with pytest.raises(InputError, match="no checkpoint"):
+        train_matching.export_latest(_config("matching_smoke"), tmp_path / "empty")

@@ -83,3 +83,16 @@ def test_init_policy_fine_tunes_from_a_file(tmp_path):
     out = weights.load(r["weights"])[2]
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(out)):
         np.testing.assert_allclose(a, b, atol=2e-3)
+
+
+def test_cli_bad_init_policy_is_one_line_exit_2(tmp_path):
+    import subprocess
+    data = _synthetic_data(tmp_path)
+    r = subprocess.run([sys.executable, str(ROOT / "experiments/train_policy.py"),
+                        "--config", str(ROOT / "experiments/configs/policy_smoke.py"),
+                        "--workdir", str(tmp_path / "run"), "--data", str(data),
+                        f"init_policy={tmp_path / 'missing.npz'}"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "not found" in lines[0] and "Traceback" not in r.stderr
