@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 import importlib.util
 import sys
 from pathlib import Path
@@ -9,6 +10,20 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+
+def one_line_errors(fn):
+    """Decorate a script's ``main``: an ``InputError`` (a bad file or option) prints one
+    ``error:`` line and returns exit status 2 instead of a traceback."""
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        from rdt_jax.errors import InputError
+        try:
+            return fn(*args, **kwargs)
+        except InputError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    return run
 
 
 def sequence_paths(data, names) -> list:

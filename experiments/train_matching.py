@@ -18,6 +18,8 @@ if str(ROOT) not in sys.path:
 from absl import app, flags  # noqa: E402
 from ml_collections import config_flags  # noqa: E402
 
+from experiments.common import one_line_errors  # noqa: E402
+
 config_flags.DEFINE_config_file(
     "config", str(ROOT / "experiments/configs/matching.py"), "training config (ConfigDict file)")
 flags.DEFINE_string("workdir", None, "run directory (default: runs/matching-<matcher>)")
@@ -51,16 +53,8 @@ def ship(cfg, work: Path, force: bool) -> int:
     return 0
 
 
+@one_line_errors
 def main(argv):
-    from rdt_jax.errors import InputError
-    try:
-        return _main(argv)
-    except InputError as e:                  # bad files or options: one line, exit 2
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-
-
-def _main(argv):
     del argv
     cfg = FLAGS.config
     from rdt_jax import train_matching

@@ -7,9 +7,10 @@ import argparse
 import json
 import sys
 
-from common import ROOT, load_config  # noqa: E402
+from common import ROOT, load_config, one_line_errors  # noqa: E402
 
 
+@one_line_errors
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--config", default=str(ROOT / "experiments/configs/policy.py"))
@@ -20,12 +21,7 @@ def main():
     cfg = load_config(a.config, a.overrides)
     from rdt_jax import train_policy
     work = a.workdir or str(ROOT / "runs" / f"policy-{cfg.matcher}")
-    from rdt_jax.errors import InputError
-    try:
-        res = train_policy.train(cfg, work, a.data)
-    except InputError as e:                  # bad files or options: one line, exit 2
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    res = train_policy.train(cfg, work, a.data)
     print(json.dumps(res))
     return 130 if res["interrupted"] else 0
 

@@ -107,9 +107,9 @@ def init_policy_params(path: Optional[str], net: policy.PolicyNet):
     meta, _, pp = weights.load(path)
     if pp is None:
         raise InputError(f"{path} holds no policy parameters")
-    kw = meta.get("policy_kwargs", {})
+    trained = policy.PolicyNet(**meta.get("policy_kwargs", {}))   # as api.Tracker reads it
     want = {"n_extra": net.n_extra, "softmax": net.softmax}
-    got = {"n_extra": int(kw.get("n_extra", 0)), "softmax": bool(kw.get("softmax", False))}
+    got = {"n_extra": trained.n_extra, "softmax": trained.softmax}
     if got != want:
         raise InputError(f"{path} was trained with policy options {got}, this run uses {want}")
     ref = policy.init_policy(jax.random.PRNGKey(0), net)
@@ -140,10 +140,11 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
                            softmax=bool(cfg.get("policy_softmax", False)))
     opt = reinforce.make_optimizer(cfg.lr)
-    init = init_policy_params(cfg.get("init_policy") or None, net)
+    mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
+    # a checkpoint (resume) takes precedence over the file to fine-tune from
+    init = None if mgr.latest_step() is not None else init_policy_params(cfg.get("init_policy") or None, net)
     ts = reinforce.init_train_state(jax.random.PRNGKey(cfg.seed), opt, cfg.pool_size,
                                     cfg.replay_success, cfg.replay_failure, net, params=init)
-    mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
     episodes = 0
     if mgr.latest_step() is not None:
         restored = mgr.restore(mgr.latest_step(), args=ocp.args.StandardRestore(
