@@ -171,6 +171,12 @@ class PairOptions:
     # |Δ| cap for misaligned pairs (0: ``max_gap``): a small cap pits recently cut, drifted
     # templates (which match the current frame's appearance) against the initial one
     misalign_gap: int = 0
+    # reference templates (off by default): each pair also carries the crop of the true box
+    # at another frame of its sequence, |Δ| ≤ ``max_gap`` from the template's (the template itself
+    # with probability ``p_ref_self``, and for still pairs), as the pool's initial template
+    # is to a later one; read by ``XCorrNanoMatcher(ref_quality=True)``
+    with_ref: bool = False
+    p_ref_self: float = 0.25
     # augmentation
     colour_jitter: float = 0.25      # brightness / contrast / saturation amplitude
     p_gray: float = 0.1
@@ -337,7 +343,8 @@ class Batch:
     heights: ``(B,)`` peak of each target map (1, the template's IoU when misaligned, 0
     for negatives);
     cell_px: ``(B, 2)`` frame pixels per map cell along x and y (for peak errors in pixels);
-    box_wh: ``(B, 2)`` target size in frame pixels.
+    box_wh: ``(B, 2)`` target size in frame pixels;
+    refs: ``(B, T, T, 3)`` reference templates (``PairOptions.with_ref``; else None).
     """
 
     templates: np.ndarray
@@ -347,10 +354,14 @@ class Batch:
     cell_px: np.ndarray
     box_wh: np.ndarray
     heights: Optional[np.ndarray] = None
+    refs: Optional[np.ndarray] = None
 
     def arrays(self) -> dict:
-        """The arrays the jitted step sees."""
-        return {"templates": self.templates, "searches": self.searches, "targets": self.targets}
+        """The arrays the jitted step sees (``refs`` only when drawn)."""
+        out = {"templates": self.templates, "searches": self.searches, "targets": self.targets}
+        if self.refs is not None:
+            out["refs"] = self.refs
+        return out
 
 
 class PairSampler:
@@ -390,21 +401,26 @@ class PairSampler:
         targets = np.stack([
             h * gaussian_map(c, g.map_size, self.opts.sigma) if np.all(np.isfinite(c))
             else np.zeros((g.map_size, g.map_size), np.float32) for c, h in zip(cells, heights)])
+        refs = np.stack([o[6] for o in out]) if self.opts.with_ref else None
         return Batch(t, s, targets, cells.astype(np.float32),
                      np.stack([o[3] for o in out]).astype(np.float32),
-                     np.stack([o[4] for o in out]).astype(np.float32), heights)
+                     np.stack([o[4] for o in out]).astype(np.float32), heights, refs)
 
     def pair(self, rng: np.random.Generator):
-        """One pair: ``(template, search, cell (2,), cell_px (2,), box_wh (2,), height)``."""
+        """One pair: ``(template, search, cell (2,), cell_px (2,), box_wh (2,), height)``,
+        plus the reference template when ``with_ref`` (drawn last: the rest of the stream
+        is the same either way)."""
         o, g = self.opts, self.geo
         use_seq = self._seq_p is not None and rng.uniform() < self._p_seq
         flip = o.augment and rng.uniform() < o.p_flip
         height = 1.0
+        seq_at = None
         if use_seq:
             misalign = o.augment and o.p_misalign > 0 and rng.uniform() < o.p_misalign
-            tmpl, search, tgt, win, wh, height = self._sequence_pair(rng, flip, misalign)
+            tmpl, search, tgt, win, wh, height, seq_at = self._sequence_pair(rng, flip, misalign)
         else:
             tmpl, search, tgt, win, wh = self._still_pair(rng, flip)
+        clean = tmpl
         cell = target_cell(tgt, win, g)
         if flip:
             cell[0] = (g.map_size - 1) - cell[0]
@@ -414,7 +430,26 @@ class PairSampler:
         if o.augment:
             tmpl, search = self._augment(rng, tmpl, search, cell)
         cell_px = win[2:] * g.map_span / (g.map_size - 1)
-        return tmpl, search, cell, cell_px, wh, float(height)
+        if not o.with_ref:
+            return tmpl, search, cell, cell_px, wh, float(height)
+        return tmpl, search, cell, cell_px, wh, float(height), \
+            self._reference(rng, seq_at, clean, flip)
+
+    def _reference(self, rng, seq_at, clean: np.ndarray, flip: bool) -> np.ndarray:
+        """The reference template: the true box at another frame of the pair's sequence
+        (``seq_at = (s, t)``), or the pair's own unaugmented, aligned template."""
+        o, c, g = self.opts, self.cache, self.geo
+        if seq_at is None or rng.uniform() < o.p_ref_self:
+            if seq_at is None:
+                return clean
+            s, t = seq_at
+            r = t
+        else:
+            s, t = seq_at
+            n = int(c.seq_len[s])
+            r = int(np.clip(t + int(rng.integers(-o.max_gap, o.max_gap + 1)), 0, n - 1))
+        k = int(c.seq_start[s] + r)
+        return c.crop(k, g.template_window(c.boxes[k]), g.template_size, flip=flip)
 
     # ----- sources
     def _search_window(self, rng, box: np.ndarray) -> np.ndarray:
@@ -454,7 +489,7 @@ class PairSampler:
         tmpl = c.crop(kt, g.template_window(tb), g.template_size, flip=flip)
         win = self._search_window(rng, bu)
         search = c.crop(ku, win, g.search_size, flip=flip)
-        return tmpl, search, bu[:2], win, bu[2:], height
+        return tmpl, search, bu[:2], win, bu[2:], height, (s, t)
 
     def _random_box(self, rng, img_hw) -> np.ndarray:
         h_img, w_img = img_hw

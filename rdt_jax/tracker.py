@@ -114,7 +114,7 @@ def init_state(params: Params, frame: jax.Array, box_xywh: jax.Array, rng: jax.A
     box = xywh_to_cxcywh(jnp.asarray(box_xywh, jnp.float32))
     box = sanitize_box(box, box, f.shape[:2], cfg.min_size)
     crop = matcher.crop_template(f, box, fill)
-    emb = matcher.embed_template(params.matcher, crop)
+    emb = matcher.pool_embed(params.matcher, crop)
     n = effective_pool_size(cfg)
     pool = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), emb)
     return TrackerState(
@@ -192,7 +192,8 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     if effective_pool_size(cfg) > 1:
         def do_add(s):
             crop = matcher.crop_template(f, box, fill)
-            return add_template(s, matcher.embed_template(params.matcher, crop), crop, cfg)
+            first = jax.tree_util.tree_map(lambda x: x[0], s.pool)   # the initial template
+            return add_template(s, matcher.pool_embed(params.matcher, crop, first), crop, cfg)
         new = jax.lax.cond(idx % cfg.interval == 0, do_add, lambda s: s, new)
     info = StepInfo(a, sc, pi, out.peaks, out.boxes,
                     out.maps, state.valid, extra)

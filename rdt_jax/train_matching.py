@@ -145,12 +145,17 @@ def _ckpt_tree(state: TrainState) -> dict:
 # --------------------------------------------------------------------------- core
 
 def pair_logits(matcher, params, template: Array, search: Array, rng: Optional[Array],
-                train: bool) -> Array:
-    """``(T, T, 3)``, ``(S, S, 3)`` -> ``(m, m)`` logits for one pair."""
+                train: bool, ref: Optional[Array] = None) -> Array:
+    """``(T, T, 3)``, ``(S, S, 3)`` -> ``(m, m)`` logits for one pair; ``ref``: the
+    reference template (the pool's initial one) the template joins a pool beside."""
     k1 = k2 = k3 = None
     if rng is not None:
         k1, k2, k3 = jax.random.split(rng, 3)
-    te = matcher.embed_template(params, template, train=train, rng=k1)
+    if ref is None:
+        te = matcher.embed_template(params, template, train=train, rng=k1)
+    else:
+        te = matcher.pool_embed(params, template, matcher.embed_template(params, ref),
+                                train=train, rng=k1)
     se = matcher.embed_search(params, search, train=train, rng=k2)
     return matcher.logits(params, te, se, train=train, rng=k3)
 
@@ -165,14 +170,20 @@ def make_train_step(matcher, seed: int = 0) -> Callable:
     """``train_step(state, batch) -> (state, metrics)``, jitted.
 
     ``batch``: dict of ``templates (B, T, T, 3)``, ``searches (B, S, S, 3)``, ``targets
-    (B, m, m)``. Dropout keys derive from ``(seed, state.step)`` so resuming is exact.
+    (B, m, m)`` and optionally ``refs (B, T, T, 3)``. Dropout keys derive from ``(seed,
+    state.step)`` so resuming is exact.
     """
     base = jax.random.PRNGKey(seed)
 
     def loss_fn(params, batch, rng):
         keys = jax.random.split(rng, batch["targets"].shape[0])
-        logits = jax.vmap(lambda t, s, k: pair_logits(matcher, params, t, s, k, True))(
-            batch["templates"], batch["searches"], keys)
+        refs = batch.get("refs")
+        if refs is None:
+            logits = jax.vmap(lambda t, s, k: pair_logits(matcher, params, t, s, k, True))(
+                batch["templates"], batch["searches"], keys)
+        else:
+            logits = jax.vmap(lambda t, s, k, r: pair_logits(matcher, params, t, s, k, True, r))(
+                batch["templates"], batch["searches"], keys, refs)
         losses = jax.vmap(pair_loss)(logits, batch["targets"])
         return losses.mean(), logits
 
@@ -190,12 +201,17 @@ def make_train_step(matcher, seed: int = 0) -> Callable:
 
 @functools.lru_cache(maxsize=None)
 def make_predict(matcher) -> Callable:
-    """``predict(params, templates, searches) -> (B, m, m)`` maps in [0, 1], jitted."""
+    """``predict(params, templates, searches, refs=None) -> (B, m, m)`` maps in [0, 1],
+    jitted (``refs``: reference templates, as ``pair_logits``)."""
 
     @jax.jit
-    def predict(params, templates, searches):
-        z = jax.vmap(lambda t, s: pair_logits(matcher, params, t, s, None, False))(
-            templates, searches)
+    def predict(params, templates, searches, refs=None):
+        if refs is None:
+            z = jax.vmap(lambda t, s: pair_logits(matcher, params, t, s, None, False))(
+                templates, searches)
+        else:
+            z = jax.vmap(lambda t, s, r: pair_logits(matcher, params, t, s, None, False, r))(
+                templates, searches, refs)
         return jax.nn.sigmoid(z)
 
     return predict
@@ -554,8 +570,8 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
         for key, batches in (("val", val_batches), ("train", tr_batches)):
             if not batches:
                 continue
-            errs = [peak_errors(np.asarray(predict(state.params, b.templates, b.searches)), b)
-                    for b in batches]
+            errs = [peak_errors(np.asarray(
+                predict(state.params, b.templates, b.searches, b.refs)), b) for b in batches]
             for k in errs[0]:
                 rec[f"{key}_{k}"] = float(np.mean([e[k] for e in errs]))
         log.write(**rec)

@@ -1,4 +1,5 @@
 """Matching-network training: xcorr matcher, pair geometry, train step, exact resume."""
+import dataclasses
 import functools
 import importlib.util
 import os
@@ -295,7 +296,7 @@ def test_misaligned_templates_peak_at_their_content_with_iou_height():
     smp = pairs.PairSampler(geo, opts, cache, None, seed=3)
     rng = np.random.default_rng(0)
     for _ in range(5):
-        tmpl, _, tgt, win, wh, h = smp._sequence_pair(rng, False, True)
+        tmpl, _, tgt, win, wh, h, _ = smp._sequence_pair(rng, False, True)
         # Δ = 0: the template was cut around `tgt` at the target's size, in the same frame
         k = int(np.argmin([np.abs(b[2:] - wh).sum() + np.abs(
             cache.crop(j, geo.template_window(np.r_[tgt, wh]), geo.template_size) - tmpl).mean()
@@ -413,3 +414,57 @@ def test_export_latest_without_a_checkpoint_is_an_input_error(tmp_path):
     from rdt_jax.errors import InputError
     with pytest.raises(InputError, match="no checkpoint"):
         train_matching.export_latest(_config("matching_smoke"), tmp_path / "empty")
+
+
+def test_reference_pairs_keep_the_stream_and_crop_the_true_box():
+    """``with_ref`` adds a reference crop per pair, drawn last: every other array of the
+    batch is the same as without it, and each reference is some frame's true-box crop."""
+    m = matchers.get("xcorr")
+    geo = pairs.Geometry.from_matcher(m)
+    base = pairs.PairOptions(p_still=0.0, max_gap=5)
+    _, cache = _synthetic_cache(geo, base, n_seq=1, n_frames=12)
+    b0 = pairs.PairSampler(geo, base, cache, None, seed=1).batch(0, 6)
+    ro = dataclasses.replace(base, with_ref=True, p_ref_self=0.5)
+    b1 = pairs.PairSampler(geo, ro, cache, None, seed=1).batch(0, 6)
+    assert b0.refs is None and "refs" not in b0.arrays()
+    for k in ("templates", "searches", "targets", "cells"):
+        np.testing.assert_array_equal(getattr(b0, k), getattr(b1, k))
+    assert b1.refs.shape == b1.templates.shape and "refs" in b1.arrays()
+    truth = [cache.crop(k, geo.template_window(cache.boxes[k]), geo.template_size, flip=f)
+             for k in range(len(cache)) for f in (False, True)]
+    for r in b1.refs:
+        assert min(float(np.abs(r - t).max()) for t in truth) == 0.0
+
+
+def test_ref_quality_is_a_per_template_constant_against_the_initial_template():
+    m = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8,
+                         ref_quality=True)
+    p = m.init_params(jax.random.PRNGKey(0))
+    assert p["ref_quality"]["r1"]["kernel"].shape == (3 * 64, 16)
+    assert p["ref_quality"]["r2"]["kernel"].shape == (2 * 2 * 16, 32)
+    ti, ri = (jax.random.uniform(jax.random.PRNGKey(i), (32, 32, 3)) * 255 for i in (1, 3))
+    se = m.embed_search(p, jax.random.uniform(jax.random.PRNGKey(2), (64, 64, 3)) * 255)
+    e = m.pool_embed(p, ti, m.embed_template(p, ri))
+    assert set(e) == {"feat", "bias"} and float(e["bias"]) == 0.0            # starts at 0
+    z0 = m.logits(p, e["feat"], se)
+    p2 = dict(p, ref_quality=dict(p["ref_quality"], r3=dict(p["ref_quality"]["r3"],
+                                                           bias=jnp.array([-2.0]))))
+    e2 = m.pool_embed(p2, ti, m.embed_template(p2, ri))
+    np.testing.assert_allclose(np.asarray(m.logits(p2, e2, se) - z0), -2.0, atol=1e-5)
+    # the score depends on the reference (a non-zero last layer)
+    p3 = dict(p, ref_quality=dict(p["ref_quality"], r3=dict(
+        kernel=jnp.ones_like(p["ref_quality"]["r3"]["kernel"]), bias=jnp.zeros((1,)))))
+    a = float(m.pool_embed(p3, ti, m.embed_template(p3, ri))["bias"])
+    b = float(m.pool_embed(p3, ti, m.embed_template(p3, ti))["bias"])
+    assert a != b and b == float(m.pool_embed(p3, ti)["bias"])              # None: itself
+    # one train step on a batch with references moves only the trainable group
+    import ml_collections
+    cfg = ml_collections.ConfigDict({"learning_rate": 1e-2, "trainable": "ref_quality"})
+    st = train_matching.create_state(m, cfg, jax.random.PRNGKey(3))
+    st = st.replace(params=p3)
+    batch = {"templates": jnp.stack([ti, ri]), "searches": jnp.stack([jnp.zeros((64, 64, 3))] * 2),
+             "targets": jnp.zeros((2, 31, 31)), "refs": jnp.stack([ri, ri])}
+    new, met = train_matching.make_train_step(m)(st, batch)
+    assert np.isfinite(float(met["loss"]))
+    assert float(jnp.abs(new.params["ref_quality"]["r3"]["kernel"] - p3["ref_quality"]["r3"]["kernel"]).max()) > 0
+    assert float(jnp.abs(new.params["head"]["dw1"]["kernel"] - p3["head"]["dw1"]["kernel"]).max()) == 0

@@ -102,6 +102,14 @@ class Matcher:
         """Template side, computed once per template: ``(T, T, 3)`` -> pytree."""
         raise NotImplementedError
 
+    def pool_embed(self, params: Params, template: Array, ref: Any = None,
+                   train: bool = False, rng: Array | None = None) -> Any:
+        """The pool entry of a template: what ``head`` reads for it. ``ref`` is the pool's
+        initial entry (None: ``template`` is the initial template). Default:
+        ``embed_template``; a matcher that scores a template against the initial one
+        (``XCorrNanoMatcher(ref_quality=True)``) overrides it."""
+        return self.embed_template(params, template, train=train, rng=rng)
+
     def embed_search(self, params: Params, search: Array, train: bool = False,
                      rng: Array | None = None) -> Any:
         """Search side, once per search crop: ``(S, S, 3)`` -> pytree."""

@@ -266,6 +266,26 @@ class QualityHead(nn.Module):
         return nn.Dense(1, name="q3", kernel_init=nn.initializers.zeros)(x)[0]
 
 
+class RefQualityHead(nn.Module):
+    """A template's score against the pool's initial template, added to every logit of its
+    map: ``(h, w, C), (h, w, C) -> ()``.
+
+    Per cell it sees both templates' features and their product (C·3 -> ``reduce``), so the
+    flattened layer can tell a crop of the same object cut off-centre (the features agree
+    at shifted cells) from a well-cut one, which a template-only score cannot. Zero-
+    initialised last layer: it starts as a matcher without it."""
+
+    reduce: int = 16
+    hidden: int = 32
+
+    @nn.compact
+    def __call__(self, t, r):
+        x = jnp.concatenate([t, r, t * r], axis=-1)
+        x = nn.relu(nn.Dense(self.reduce, name="r1")(x)).reshape(-1)
+        x = nn.relu(nn.Dense(self.hidden, name="r2")(x))
+        return nn.Dense(1, name="r3", kernel_init=nn.initializers.zeros)(x)[0]
+
+
 @dataclasses.dataclass(frozen=True)
 class XCorrNanoMatcher(XCorrMatcher):
     """The correlation matcher on NanoTrack v2's pretrained backbone (frozen).
@@ -288,6 +308,10 @@ class XCorrNanoMatcher(XCorrMatcher):
     ``quality=True`` (option): adds ``QualityHead``'s score of the template to its map's
     logits, trained on misaligned templates (``PairOptions.p_misalign``) so that the peak
     height, which ``ml`` compares across templates, says how well the template is centred.
+
+    ``ref_quality=True`` (option): adds ``RefQualityHead``'s score of each pool template
+    against the pool's initial template (``pool_embed``; pool entries are then
+    ``{"feat", "bias"}``), trained on reference pairs (``PairOptions.with_ref``).
     """
 
     name: str = "xcorr_nano"
@@ -300,6 +324,7 @@ class XCorrNanoMatcher(XCorrMatcher):
     head_kind: str = "xcorr"
     dw_hidden: int = 64
     quality: bool = False
+    ref_quality: bool = False
 
     def __post_init__(self):
         super().__post_init__()
@@ -328,11 +353,28 @@ class XCorrNanoMatcher(XCorrMatcher):
             k_t = self.template_size // self.stride
             out["quality"] = QualityHead().init(
                 jax.random.fold_in(k_h, 1), jnp.zeros((k_t, k_t, self.channels[-1])))["params"]
+        if self.ref_quality:
+            k_t = self.template_size // self.stride
+            z = jnp.zeros((k_t, k_t, self.channels[-1]))
+            out["ref_quality"] = RefQualityHead().init(jax.random.fold_in(k_h, 2), z, z)["params"]
         return out
+
+    def pool_embed(self, params, template, ref=None, train=False, rng=None):
+        """``ref_quality``: ``{"feat": features, "bias": score against ref}`` (``ref``: the
+        initial template's pool entry or features; None: scored against itself)."""
+        t = self.embed_template(params, template, train=train, rng=rng)
+        if not self.ref_quality:
+            return t
+        r = t if ref is None else (ref["feat"] if isinstance(ref, dict) else ref)
+        bias = RefQualityHead().apply({"params": params["ref_quality"]}, t, r)
+        return {"feat": t, "bias": bias}
 
     def logits(self, params, t_emb, s_emb, train=False, rng=None):
         """``(31, 31)`` pre-sigmoid map (``head_kind="dw"``: the depthwise tower's), plus
-        the template's quality score when ``quality``."""
+        the template's quality score when ``quality``, and a pool entry's ``bias``."""
+        bias = 0.0
+        if isinstance(t_emb, dict):
+            t_emb, bias = t_emb["feat"], t_emb["bias"]
         if self.head_kind == "xcorr":
             z = super().logits(params, t_emb, s_emb, train, rng)
         else:
@@ -341,7 +383,7 @@ class XCorrNanoMatcher(XCorrMatcher):
             z = self._resample(DWHead(self.dw_hidden).apply({"params": params["head"]}, d))
         if self.quality:
             z = z + QualityHead().apply({"params": params["quality"]}, t_emb)
-        return z
+        return z + bias
 
     def export_params(self, params):
         """What a weights file stores: the trained layers only (the backbone is the shipped
