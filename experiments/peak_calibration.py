@@ -15,6 +15,10 @@ On the validation sequences, two measures per weights file:
   augmentation); of two templates whose IoU with the true box differs by more than 0.2,
   how often the better one gives the higher peak, across different search crops, and the
   correlation of peak and IoU (``train_matching.peak_ranking``).
+
+A matcher that scores templates against the pool's initial one (``ref_quality``) reads
+the true template as the reference in *paired*, and a true-box crop from another frame
+of the sequence in *pooled*.
 """
 import argparse
 import dataclasses
@@ -53,9 +57,11 @@ def paired(smp, predict, params, batches: int, shift: float, recent: int = 0):
             ta.append(c.crop(kt, g.template_window(bt), g.template_size))
             tb.append(c.crop(ks, g.template_window(shifted), g.template_size))
             ss.append(c.crop(ku, smp._search_window(rng, c.boxes[ku]), g.search_size))
-        ss = np.stack(ss)
-        pa = np.asarray(predict(params, np.stack(ta), ss)).reshape(len(ss), -1).max(-1)
-        pb = np.asarray(predict(params, np.stack(tb), ss)).reshape(len(ss), -1).max(-1)
+        ss, ta, tb = np.stack(ss), np.stack(ta), np.stack(tb)
+        # the true template plays the pool's initial one (the reference of both; only
+        # ``ref_quality`` matchers read it)
+        pa = np.asarray(predict(params, ta, ss, ta)).reshape(len(ss), -1).max(-1)
+        pb = np.asarray(predict(params, tb, ss, ta)).reshape(len(ss), -1).max(-1)
         wins.append(pa > pb)
     return np.concatenate(wins), np.asarray(ious)
 
@@ -73,7 +79,7 @@ def main():
     opts = dataclasses.replace(
         train_matching.pair_options(cfg), p_still=0.0, p_sequence=1.0, p_negative=0.0,
         p_misalign=1.0, misalign_shift=a.shift, colour_jitter=0.0, p_gray=0.0, p_flip=0.0,
-        p_blur=0.0, p_erase=0.0, p_distractor=0.0)
+        p_blur=0.0, p_erase=0.0, p_distractor=0.0, with_ref=True)
     caches = {}                       # validation regions, loaded once per crop geometry
     for w in a.weights:
         meta, params, _ = weights.load(w)
@@ -89,7 +95,7 @@ def main():
         maps, hs = [], []
         for i in range(a.batches):
             b = smp.batch(i, 64)
-            maps.append(np.asarray(predict(params, b.templates, b.searches)))
+            maps.append(np.asarray(predict(params, b.templates, b.searches, b.refs)))
             hs.append(b.heights)
         r = train_matching.peak_ranking(np.concatenate(maps), np.concatenate(hs))
         wins, ious = paired(smp, predict, params, a.batches, a.shift, a.recent)

@@ -174,3 +174,31 @@ def test_step_is_jitted_once_per_frame_shape():
     for _ in range(3):
         st, _, _ = tracker.step(p, st, frame, m, cfg)
     assert tracker.step._cache_size() == n0
+
+
+def test_pool_entries_carry_their_score_against_the_initial_template():
+    """``ref_quality``: a template added to the pool is scored against slot 0's template
+    (the initial one), and the initial one against itself."""
+    from rdt_jax.matchers.xcorr import XCorrNanoMatcher
+    m = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8,
+                         ref_quality=True)
+    mp = m.init_params(jax.random.PRNGKey(0))
+    r3 = mp["ref_quality"]["r3"]
+    mp = dict(mp, ref_quality=dict(mp["ref_quality"], r3=dict(
+        kernel=jnp.full_like(r3["kernel"], 0.05), bias=jnp.zeros((1,)))))
+    p = tracker.Params(mp, None)
+    cfg = TrackerConfig(variant="ml", interval=2)
+    rs = np.random.RandomState(0)
+    frames = [(rs.rand(120, 160, 3) * 255).astype(np.uint8) for _ in range(2)]
+    st = tracker.init_state(p, frames[0], jnp.array([60.0, 40.0, 30.0, 20.0]),
+                            jax.random.PRNGKey(2), m, cfg)
+    for f in frames:
+        st, _, _ = tracker.step(p, st, f, m, cfg)
+    assert st.valid.tolist() == [True, True, False, False]
+    first = m.pool_embed(mp, st.crops[0])
+    second = m.pool_embed(mp, st.crops[1], first)
+    np.testing.assert_allclose(np.asarray(st.pool["feat"][:2]),
+                               np.stack([first["feat"], second["feat"]]), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(st.pool["bias"][:2]),
+                               [float(first["bias"]), float(second["bias"])], rtol=1e-4, atol=1e-5)
+    assert abs(float(first["bias"]) - float(second["bias"])) > 1e-4
