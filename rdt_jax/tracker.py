@@ -161,6 +161,16 @@ def add_template(state: TrackerState, emb, crop, cfg: TrackerConfig):
                          valid=state.valid.at[slot].set(True), ages=state.ages.at[slot].set(0))
 
 
+def admit(params: Params, state: TrackerState, frame: jax.Array, box: jax.Array,
+          fill: jax.Array, matcher: Matcher, cfg: TrackerConfig) -> TrackerState:
+    """Cut a template at ``box`` (centre form) of the float ``frame`` and add it to the
+    pool; its pool entry is made beside slot 0's (the initial template's), which a
+    matcher may score it against (``Matcher.pool_embed``)."""
+    crop = matcher.crop_template(frame, box, fill)
+    first = jax.tree_util.tree_map(lambda x: x[0], state.pool)
+    return add_template(state, matcher.pool_embed(params.matcher, crop, first), crop, cfg)
+
+
 @functools.partial(jax.jit, static_argnames=("matcher", "cfg", "policy_net"))
 def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher,
          cfg: TrackerConfig, gt_box: jax.Array | None = None,
@@ -190,11 +200,8 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     idx = state.frame_index + 1
     new = state.replace(box=box, frame_index=idx, ages=state.ages + 1, rng=rng)
     if effective_pool_size(cfg) > 1:
-        def do_add(s):
-            crop = matcher.crop_template(f, box, fill)
-            first = jax.tree_util.tree_map(lambda x: x[0], s.pool)   # the initial template
-            return add_template(s, matcher.pool_embed(params.matcher, crop, first), crop, cfg)
-        new = jax.lax.cond(idx % cfg.interval == 0, do_add, lambda s: s, new)
+        new = jax.lax.cond(idx % cfg.interval == 0,
+                           lambda s: admit(params, s, f, box, fill, matcher, cfg), lambda s: s, new)
     info = StepInfo(a, sc, pi, out.peaks, out.boxes,
                     out.maps, state.valid, extra)
     return new, cxcywh_to_xywh(box), info

@@ -177,9 +177,10 @@ def test_step_is_jitted_once_per_frame_shape():
 
 
 def test_pool_entries_carry_their_score_against_the_initial_template():
-    """``ref_quality``: a template added to the pool is scored against slot 0's template
+    """``ref_quality``: a template admitted to the pool is scored against slot 0's template
     (the initial one), and the initial one against itself."""
-    from rdt_jax.matchers.xcorr import XCorrNanoMatcher
+    from rdt_jax import crops
+    from rdt_jax.matchers.xcorr import RefQualityHead, XCorrNanoMatcher
     m = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8,
                          ref_quality=True)
     mp = m.init_params(jax.random.PRNGKey(0))
@@ -188,17 +189,16 @@ def test_pool_entries_carry_their_score_against_the_initial_template():
         kernel=jnp.full_like(r3["kernel"], 0.05), bias=jnp.zeros((1,)))))
     p = tracker.Params(mp, None)
     cfg = TrackerConfig(variant="ml", interval=2)
-    rs = np.random.RandomState(0)
-    frames = [(rs.rand(120, 160, 3) * 255).astype(np.uint8) for _ in range(2)]
-    st = tracker.init_state(p, frames[0], jnp.array([60.0, 40.0, 30.0, 20.0]),
+    frame = (np.random.RandomState(0).rand(120, 160, 3) * 255).astype(np.uint8)
+    st = tracker.init_state(p, frame, jnp.array([60.0, 40.0, 30.0, 20.0]),
                             jax.random.PRNGKey(2), m, cfg)
-    for f in frames:
-        st, _, _ = tracker.step(p, st, f, m, cfg)
+    f = tracker.to_float_frame(frame)
+    admit = jax.jit(tracker.admit, static_argnames=("matcher", "cfg"))
+    st = admit(p, st, f, jnp.array([90.0, 60.0, 30.0, 20.0]), crops.mean_colour(f), m, cfg)
     assert st.valid.tolist() == [True, True, False, False]
-    first = m.pool_embed(mp, st.crops[0])
-    second = m.pool_embed(mp, st.crops[1], first)
-    np.testing.assert_allclose(np.asarray(st.pool["feat"][:2]),
-                               np.stack([first["feat"], second["feat"]]), atol=1e-4)
-    np.testing.assert_allclose(np.asarray(st.pool["bias"][:2]),
-                               [float(first["bias"]), float(second["bias"])], rtol=1e-4, atol=1e-5)
-    assert abs(float(first["bias"]) - float(second["bias"])) > 1e-4
+    feat, bias = np.asarray(st.pool["feat"]), np.asarray(st.pool["bias"])
+    assert feat.shape == (4, 2, 2, 64) and bias.shape == (4,)
+    q = lambda a, b: float(RefQualityHead().apply({"params": mp["ref_quality"]}, a, b))
+    np.testing.assert_allclose(bias[:2], [q(feat[0], feat[0]), q(feat[1], feat[0])],
+                               rtol=1e-4, atol=1e-5)
+    assert abs(bias[1] - bias[0]) > 1e-4

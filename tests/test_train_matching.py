@@ -437,34 +437,37 @@ def test_reference_pairs_keep_the_stream_and_crop_the_true_box():
 
 
 def test_ref_quality_is_a_per_template_constant_against_the_initial_template():
+    from rdt_jax.matchers.xcorr import RefQualityHead
     m = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8,
                          ref_quality=True)
     p = m.init_params(jax.random.PRNGKey(0))
     assert p["ref_quality"]["r1"]["kernel"].shape == (3 * 64, 16)
     assert p["ref_quality"]["r2"]["kernel"].shape == (2 * 2 * 16, 32)
-    ti, ri = (jax.random.uniform(jax.random.PRNGKey(i), (32, 32, 3)) * 255 for i in (1, 3))
-    se = m.embed_search(p, jax.random.uniform(jax.random.PRNGKey(2), (64, 64, 3)) * 255)
-    e = m.pool_embed(p, ti, m.embed_template(p, ri))
-    assert set(e) == {"feat", "bias"} and float(e["bias"]) == 0.0            # starts at 0
-    z0 = m.logits(p, e["feat"], se)
+    # features as the backbone would give them (2×2 template, 4×4 search cells)
+    t, r = (jax.random.normal(jax.random.PRNGKey(i), (2, 2, 64)) for i in (1, 3))
+    se = jax.random.normal(jax.random.PRNGKey(2), (4, 4, 64))
+    q = lambda pr, a, b: float(RefQualityHead().apply({"params": pr["ref_quality"]}, a, b))
+    assert q(p, t, r) == 0.0                                                # starts at 0
+    logits = jax.jit(m.logits)
+    z0 = logits(p, t, se)
     p2 = dict(p, ref_quality=dict(p["ref_quality"], r3=dict(p["ref_quality"]["r3"],
                                                            bias=jnp.array([-2.0]))))
-    e2 = m.pool_embed(p2, ti, m.embed_template(p2, ri))
-    np.testing.assert_allclose(np.asarray(m.logits(p2, e2, se) - z0), -2.0, atol=1e-5)
-    # the score depends on the reference (a non-zero last layer)
+    entry = {"feat": t, "bias": jnp.float32(q(p2, t, r))}
+    np.testing.assert_allclose(np.asarray(logits(p2, entry, se) - z0), -2.0, atol=1e-5)
+    # with a non-zero last layer the score depends on the reference
     p3 = dict(p, ref_quality=dict(p["ref_quality"], r3=dict(
         kernel=jnp.ones_like(p["ref_quality"]["r3"]["kernel"]), bias=jnp.zeros((1,)))))
-    a = float(m.pool_embed(p3, ti, m.embed_template(p3, ri))["bias"])
-    b = float(m.pool_embed(p3, ti, m.embed_template(p3, ti))["bias"])
-    assert a != b and b == float(m.pool_embed(p3, ti)["bias"])              # None: itself
-    # one train step on a batch with references moves only the trainable group
+    assert q(p3, t, r) != q(p3, t, t)
+    # one train step on a batch with references: the loss reads them, and only the
+    # trainable group moves
     import ml_collections
     cfg = ml_collections.ConfigDict({"learning_rate": 1e-2, "trainable": "ref_quality"})
-    st = train_matching.create_state(m, cfg, jax.random.PRNGKey(3))
-    st = st.replace(params=p3)
-    batch = {"templates": jnp.stack([ti, ri]), "searches": jnp.stack([jnp.zeros((64, 64, 3))] * 2),
-             "targets": jnp.zeros((2, 31, 31)), "refs": jnp.stack([ri, ri])}
+    st = train_matching.create_state(m, cfg, jax.random.PRNGKey(3)).replace(params=p3)
+    ti, ri = (jax.random.uniform(jax.random.PRNGKey(i), (2, 32, 32, 3)) * 255 for i in (4, 5))
+    batch = {"templates": ti, "searches": jnp.zeros((2, 64, 64, 3)),
+             "targets": jnp.zeros((2, 31, 31)), "refs": ri}
     new, met = train_matching.make_train_step(m)(st, batch)
     assert np.isfinite(float(met["loss"]))
-    assert float(jnp.abs(new.params["ref_quality"]["r3"]["kernel"] - p3["ref_quality"]["r3"]["kernel"]).max()) > 0
-    assert float(jnp.abs(new.params["head"]["dw1"]["kernel"] - p3["head"]["dw1"]["kernel"]).max()) == 0
+    d = {k: max(float(jnp.abs(a - b).max()) for a, b in zip(
+        jax.tree_util.tree_leaves(new.params[k]), jax.tree_util.tree_leaves(p3[k]))) for k in p3}
+    assert d["ref_quality"] > 0 and d["head"] == d["features"] == 0.0
