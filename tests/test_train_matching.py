@@ -458,16 +458,27 @@ def test_ref_quality_is_a_per_template_constant_against_the_initial_template():
     p3 = dict(p, ref_quality=dict(p["ref_quality"], r3=dict(
         kernel=jnp.ones_like(p["ref_quality"]["r3"]["kernel"]), bias=jnp.zeros((1,)))))
     assert q(p3, t, r) != q(p3, t, t)
-    # one train step on a batch with references: the loss reads them, and only the
-    # trainable group moves
+
+
+@dataclasses.dataclass(frozen=True)
+class _RefIsTemplate(XCorrMatcher):
+    """A pool entry that is its reference's features (so the loss can only see refs)."""
+
+    def pool_embed(self, params, template, ref=None, train=False, rng=None):
+        return self.embed_template(params, template) if ref is None else ref
+
+
+def test_train_step_and_predict_read_reference_templates():
     import ml_collections
-    cfg = ml_collections.ConfigDict({"learning_rate": 1e-2, "trainable": "ref_quality"})
-    st = train_matching.create_state(m, cfg, jax.random.PRNGKey(3)).replace(params=p3)
-    ti, ri = (jax.random.uniform(jax.random.PRNGKey(i), (2, 32, 32, 3)) * 255 for i in (4, 5))
-    batch = {"templates": ti, "searches": jnp.zeros((2, 64, 64, 3)),
-             "targets": jnp.zeros((2, 31, 31)), "refs": ri}
-    new, met = train_matching.make_train_step(m)(st, batch)
-    assert np.isfinite(float(met["loss"]))
-    d = {k: max(float(jnp.abs(a - b).max()) for a, b in zip(
-        jax.tree_util.tree_leaves(new.params[k]), jax.tree_util.tree_leaves(p3[k]))) for k in p3}
-    assert d["ref_quality"] > 0 and d["head"] == d["features"] == 0.0
+    m = _RefIsTemplate(template_size=16, search_size=32, channels=(4, 4, 4, 4))
+    st = train_matching.create_state(m, ml_collections.ConfigDict({"learning_rate": 1e-2}),
+                                     jax.random.PRNGKey(0))
+    ti, ri = (jax.random.uniform(jax.random.PRNGKey(i), (2, 16, 16, 3)) * 255 for i in (1, 2))
+    si = jax.random.uniform(jax.random.PRNGKey(3), (2, 32, 32, 3)) * 255
+    batch = {"templates": ti, "searches": si, "targets": jnp.zeros((2, 31, 31))}
+    step = train_matching.make_train_step(m)
+    loss = lambda b: float(step(st, b)[1]["loss"])
+    assert loss(dict(batch, refs=ri)) != loss(batch)
+    predict = train_matching.make_predict(m)
+    np.testing.assert_allclose(np.asarray(predict(st.params, ti, si, ri)),
+                               np.asarray(predict(st.params, ri, si)), atol=1e-6)
