@@ -171,10 +171,10 @@ class PairOptions:
     # |Δ| cap for misaligned pairs (0: ``max_gap``): a small cap pits recently cut, drifted
     # templates (which match the current frame's appearance) against the initial one
     misalign_gap: int = 0
-    # reference templates (off by default): each pair also carries the crop of the true box
-    # at another frame of its sequence, |Δ| ≤ ``max_gap`` from the template's (the template itself
-    # with probability ``p_ref_self``, and for still pairs), as the pool's initial template
-    # is to a later one; read by ``XCorrNanoMatcher(ref_quality=True)``
+    # reference templates (off by default): each pair also carries the true box's crop at
+    # another frame of its sequence, |Δ| ≤ ``max_gap`` from the template's (at the
+    # template's own frame with probability ``p_ref_self``; a still pair's own template),
+    # as the pool's initial template is to a later one (``XCorrNanoMatcher(ref_quality)``)
     with_ref: bool = False
     p_ref_self: float = 0.25
     # augmentation
@@ -439,15 +439,12 @@ class PairSampler:
         """The reference template: the true box at another frame of the pair's sequence
         (``seq_at = (s, t)``), or the pair's own unaugmented, aligned template."""
         o, c, g = self.opts, self.cache, self.geo
-        if seq_at is None or rng.uniform() < o.p_ref_self:
-            if seq_at is None:
-                return clean
-            s, t = seq_at
-            r = t
-        else:
-            s, t = seq_at
-            n = int(c.seq_len[s])
-            r = int(np.clip(t + int(rng.integers(-o.max_gap, o.max_gap + 1)), 0, n - 1))
+        if seq_at is None:
+            return clean
+        s, r = seq_at
+        if rng.uniform() >= o.p_ref_self:
+            r = int(np.clip(r + int(rng.integers(-o.max_gap, o.max_gap + 1)), 0,
+                            int(c.seq_len[s]) - 1))
         k = int(c.seq_start[s] + r)
         return c.crop(k, g.template_window(c.boxes[k]), g.template_size, flip=flip)
 

@@ -178,15 +178,22 @@ def test_step_is_jitted_once_per_frame_shape():
 
 def test_pool_entries_carry_their_score_against_the_initial_template():
     """``ref_quality``: a template admitted to the pool is scored against slot 0's template
-    (the initial one), and the initial one against itself."""
+    (the initial one), and the initial one against itself. The backbone is replaced by a
+    cheap stand-in (features from a subsampled crop): only the wiring is under test."""
+    import dataclasses as dc
     from rdt_jax import crops
     from rdt_jax.matchers.xcorr import RefQualityHead, XCorrNanoMatcher
-    m = XCorrNanoMatcher(template_size=32, search_size=64, head_kind="dw", dw_hidden=8,
-                         ref_quality=True)
+
+    @dc.dataclass(frozen=True)
+    class Cheap(XCorrNanoMatcher):
+        def embed_template(self, params, template, train=False, rng=None):
+            return jnp.tile(template[::16, ::16] / 255.0, (1, 1, 22))[..., :64]   # (2, 2, 64)
+
+    m = Cheap(template_size=32, search_size=64, head_kind="dw", dw_hidden=8, ref_quality=True)
     mp = m.init_params(jax.random.PRNGKey(0))
     r3 = mp["ref_quality"]["r3"]
     mp = dict(mp, ref_quality=dict(mp["ref_quality"], r3=dict(
-        kernel=jnp.full_like(r3["kernel"], 0.05), bias=jnp.zeros((1,)))))
+        kernel=jnp.full_like(r3["kernel"], 0.5), bias=jnp.zeros((1,)))))
     p = tracker.Params(mp, None)
     cfg = TrackerConfig(variant="ml", interval=2)
     frame = (np.random.RandomState(0).rand(120, 160, 3) * 255).astype(np.uint8)
@@ -198,7 +205,9 @@ def test_pool_entries_carry_their_score_against_the_initial_template():
     assert st.valid.tolist() == [True, True, False, False]
     feat, bias = np.asarray(st.pool["feat"]), np.asarray(st.pool["bias"])
     assert feat.shape == (4, 2, 2, 64) and bias.shape == (4,)
+    np.testing.assert_allclose(feat[:2], np.stack([m.embed_template(mp, c) for c in st.crops[:2]]),
+                               atol=1e-6)
     q = lambda a, b: float(RefQualityHead().apply({"params": mp["ref_quality"]}, a, b))
     np.testing.assert_allclose(bias[:2], [q(feat[0], feat[0]), q(feat[1], feat[0])],
-                               rtol=1e-4, atol=1e-5)
+                               rtol=1e-4, atol=1e-6)
     assert abs(bias[1] - bias[0]) > 1e-4

@@ -475,10 +475,12 @@ def test_train_step_and_predict_read_reference_templates():
                                      jax.random.PRNGKey(0))
     ti, ri = (jax.random.uniform(jax.random.PRNGKey(i), (2, 16, 16, 3)) * 255 for i in (1, 2))
     si = jax.random.uniform(jax.random.PRNGKey(3), (2, 32, 32, 3)) * 255
-    batch = {"templates": ti, "searches": si, "targets": jnp.zeros((2, 31, 31))}
+    batch = {"templates": ti, "searches": si, "targets": jnp.zeros((2, 31, 31)), "refs": ri}
     step = train_matching.make_train_step(m)
     loss = lambda b: float(step(st, b)[1]["loss"])
-    assert loss(dict(batch, refs=ri)) != loss(batch)
+    # the pool entry is the reference's features: the loss follows refs, not templates
+    assert loss(batch) != loss(dict(batch, refs=ti))
+    assert loss(batch) == loss(dict(batch, templates=ti[::-1]))
     predict = train_matching.make_predict(m)
     np.testing.assert_allclose(np.asarray(predict(st.params, ti, si, ri)),
-                               np.asarray(predict(st.params, ri, si)), atol=1e-6)
+                               np.asarray(predict(st.params, ri, si, ri)), atol=1e-6)
