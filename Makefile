@@ -18,9 +18,12 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-## make test: the whole test suite (under 10 minutes on 2 CPU cores)
+## make test: the whole test suite (under 10 minutes on 2 CPU cores). XLA programs are
+## cached on disk (.jax-cache/), so the many processes the suite starts (CLI tests, workers)
+## compile each jitted function once; delete the folder to start cold.
 test: $(STAMP)
-	$(PY) -m pytest -n 2 --durations=15 tests
+	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2 \
+	  $(PY) -m pytest -n 2 --durations=15 tests
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
 demo: $(STAMP)
