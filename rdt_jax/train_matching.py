@@ -153,8 +153,8 @@ def pair_logits(matcher, params, template: Array, search: Array, rng: Optional[A
         k1, k2, k3 = jax.random.split(rng, 3)
     if ref is None:
         te = matcher.embed_template(params, template, train=train, rng=k1)
-    else:
-        te = matcher.pool_embed(params, template, matcher.embed_template(params, ref),
+    else:   # the reference's pool entry, as the tracker's slot 0
+        te = matcher.pool_embed(params, template, matcher.pool_embed(params, ref),
                                 train=train, rng=k1)
     se = matcher.embed_search(params, search, train=train, rng=k2)
     return matcher.logits(params, te, se, train=train, rng=k3)
@@ -177,13 +177,9 @@ def make_train_step(matcher, seed: int = 0) -> Callable:
 
     def loss_fn(params, batch, rng):
         keys = jax.random.split(rng, batch["targets"].shape[0])
-        refs = batch.get("refs")
-        if refs is None:
-            logits = jax.vmap(lambda t, s, k: pair_logits(matcher, params, t, s, k, True))(
-                batch["templates"], batch["searches"], keys)
-        else:
-            logits = jax.vmap(lambda t, s, k, r: pair_logits(matcher, params, t, s, k, True, r))(
-                batch["templates"], batch["searches"], keys, refs)
+        # refs None: vmap maps no leaves and pair_logits sees None
+        logits = jax.vmap(lambda t, s, k, r: pair_logits(matcher, params, t, s, k, True, r))(
+            batch["templates"], batch["searches"], keys, batch.get("refs"))
         losses = jax.vmap(pair_loss)(logits, batch["targets"])
         return losses.mean(), logits
 
@@ -206,12 +202,8 @@ def make_predict(matcher) -> Callable:
 
     @jax.jit
     def predict(params, templates, searches, refs=None):
-        if refs is None:
-            z = jax.vmap(lambda t, s: pair_logits(matcher, params, t, s, None, False))(
-                templates, searches)
-        else:
-            z = jax.vmap(lambda t, s, r: pair_logits(matcher, params, t, s, None, False, r))(
-                templates, searches, refs)
+        z = jax.vmap(lambda t, s, r: pair_logits(matcher, params, t, s, None, False, r))(
+            templates, searches, refs)
         return jax.nn.sigmoid(z)
 
     return predict

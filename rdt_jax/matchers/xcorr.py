@@ -361,11 +361,11 @@ class XCorrNanoMatcher(XCorrMatcher):
 
     def pool_embed(self, params, template, ref=None, train=False, rng=None):
         """``ref_quality``: ``{"feat": features, "bias": score against ref}`` (``ref``: the
-        initial template's pool entry or features; None: scored against itself)."""
+        initial template's pool entry; None: scored against itself)."""
         t = self.embed_template(params, template, train=train, rng=rng)
         if not self.ref_quality:
             return t
-        r = t if ref is None else (ref["feat"] if isinstance(ref, dict) else ref)
+        r = t if ref is None else ref["feat"]
         bias = RefQualityHead().apply({"params": params["ref_quality"]}, t, r)
         return {"feat": t, "bias": bias}
 
