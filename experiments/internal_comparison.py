@@ -57,14 +57,16 @@ def main():
     ap.add_argument("--interval", type=int, default=None)
     ap.add_argument("--scale-lr", type=float, default=None, help="TrackerConfig.scale_lr")
     ap.add_argument("--scale-penalty", type=float, default=None, help="TrackerConfig.scale_penalty")
+    ap.add_argument("--scale-from", choices=("chosen", "initial"), default=None,
+                    help="TrackerConfig.scale_from")
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args()
     paths = sequence_paths(a.data, a.sequences)
     over = {"interval": a.interval} if a.interval else {}
-    over.update({k: v for k, v in (("scale_lr", a.scale_lr), ("scale_penalty", a.scale_penalty))
-                 if v is not None})
+    over.update({k: v for k, v in (("scale_lr", a.scale_lr), ("scale_penalty", a.scale_penalty),
+                                   ("scale_from", a.scale_from)) if v is not None})
     res = {}
     for v in a.variants:
         t0 = time.time()

@@ -42,13 +42,15 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pool-size", type=int, default=None, help="templates in the pool (N)")
     p.add_argument("--scale-lr", type=float, default=None, help="scale damping (1 = paper)")
     p.add_argument("--scale-penalty", type=float, default=None, help="peak penalty for non-unit scales (1 = paper)")
+    p.add_argument("--scale-from", choices=("chosen", "initial"), default=None,
+                   help="box size from the chosen template (paper) or the initial one")
     p.add_argument("--seed", type=int, default=0)
 
 
 def _make_tracker(args):
     from rdt_jax.api import Tracker
     over = {}
-    for k in ("interval", "pool_size", "scale_lr", "scale_penalty"):
+    for k in ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from"):
         v = getattr(args, k, None)
         if v is not None:
             over[k] = v

@@ -34,11 +34,18 @@ class TrackerConfig:
     scale_penalty: float = 1.0
     scale_lr: float = 1.0
     subcell: bool = False                   # parabolic sub-cell peak (off in the paper)
+    # Where the box's size comes from. "chosen" (the paper): the chosen template's best
+    # scale. "initial": the position is the chosen template's, the size the initial
+    # template's best scale, so a template cut from a box of the wrong size cannot carry
+    # that size forward (each later template inherits it).
+    scale_from: str = "chosen"
     min_size: float = 4.0                   # pixels; boxes never shrink below this
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
+        if self.scale_from not in ("chosen", "initial"):
+            raise ValueError(f"unknown scale_from {self.scale_from!r}; choose chosen or initial")
         if self.pool_size < 1:
             raise ValueError("pool_size must be >= 1")
         if self.interval < 1:

@@ -196,7 +196,10 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
         pi = policy.probabilities(sc, state.valid)
     gt = xywh_to_cxcywh(jnp.asarray(gt_box, jnp.float32)) if gt_box is not None else state.box
     a = select(cfg, out, sc, state.valid, k_sel, gt, pi).astype(jnp.int32)
-    box = sanitize_box(out.boxes[a], state.box, f.shape[:2], cfg.min_size)
+    box = out.boxes[a]
+    if cfg.scale_from == "initial":
+        box = box.at[2:].set(out.boxes[0, 2:])
+    box = sanitize_box(box, state.box, f.shape[:2], cfg.min_size)
     idx = state.frame_index + 1
     new = state.replace(box=box, frame_index=idx, ages=state.ages + 1, rng=rng)
     if effective_pool_size(cfg) > 1:

@@ -211,3 +211,39 @@ def test_pool_entries_carry_their_score_against_the_initial_template():
     np.testing.assert_allclose(bias[:2], [q(feat[0], feat[0]), q(feat[1], feat[0])],
                                rtol=1e-4, atol=1e-6)
     assert abs(bias[1] - bias[0]) > 1e-4
+
+
+def test_scale_from_initial_keeps_the_initial_templates_size():
+    """A template cut from a box 25 % too large sees the target small, so it grows the box;
+    with ``scale_from="initial"`` the box keeps that template's position and takes the
+    initial template's size."""
+    import cv2
+    from rdt_jax import crops
+    m = matchers.get("ncc")
+    rs = np.random.RandomState(3)
+    tex = cv2.resize((rs.rand(8, 8, 3) * 255).astype(np.float32), (40, 40), interpolation=cv2.INTER_LINEAR)
+    f = np.full((160, 160, 3), 128, np.float32)
+    f[60:100, 60:100] = tex
+    frame = f.astype(np.uint8)
+    p = tracker.Params({}, None)
+    with pytest.raises(ValueError, match="scale_from"):
+        TrackerConfig(scale_from="largest")
+    out = {}
+    for rule in ("chosen", "initial"):
+        cfg = TrackerConfig(variant="oracle", scale_from=rule)
+        st = tracker.init_state(p, frame, jnp.array([60.0, 60.0, 40.0, 40.0]), jax.random.PRNGKey(0), m, cfg)
+        ff = tracker.to_float_frame(jnp.asarray(frame))
+        st = tracker.admit(p, st, ff, jnp.array([80.0, 80.0, 50.0, 50.0]), crops.mean_colour(ff), m, cfg)
+        _, _, info = tracker.step(p, st, frame, m, cfg.replace(variant="ml"))
+        b = np.asarray(info.boxes)
+        assert b[1, 2] > b[0, 2] + 1 and b[0, 2] == pytest.approx(40.0, abs=0.5)
+        # the oracle takes the template whose box is the "ground truth": slot 1's
+        gt = np.asarray(tracker.cxcywh_to_xywh(info.boxes[1]))
+        _, box, info2 = tracker.step(p, st, frame, m, cfg, gt_box=gt)
+        assert int(info2.chosen) == 1
+        out[rule] = (np.asarray(box), b)
+    box, b = out["chosen"]
+    np.testing.assert_allclose(box[2:], b[1, 2:], atol=1e-3)
+    box, b = out["initial"]
+    np.testing.assert_allclose(box[2:], b[0, 2:], atol=1e-3)
+    np.testing.assert_allclose(box[:2] + box[2:] / 2, b[1, :2], atol=1e-3)
