@@ -17,6 +17,11 @@ Extension (off by default, ``PolicyNet(softmax=True)``): pi = softmax of the log
 of the ratio of sigmoids. With the ratio, a saturated sigmoid (score near 1 for every
 template) leaves pi near uniform and d log pi / d logit = 1 - sigma near zero; the softmax
 keeps a gradient of (onehot - pi) however confident the scores are.
+
+Extension (off by default, ``PolicyNet(peak_gain=g)``): the logit gets ``g · max(map)``
+(``g`` a trained scalar starting at the given value) and the last layer starts at zero,
+so an untrained policy ranks templates by their map's peak, as ``ml`` does, and training
+learns where to depart from it.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ class PolicyNet(nn.Module):
     fc_relu: bool = False
     n_extra: int = 0
     softmax: bool = False
+    peak_gain: float = 0.0
 
     @nn.compact
     def __call__(self, m: jax.Array, train: bool = False, extra: jax.Array | None = None) -> jax.Array:
@@ -51,7 +57,11 @@ class PolicyNet(nn.Module):
         if self.fc_relu:
             x = nn.relu(x)
         x = nn.Dropout(1.0 - self.keep_prob, deterministic=not train)(x)
-        return nn.Dense(1, kernel_init=init)(x)[0]
+        if not self.peak_gain:
+            return nn.Dense(1, kernel_init=init)(x)[0]
+        out = nn.Dense(1, kernel_init=nn.initializers.zeros)(x)[0]
+        g = self.param("peak_gain", nn.initializers.constant(self.peak_gain), ())
+        return out + g * jnp.max(m)
 
 
 N_EXTRA = 3

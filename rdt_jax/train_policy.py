@@ -108,8 +108,8 @@ def init_policy_params(path: Optional[str], net: policy.PolicyNet):
     if pp is None:
         raise InputError(f"{path} holds no policy parameters")
     trained = policy.PolicyNet(**meta.get("policy_kwargs", {}))   # as api.Tracker reads it
-    want = {"n_extra": net.n_extra, "softmax": net.softmax}
-    got = {"n_extra": trained.n_extra, "softmax": trained.softmax}
+    want = {"n_extra": net.n_extra, "softmax": net.softmax, "peak_gain": net.peak_gain}
+    got = {"n_extra": trained.n_extra, "softmax": trained.softmax, "peak_gain": trained.peak_gain}
     if got != want:
         raise InputError(f"{path} was trained with policy options {got}, this run uses {want}")
     ref = policy.init_policy(jax.random.PRNGKey(0), net)
@@ -117,11 +117,20 @@ def init_policy_params(path: Optional[str], net: policy.PolicyNet):
     return jax.tree_util.tree_map(jnp.asarray, pp)
 
 
+def policy_kwargs(net: policy.PolicyNet) -> Dict:
+    """The options a policy weights file records to rebuild its net (``peak_gain`` only
+    when set, so files without it read as before)."""
+    kw = {"n_extra": net.n_extra, "softmax": net.softmax}
+    if net.peak_gain:
+        kw["peak_gain"] = net.peak_gain
+    return kw
+
+
 def export(path: Path, m, ts, net, episodes: int, cfg) -> Path:
     """Write the policy weights file (the format ``--policy-weights`` reads)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     return weights.save(path, m.name, {}, None, policy_params=jax.device_get(ts.params),
-                        kind="policy", policy_kwargs={"n_extra": net.n_extra, "softmax": net.softmax},
+                        kind="policy", policy_kwargs=policy_kwargs(net),
                         episodes=episodes, updates=int(ts.step), config=json.loads(cfg.to_json()))
 
 
@@ -139,7 +148,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                          scale_from=cfg.get("scale_from", "chosen"), variant="rdt")
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
-                           softmax=bool(cfg.get("policy_softmax", False)))
+                           softmax=bool(cfg.get("policy_softmax", False)),
+                           peak_gain=float(cfg.get("policy_peak_gain", 0.0)))
     opt = reinforce.make_optimizer(cfg.lr)
     mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
     # a checkpoint (resume) takes precedence over the file to fine-tune from

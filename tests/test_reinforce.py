@@ -120,6 +120,33 @@ def test_softmax_policy_probabilities_and_gradient_when_saturated():
     np.testing.assert_allclose(np.asarray(g_soft[:3]), np.array([0, 1, 0]) - e / e.sum(), rtol=1e-4)
 
 
+def test_peak_gain_policy_starts_as_ml_and_records_its_option(tmp_path):
+    """``PolicyNet(peak_gain=g)``: untrained, logit = g · max(map) exactly (last layer
+    zero), so argmax pi is the ``ml`` pick; the gain is a trained parameter; the weights
+    file records the option and fine-tuning checks it."""
+    from rdt_jax import train_policy, weights
+    from rdt_jax.errors import InputError
+    net = policy.PolicyNet(n_extra=3, softmax=True, peak_gain=10.0)
+    p = policy.init_policy(jax.random.PRNGKey(0), net)
+    assert float(p["peak_gain"]) == 10.0 and not np.any(np.asarray(p["Dense_1"]["kernel"]))
+    peaks = jnp.array([0.5, 0.9, 0.7, 0.2])
+    maps = jax.random.uniform(jax.random.PRNGKey(1), (4, 31, 31)) * peaks[:, None, None]
+    lg = policy.logits(p, maps, net, extra=jnp.ones((4, 3)))
+    np.testing.assert_allclose(np.asarray(lg), 10.0 * np.asarray(maps.max((1, 2))), rtol=1e-5)
+    pi = policy.policy_probabilities(lg, jnp.array([True, True, True, False]), net)
+    assert int(jnp.argmax(pi)) == 1 and float(pi[3]) == 0.0
+    g = jax.grad(lambda q: policy.logits(q, maps, net, extra=jnp.ones((4, 3)))[1])(p)
+    assert float(g["peak_gain"]) > 0 and np.any(np.asarray(g["Dense_1"]["kernel"]))
+    assert "peak_gain" not in policy.init_policy(jax.random.PRNGKey(0), policy.PolicyNet())
+    assert train_policy.policy_kwargs(policy.PolicyNet()) == {"n_extra": 0, "softmax": False}
+    kw = train_policy.policy_kwargs(net)
+    assert kw == {"n_extra": 3, "softmax": True, "peak_gain": 10.0}
+    f = weights.save(tmp_path / "p.npz", "ncc", {}, None, policy_params=p, kind="policy", policy_kwargs=kw)
+    assert train_policy.init_policy_params(str(f), net) is not None
+    with pytest.raises(InputError, match="policy options"):
+        train_policy.init_policy_params(str(f), policy.PolicyNet(n_extra=3, softmax=True))
+
+
 @pytest.mark.parametrize("success", [True, False])
 def test_update_sign_softmax_policy(success):
     net = policy.PolicyNet(softmax=True)
