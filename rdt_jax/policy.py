@@ -21,7 +21,8 @@ keeps a gradient of (onehot - pi) however confident the scores are.
 Extension (off by default, ``PolicyNet(peak_gain=g)``): the logit gets ``g · max(map)``
 (``g`` a trained scalar starting at the given value) and the last layer starts at zero,
 so an untrained policy ranks templates by their map's peak, as ``ml`` does, and training
-learns where to depart from it.
+learns where to depart from it. ``PolicyNet(init_gain=g)`` (needs ``n_extra``) does the
+same with ``g ·`` the is-initial flag: an untrained policy is ``single``.
 """
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ class PolicyNet(nn.Module):
     n_extra: int = 0
     softmax: bool = False
     peak_gain: float = 0.0
+    init_gain: float = 0.0
 
     @nn.compact
     def __call__(self, m: jax.Array, train: bool = False, extra: jax.Array | None = None) -> jax.Array:
@@ -57,11 +59,16 @@ class PolicyNet(nn.Module):
         if self.fc_relu:
             x = nn.relu(x)
         x = nn.Dropout(1.0 - self.keep_prob, deterministic=not train)(x)
-        if not self.peak_gain:
+        if not (self.peak_gain or self.init_gain):
             return nn.Dense(1, kernel_init=init)(x)[0]
         out = nn.Dense(1, kernel_init=nn.initializers.zeros)(x)[0]
-        g = self.param("peak_gain", nn.initializers.constant(self.peak_gain), ())
-        return out + g * jnp.max(m)
+        if self.peak_gain:
+            out = out + self.param("peak_gain", nn.initializers.constant(self.peak_gain), ()) * jnp.max(m)
+        if self.init_gain:
+            if not self.n_extra:
+                raise ValueError("init_gain reads the is-initial flag: it needs n_extra >= 1")
+            out = out + self.param("init_gain", nn.initializers.constant(self.init_gain), ()) * e[0]
+        return out
 
 
 N_EXTRA = 3

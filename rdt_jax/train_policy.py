@@ -108,8 +108,7 @@ def init_policy_params(path: Optional[str], net: policy.PolicyNet):
     if pp is None:
         raise InputError(f"{path} holds no policy parameters")
     trained = policy.PolicyNet(**meta.get("policy_kwargs", {}))   # as api.Tracker reads it
-    want = {"n_extra": net.n_extra, "softmax": net.softmax, "peak_gain": net.peak_gain}
-    got = {"n_extra": trained.n_extra, "softmax": trained.softmax, "peak_gain": trained.peak_gain}
+    want, got = policy_kwargs(net), policy_kwargs(trained)
     if got != want:
         raise InputError(f"{path} was trained with policy options {got}, this run uses {want}")
     ref = policy.init_policy(jax.random.PRNGKey(0), net)
@@ -118,11 +117,12 @@ def init_policy_params(path: Optional[str], net: policy.PolicyNet):
 
 
 def policy_kwargs(net: policy.PolicyNet) -> Dict:
-    """The options a policy weights file records to rebuild its net (``peak_gain`` only
-    when set, so files without it read as before)."""
+    """The options a policy weights file records to rebuild its net (the gains only when
+    set, so files without them read as before)."""
     kw = {"n_extra": net.n_extra, "softmax": net.softmax}
-    if net.peak_gain:
-        kw["peak_gain"] = net.peak_gain
+    for k in ("peak_gain", "init_gain"):
+        if getattr(net, k):
+            kw[k] = getattr(net, k)
     return kw
 
 
@@ -149,7 +149,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
                            softmax=bool(cfg.get("policy_softmax", False)),
-                           peak_gain=float(cfg.get("policy_peak_gain", 0.0)))
+                           peak_gain=float(cfg.get("policy_peak_gain", 0.0)),
+                           init_gain=float(cfg.get("policy_init_gain", 0.0)))
     opt = reinforce.make_optimizer(cfg.lr)
     mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
     # a checkpoint (resume) takes precedence over the file to fine-tune from

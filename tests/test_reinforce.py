@@ -145,6 +145,15 @@ def test_peak_gain_policy_starts_as_ml_and_records_its_option(tmp_path):
     assert train_policy.init_policy_params(str(f), net) is not None
     with pytest.raises(InputError, match="policy options"):
         train_policy.init_policy_params(str(f), policy.PolicyNet(n_extra=3, softmax=True))
+    # init_gain: untrained, the initial template (extra[:, 0] = 1) wins whatever the maps
+    net = policy.PolicyNet(n_extra=3, softmax=True, init_gain=3.0)
+    p = policy.init_policy(jax.random.PRNGKey(0), net)
+    f3 = policy.template_features(jnp.ones(4, bool), jnp.array([200, 10, 60, 110]), jnp.ones((4, 4)), 50)
+    lg = policy.logits(p, maps, net, extra=f3)
+    np.testing.assert_allclose(np.asarray(lg), [3.0, 0, 0, 0], atol=1e-6)
+    assert train_policy.policy_kwargs(net)["init_gain"] == 3.0
+    with pytest.raises(ValueError, match="n_extra"):
+        policy.init_policy(jax.random.PRNGKey(0), policy.PolicyNet(init_gain=3.0))
 
 
 @pytest.mark.parametrize("success", [True, False])

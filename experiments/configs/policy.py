@@ -33,6 +33,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.policy_extra = 0          # 0: the paper's policy (map only); 3: + template features
     c.policy_softmax = False    # False: pi = sigma_i / sum sigma_j (paper); True: softmax of logits
     c.policy_peak_gain = 0.0    # > 0: logit += g · max(map), last layer zero (starts as ml)
+    c.policy_init_gain = 0.0    # > 0: logit += g · is-initial, last layer zero (starts as single)
     c.reward = "episode"        # "episode": +-1 per episode (paper); "iou": per-frame IoU of every template
     c.iou_steps = 1             # reward="iou": optimiser steps per rollout (its objective is exact per state)
     c.ckpt_every = 5            # rollouts (= updates unless reward="iou" with iou_steps > 1)
