@@ -36,8 +36,8 @@ class TrackerConfig:
     subcell: bool = False                   # parabolic sub-cell peak (off in the paper)
     # Where the box's size comes from. "chosen" (the paper): the chosen template's best
     # scale. "initial": the position is the chosen template's, the size the initial
-    # template's best scale, so a template cut from a box of the wrong size cannot carry
-    # that size forward (each later template inherits it).
+    # template's best scale, so a template cut from a box of the wrong size cannot pass
+    # that size on to the box (nor, through it, to the templates cut later).
     scale_from: str = "chosen"
     min_size: float = 4.0                   # pixels; boxes never shrink below this
 
