@@ -228,22 +228,20 @@ def test_scale_from_initial_keeps_the_initial_templates_size():
     p = tracker.Params({}, None)
     with pytest.raises(ValueError, match="scale_from"):
         TrackerConfig(scale_from="largest")
-    out = {}
-    for rule in ("chosen", "initial"):
-        cfg = TrackerConfig(variant="oracle", scale_from=rule)
-        st = tracker.init_state(p, frame, jnp.array([60.0, 60.0, 40.0, 40.0]), jax.random.PRNGKey(0), m, cfg)
-        ff = tracker.to_float_frame(jnp.asarray(frame))
-        st = tracker.admit(p, st, ff, jnp.array([80.0, 80.0, 50.0, 50.0]), crops.mean_colour(ff), m, cfg)
-        _, _, info = tracker.step(p, st, frame, m, cfg.replace(variant="ml"))
-        b = np.asarray(info.boxes)
-        assert b[1, 2] > b[0, 2] + 1 and b[0, 2] == pytest.approx(40.0, abs=0.5)
-        # the oracle takes the template whose box is the "ground truth": slot 1's
-        gt = np.asarray(tracker.cxcywh_to_xywh(info.boxes[1]))
-        _, box, info2 = tracker.step(p, st, frame, m, cfg, gt_box=gt)
-        assert int(info2.chosen) == 1
-        out[rule] = (np.asarray(box), b)
-    box, b = out["chosen"]
-    np.testing.assert_allclose(box[2:], b[1, 2:], atol=1e-3)
-    box, b = out["initial"]
+    cfg = TrackerConfig(variant="oracle")
+    st = tracker.init_state(p, frame, jnp.array([60.0, 60.0, 40.0, 40.0]), jax.random.PRNGKey(0), m, cfg)
+    ff = tracker.to_float_frame(jnp.asarray(frame))
+    st = tracker.admit(p, st, ff, jnp.array([80.0, 80.0, 50.0, 50.0]), crops.mean_colour(ff), m, cfg)
+    # the oracle takes the template whose box is the "ground truth": a box far larger than
+    # any template gives picks the one that grew the box most, slot 1 (cut too large)
+    _, box, info = tracker.step(p, st, frame, m, cfg, gt_box=np.array([55.0, 55.0, 50.0, 50.0]))
+    b = np.asarray(info.boxes)
+    assert int(info.chosen) == 1
+    assert b[1, 2] > b[0, 2] + 1 and b[0, 2] == pytest.approx(40.0, abs=0.5)
+    np.testing.assert_allclose(np.asarray(box)[2:], b[1, 2:], atol=1e-3)        # the paper's rule
+    _, box, info = tracker.step(p, st, frame, m, cfg.replace(scale_from="initial"),
+                                gt_box=np.array([55.0, 55.0, 50.0, 50.0]))
+    box = np.asarray(box)
+    assert int(info.chosen) == 1
     np.testing.assert_allclose(box[2:], b[0, 2:], atol=1e-3)
     np.testing.assert_allclose(box[:2] + box[2:] / 2, b[1, :2], atol=1e-3)
