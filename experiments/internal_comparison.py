@@ -22,6 +22,7 @@ import numpy as np
 from experiments.configs import splits
 from rdt_jax import benchmark, datasets, metrics
 from rdt_jax.api import Tracker
+from rdt_jax.config import SCALE_FROM
 
 
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, weights=None,
@@ -57,7 +58,7 @@ def main():
     ap.add_argument("--interval", type=int, default=None)
     ap.add_argument("--scale-lr", type=float, default=None, help="TrackerConfig.scale_lr")
     ap.add_argument("--scale-penalty", type=float, default=None, help="TrackerConfig.scale_penalty")
-    ap.add_argument("--scale-from", choices=("chosen", "initial"), default=None,
+    ap.add_argument("--scale-from", choices=SCALE_FROM, default=None,
                     help="TrackerConfig.scale_from")
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--tag", default="")

@@ -13,6 +13,8 @@ import warnings
 from pathlib import Path
 from typing import List, Optional
 
+from rdt_jax.config import SCALE_FROM
+
 DEMO_CLIP = Path(__file__).resolve().parent / "assets" / "demo" / "Crossing"
 
 
@@ -42,7 +44,7 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pool-size", type=int, default=None, help="templates in the pool (N)")
     p.add_argument("--scale-lr", type=float, default=None, help="scale damping (1 = paper)")
     p.add_argument("--scale-penalty", type=float, default=None, help="peak penalty for non-unit scales (1 = paper)")
-    p.add_argument("--scale-from", choices=("chosen", "initial"), default=None,
+    p.add_argument("--scale-from", choices=SCALE_FROM, default=None,
                    help="box size from the chosen template (paper) or the initial one")
     p.add_argument("--seed", type=int, default=0)
 

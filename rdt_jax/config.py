@@ -7,6 +7,7 @@ import json
 from typing import Tuple
 
 VARIANTS = ("rdt", "ml", "rand", "single", "oracle")
+SCALE_FROM = ("chosen", "initial")      # TrackerConfig.scale_from
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,8 +45,8 @@ class TrackerConfig:
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
-        if self.scale_from not in ("chosen", "initial"):
-            raise ValueError(f"unknown scale_from {self.scale_from!r}; choose chosen or initial")
+        if self.scale_from not in SCALE_FROM:
+            raise ValueError(f"unknown scale_from {self.scale_from!r}; choose from {', '.join(SCALE_FROM)}")
         if self.pool_size < 1:
             raise ValueError("pool_size must be >= 1")
         if self.interval < 1:
