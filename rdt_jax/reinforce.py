@@ -126,6 +126,7 @@ class Memory:
     weight: jax.Array    # (C,) float32, beta ** (L - t) (unsigned)
     size: jax.Array      # () int32
     ptr: jax.Array       # () int32 next slot to write
+    tiou: Any = None     # (C, N) float32, each template's IoU (reward="iou" only)
 
 
 def empty_memory(capacity: int, pool: int, map_size: int = 31) -> Memory:
@@ -133,11 +134,12 @@ def empty_memory(capacity: int, pool: int, map_size: int = 31) -> Memory:
                   jnp.zeros((capacity, pool), bool), jnp.zeros((capacity, pool, 3), jnp.float32),
                   jnp.zeros((capacity,), jnp.int32),
                   jnp.zeros((capacity,), jnp.float32), jnp.zeros((), jnp.int32),
-                  jnp.zeros((), jnp.int32))
+                  jnp.zeros((), jnp.int32), jnp.full((capacity, pool), jnp.nan, jnp.float32))
 
 
-def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None) -> Memory:
-    """Append the decisions where ``keep`` is True (flat ``(K, ...)`` inputs), wrapping."""
+def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None, tiou=None) -> Memory:
+    """Append the decisions where ``keep`` is True (flat ``(K, ...)`` inputs), wrapping;
+    ``tiou`` (``(K, N)``, reward="iou"): each template's IoU, kept where the memory has room."""
     cap = mem.action.shape[0]
     keep = keep.astype(jnp.int32)
     pos = (mem.ptr + jnp.cumsum(keep) - 1) % cap
@@ -145,6 +147,10 @@ def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None) -> Me
     n = keep.sum()
     if extra is None:
         extra = jnp.zeros(valid.shape + (3,), jnp.float32)
+    t = mem.tiou
+    if t is not None:
+        t = t.at[pos].set(jnp.full(valid.shape, jnp.nan, jnp.float32) if tiou is None else tiou,
+                          mode="drop")
     return Memory(
         mem.maps.at[pos].set(maps, mode="drop"),
         mem.valid.at[pos].set(valid, mode="drop"),
@@ -153,6 +159,7 @@ def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None) -> Me
         mem.weight.at[pos].set(weight, mode="drop"),
         jnp.minimum(mem.size + n, cap).astype(jnp.int32),
         ((mem.ptr + n) % cap).astype(jnp.int32),
+        t,
     )
 
 
@@ -161,6 +168,14 @@ def memory_sample(mem: Memory, rng, k: int):
     idx = jax.random.randint(rng, (k,), 0, jnp.maximum(mem.size, 1))
     w = jnp.where(mem.size > 0, mem.weight[idx], 0.0)
     return mem.maps[idx], mem.valid[idx], mem.action[idx], w, mem.extra[idx]
+
+
+def memory_sample_frames(mem: Memory, rng, k: int):
+    """``k`` uniformly drawn decisions with each template's IoU (reward="iou"):
+    ``(maps, valid, extra, tiou, real)``; ``real`` is False while the memory is empty."""
+    idx = jax.random.randint(rng, (k,), 0, jnp.maximum(mem.size, 1))
+    real = jnp.broadcast_to(mem.size > 0, (k,))
+    return mem.maps[idx], mem.valid[idx], mem.extra[idx], mem.tiou[idx], real
 
 
 @flax.struct.dataclass
@@ -264,22 +279,44 @@ def frame_iou_loss(pparams, maps, valid, t_iou, rng,
     return -(pi * jax.lax.stop_gradient(adv)).sum()
 
 
-@functools.partial(jax.jit, static_argnames=("optimizer", "policy_net", "dropout"),
-                   donate_argnums=(0,))
+@functools.partial(jax.jit, static_argnames=("optimizer", "policy_net", "dropout",
+                                             "replay_samples", "store"), donate_argnums=(0,))
 def update_frame_iou(ts: PolicyTrainState, ro: Rollout, optimizer,
-                     policy_net: policy.PolicyNet = policy.PolicyNet(), dropout: bool = True):
+                     policy_net: policy.PolicyNet = policy.PolicyNet(), dropout: bool = True,
+                     replay_samples: int = 0, store: bool = True):
     """Extension (``reward="iou"``): one Adagrad step on the sum of ``frame_iou_loss``
     over the batch's real decisions (more than one template, ground truth present), a sum
     like the paper's loss (a mean over ~1,000 decisions leaves gradients so small that
-    Adagrad's initial accumulator of 0.1 all but stops the weights). The
-    replay memories are not read (nor written): every decision of the batch already
-    carries the reward of every action. Returns ``(new_state, metrics)``."""
-    rng, k_d = jax.random.split(ts.rng)
+    Adagrad's initial accumulator of 0.1 all but stops the weights).
+
+    Every decision already carries the reward of every action, so with
+    ``replay_samples = 0`` the replay memories are neither read nor written. With
+    ``replay_samples = k > 0`` (``iou_replay``), the batch's real decisions are stored
+    (``store``: once per rollout, in the success or failure memory by their episode's
+    outcome) and ``k`` past decisions drawn from each memory join the sum: a batch holds
+    one sequence's episodes, and the drawn ones keep the other sequences in every step.
+    The objective is exact per state, so old decisions need no importance weights.
+    Returns ``(new_state, metrics)``."""
+    rng, k_d, k_s, k_f = jax.random.split(ts.rng, 4)
     B, T = ro.actions.shape
     flat = lambda x: x.reshape((B * T,) + x.shape[2:])
     maps, valid, ex, tiou = flat(ro.maps), flat(ro.valid), flat(ro.extra), flat(ro.template_ious)
     real = flat(ro.mask) & (valid.sum(-1) > 1)
-    keys = jax.random.split(k_d, B * T)
+    replay = ts.replay
+    if replay_samples > 0:
+        succ = flat(jnp.broadcast_to(ro.success[:, None], (B, T)))
+        if store:
+            acts, zero = flat(ro.actions), jnp.zeros((B * T,), jnp.float32)
+            replay = Replay(memory_add(replay.success, maps, valid, acts, zero, real & succ, ex, tiou),
+                            memory_add(replay.failure, maps, valid, acts, zero, real & ~succ, ex, tiou))
+        drawn = [memory_sample_frames(m, k, replay_samples)
+                 for m, k in ((replay.success, k_s), (replay.failure, k_f))]
+        maps = jnp.concatenate([maps] + [d[0] for d in drawn])
+        valid = jnp.concatenate([valid] + [d[1] for d in drawn])
+        ex = jnp.concatenate([ex] + [d[2] for d in drawn])
+        tiou = jnp.concatenate([tiou] + [d[3] for d in drawn])
+        real = jnp.concatenate([real] + [d[4] for d in drawn])
+    keys = jax.random.split(k_d, real.shape[0])
 
     def total(p):
         losses = jax.vmap(lambda m, v, r, k, e: frame_iou_loss(p, m, v, r, k, policy_net,
@@ -291,7 +328,7 @@ def update_frame_iou(ts: PolicyTrainState, ro: Rollout, optimizer,
     params = optax.apply_updates(ts.params, upd)
     metrics = {"loss": loss, "success_rate": ro.success.mean(), "decisions": real.sum(),
                "grad_norm": optax.tree.norm(grads)}
-    return PolicyTrainState(params, opt_state, ts.replay, ts.step + 1, rng), metrics
+    return PolicyTrainState(params, opt_state, replay, ts.step + 1, rng), metrics
 
 
 def init_train_state(rng, optimizer, pool: int, capacity_success: int = 5000,

@@ -188,6 +188,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     if reward not in ("episode", "iou"):
         raise ValueError(f"reward must be 'episode' (the paper's) or 'iou', not {reward!r}")
     iou_steps = max(1, int(cfg.get("iou_steps", 1)))
+    iou_replay = max(0, int(cfg.get("iou_replay", 0)))
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
@@ -198,8 +199,9 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                                    gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
                                    rng, m, tcfg, horizon, net)
             if reward == "iou":      # exact per-state objective: several steps on one rollout
-                for _ in range(iou_steps):
-                    ts, met = reinforce.update_frame_iou(ts, ro, opt, net)
+                for k in range(iou_steps):
+                    ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,
+                                                         store=k == 0)
             else:
                 ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
             met = {k: float(v) for k, v in met.items()}

@@ -195,6 +195,35 @@ def test_frame_iou_update_moves_pi_towards_the_best_template():
     assert max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(g)) == 0.0
 
 
+def test_frame_iou_replay_keeps_past_decisions_in_every_step():
+    """``replay_samples`` (``iou_replay``): a rollout's real decisions are stored once
+    (``store``), by episode outcome, and a later rollout that carries no signal (every
+    template gives the same box) still moves pi towards the stored decision's best template;
+    without replay the same step leaves the weights unchanged."""
+    opt = reinforce.make_optimizer(0.05)
+    ts0 = reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4, capacity_success=8,
+                                     capacity_failure=8)
+    good = _one_decision_rollout(True)._replace(template_ious=jnp.array([[[0.1, 0.8, 0.3, 0.2]]]))
+    flat = _one_decision_rollout(True)._replace(template_ious=jnp.full((1, 1, 4), 0.5))
+    ts, _ = reinforce.update_frame_iou(ts0, good, opt, dropout=False, replay_samples=4)
+    assert int(ts.replay.success.size) == 1 and int(ts.replay.failure.size) == 0
+    np.testing.assert_allclose(np.asarray(ts.replay.success.tiou[0]), [0.1, 0.8, 0.3, 0.2])
+    ts, _ = reinforce.update_frame_iou(ts, good, opt, dropout=False, replay_samples=4, store=False)
+    assert int(ts.replay.success.size) == 1            # not stored twice
+    maps, valid = good.maps[0, 0], good.valid[0, 0]
+    pi = lambda p: policy.probabilities(policy.scores(p, maps), valid)
+    before = float(pi(ts.params)[1])
+    with_replay, m = reinforce.update_frame_iou(ts, flat, opt, dropout=False, replay_samples=4)
+    assert float(pi(with_replay.params)[1]) > before
+    assert int(m["decisions"]) == 1 + 4 + 0            # the batch's one, 4 drawn, none failed
+    ts_b = reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4, capacity_success=8,
+                                      capacity_failure=8)
+    p_b = jax.tree_util.tree_map(np.asarray, ts_b.params)   # the step donates its input
+    no_replay, _ = reinforce.update_frame_iou(ts_b, flat, opt, dropout=False)
+    for a, b in zip(jax.tree_util.tree_leaves(no_replay.params), jax.tree_util.tree_leaves(p_b)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_rollout_records_every_templates_iou():
     seq = synthetic.make_sequence(5, n_frames=30, size=(128, 96), target_size=(24, 24))
     frames = jnp.asarray(np.stack([seq.frame(i) for i in range(len(seq))]))

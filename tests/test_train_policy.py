@@ -49,7 +49,8 @@ def test_letterbox_keeps_boxes_on_the_target():
 def test_smoke_run_frame_iou_reward(tmp_path):
     data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"),
-                      ["episodes=2", "reward=iou", "iou_steps=3", "policy_softmax=True"])
+                      ["episodes=2", "reward=iou", "iou_steps=3", "policy_softmax=True",
+                       "iou_replay=4"])
     r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
     assert r["episodes"] == 2 and r["updates"] == 3        # 3 optimiser steps on one rollout
     assert weights.load(r["weights"])[0]["policy_kwargs"]["softmax"] is True
