@@ -11,7 +11,8 @@
   ``replay_samples`` decisions drawn from each memory, applied with Adagrad.
 - ``update_frame_iou`` (extension, ``reward="iou"``, measured against the paper's
   update): a per-frame reward instead of the episode's success, the IoU each template's
-  box has with the ground truth, known for every action at once.
+  box has with the ground truth, known for every action at once; with
+  ``replay_samples > 0`` (``iou_replay``) past decisions from the memories join each step.
 
 The matcher is frozen; only the policy parameters change.
 """
