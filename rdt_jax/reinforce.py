@@ -127,7 +127,7 @@ class Memory:
     weight: jax.Array    # (C,) float32, beta ** (L - t) (unsigned)
     size: jax.Array      # () int32
     ptr: jax.Array       # () int32 next slot to write
-    tiou: Any = None     # (C, N) float32, each template's IoU (reward="iou" only)
+    tiou: jax.Array      # (C, N) float32, each template's IoU (reward="iou"; NaN otherwise)
 
 
 def empty_memory(capacity: int, pool: int, map_size: int = 31) -> Memory:
@@ -148,10 +148,8 @@ def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None, tiou=
     n = keep.sum()
     if extra is None:
         extra = jnp.zeros(valid.shape + (3,), jnp.float32)
-    t = mem.tiou
-    if t is not None:
-        t = t.at[pos].set(jnp.full(valid.shape, jnp.nan, jnp.float32) if tiou is None else tiou,
-                          mode="drop")
+    if tiou is None:
+        tiou = jnp.full(valid.shape, jnp.nan, jnp.float32)
     return Memory(
         mem.maps.at[pos].set(maps, mode="drop"),
         mem.valid.at[pos].set(valid, mode="drop"),
@@ -160,13 +158,18 @@ def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None, tiou=
         mem.weight.at[pos].set(weight, mode="drop"),
         jnp.minimum(mem.size + n, cap).astype(jnp.int32),
         ((mem.ptr + n) % cap).astype(jnp.int32),
-        t,
+        mem.tiou.at[pos].set(tiou, mode="drop"),
     )
+
+
+def _draw(mem: Memory, rng, k: int) -> jax.Array:
+    """``k`` uniform indices into the filled part of ``mem`` (0 while it is empty)."""
+    return jax.random.randint(rng, (k,), 0, jnp.maximum(mem.size, 1))
 
 
 def memory_sample(mem: Memory, rng, k: int):
     """``k`` uniformly drawn decisions; weights are 0 while the memory is empty."""
-    idx = jax.random.randint(rng, (k,), 0, jnp.maximum(mem.size, 1))
+    idx = _draw(mem, rng, k)
     w = jnp.where(mem.size > 0, mem.weight[idx], 0.0)
     return mem.maps[idx], mem.valid[idx], mem.action[idx], w, mem.extra[idx]
 
@@ -174,7 +177,7 @@ def memory_sample(mem: Memory, rng, k: int):
 def memory_sample_frames(mem: Memory, rng, k: int):
     """``k`` uniformly drawn decisions with each template's IoU (reward="iou"):
     ``(maps, valid, extra, tiou, real)``; ``real`` is False while the memory is empty."""
-    idx = jax.random.randint(rng, (k,), 0, jnp.maximum(mem.size, 1))
+    idx = _draw(mem, rng, k)
     real = jnp.broadcast_to(mem.size > 0, (k,))
     return mem.maps[idx], mem.valid[idx], mem.extra[idx], mem.tiou[idx], real
 
@@ -310,13 +313,10 @@ def update_frame_iou(ts: PolicyTrainState, ro: Rollout, optimizer,
             acts, zero = flat(ro.actions), jnp.zeros((B * T,), jnp.float32)
             replay = Replay(memory_add(replay.success, maps, valid, acts, zero, real & succ, ex, tiou),
                             memory_add(replay.failure, maps, valid, acts, zero, real & ~succ, ex, tiou))
-        drawn = [memory_sample_frames(m, k, replay_samples)
-                 for m, k in ((replay.success, k_s), (replay.failure, k_f))]
-        maps = jnp.concatenate([maps] + [d[0] for d in drawn])
-        valid = jnp.concatenate([valid] + [d[1] for d in drawn])
-        ex = jnp.concatenate([ex] + [d[2] for d in drawn])
-        tiou = jnp.concatenate([tiou] + [d[3] for d in drawn])
-        real = jnp.concatenate([real] + [d[4] for d in drawn])
+        maps, valid, ex, tiou, real = jax.tree_util.tree_map(
+            lambda *xs: jnp.concatenate(xs), (maps, valid, ex, tiou, real),
+            memory_sample_frames(replay.success, k_s, replay_samples),
+            memory_sample_frames(replay.failure, k_f, replay_samples))
     keys = jax.random.split(k_d, real.shape[0])
 
     def total(p):
