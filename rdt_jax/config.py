@@ -7,7 +7,7 @@ import json
 from typing import Tuple
 
 VARIANTS = ("rdt", "ml", "rand", "single", "oracle")
-SCALE_FROM = ("chosen", "initial")      # TrackerConfig.scale_from
+SCALE_FROM = ("chosen", "initial", "blend")      # TrackerConfig.scale_from
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +38,10 @@ class TrackerConfig:
     # Where the box's size comes from. "chosen" (the paper): the chosen template's best
     # scale. "initial": the position is the chosen template's, the size the initial
     # template's best scale, so a template cut from a box of the wrong size cannot pass
-    # that size on to the box (nor, through it, to the templates cut later).
+    # that size on to the box (nor, through it, to the templates cut later). "blend": the
+    # position is the chosen template's, the size the geometric mean of the chosen and the
+    # initial template's best-scale sizes (a newer template can move the size, but only
+    # half as far unless the initial template agrees).
     scale_from: str = "chosen"
     min_size: float = 4.0                   # pixels; boxes never shrink below this
 

@@ -199,6 +199,8 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     box = out.boxes[a]
     if cfg.scale_from == "initial":
         box = box.at[2:].set(out.boxes[0, 2:])
+    elif cfg.scale_from == "blend":
+        box = box.at[2:].set(jnp.sqrt(jnp.abs(box[2:] * out.boxes[0, 2:])))
     box = sanitize_box(box, state.box, f.shape[:2], cfg.min_size)
     idx = state.frame_index + 1
     new = state.replace(box=box, frame_index=idx, ages=state.ages + 1, rng=rng)

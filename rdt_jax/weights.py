@@ -99,3 +99,42 @@ def check_like(path, reference, loaded, what: str) -> None:
                              f"the network expects {ref[k].shape}")
         if not np.all(np.isfinite(got[k])):
             raise InputError(f"weights file {path}: {k} contains NaN or inf")
+
+
+def average(paths, out, **meta) -> Path:
+    """Write the uniform average of several weights files' parameters to ``out``.
+
+    For snapshots of one training run (weight averaging over the run's tail, as in
+    stochastic weight averaging): every file must hold the same leaves with the same
+    shapes, and the same ``matcher``, ``matcher_kwargs``, ``kind`` and ``policy_kwargs``.
+    The output keeps the last file's record, adds ``averaged_from`` (the file names) and
+    ``meta``, and is stored in float32.
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise InputError("average needs at least one weights file")
+    loaded = [load(p) for p in paths]
+    keys = ("matcher", "matcher_kwargs", "kind", "policy_kwargs")
+    m0 = loaded[0][0]
+    trees = []
+    for p, (m, mp, pp) in zip(paths, loaded):
+        diff = [k for k in keys if m.get(k) != m0.get(k)]
+        if diff:
+            raise InputError(f"weights file {p} differs from {paths[0]} in {', '.join(diff)}; "
+                             "only files of one network can be averaged")
+        flat = {**(_flatten(mp, "matcher") if mp is not None else {}),
+                **(_flatten(pp, "policy") if pp is not None else {})}
+        if trees:
+            ref = trees[0]
+            if set(flat) != set(ref) or any(flat[k].shape != ref[k].shape for k in ref):
+                raise InputError(f"weights file {p} has different parameters from {paths[0]}")
+        trees.append(flat)
+    mean = {k: np.mean([t[k] for t in trees], axis=0).astype(np.float32) if trees[0][k].dtype.kind == "f"
+            else trees[-1][k] for k in trees[0]}
+    tree = _unflatten(mean)
+    last = dict(loaded[-1][0])
+    for k in ("format", "matcher", "matcher_kwargs"):
+        last.pop(k, None)
+    last.update(averaged_from=[p.name for p in paths], **meta)
+    return save(out, m0["matcher"], m0.get("matcher_kwargs", {}), tree.get("matcher"),
+                tree.get("policy"), **last)

@@ -245,3 +245,12 @@ def test_scale_from_initial_keeps_the_initial_templates_size():
     assert int(info.chosen) == 1
     np.testing.assert_allclose(box[2:], b[0, 2:], atol=1e-3)
     np.testing.assert_allclose(box[:2] + box[2:] / 2, b[1, :2], atol=1e-3)
+    # "blend": the size is the geometric mean of the two templates' sizes, the position
+    # still the chosen template's
+    _, box, info = tracker.step(p, st, frame, m, cfg.replace(scale_from="blend"),
+                                gt_box=np.array([55.0, 55.0, 50.0, 50.0]))
+    box = np.asarray(box)
+    assert int(info.chosen) == 1
+    np.testing.assert_allclose(box[2:], np.sqrt(b[0, 2:] * b[1, 2:]), atol=1e-3)
+    assert b[0, 2] + 0.5 < box[2] < b[1, 2] - 0.5
+    np.testing.assert_allclose(box[:2] + box[2:] / 2, b[1, :2], atol=1e-3)

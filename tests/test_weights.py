@@ -1,0 +1,43 @@
+"""Weight files: averaging snapshots of one run."""
+import numpy as np
+import pytest
+
+from rdt_jax import weights
+from rdt_jax.errors import InputError
+
+
+def _policy(path, scale, **kw):
+    p = {"Dense_0": {"kernel": np.full((3, 2), scale, np.float32), "bias": np.array([scale, -scale], np.float32)}}
+    return weights.save(path, "ncc", {}, None, p, kind="policy", policy_kwargs={"n_extra": 3}, **kw)
+
+
+def test_average_is_the_elementwise_mean_and_records_its_sources(tmp_path):
+    a = _policy(tmp_path / "a.npz", 1.0, episodes=16)
+    b = _policy(tmp_path / "b.npz", 3.0, episodes=32)
+    c = _policy(tmp_path / "c.npz", -1.0, episodes=48)
+    out = weights.average([a, b, c], tmp_path / "avg.npz", note="tail")
+    meta, mp, pp = weights.load(out)
+    assert mp is None
+    np.testing.assert_allclose(pp["Dense_0"]["kernel"], np.full((3, 2), 1.0), rtol=1e-6)     # (1 + 3 - 1) / 3
+    np.testing.assert_allclose(pp["Dense_0"]["bias"], [1.0, -1.0], rtol=1e-6)
+    assert meta["averaged_from"] == ["a.npz", "b.npz", "c.npz"]
+    assert meta["episodes"] == 48 and meta["note"] == "tail" and meta["kind"] == "policy"
+    assert meta["matcher"] == "ncc" and meta["policy_kwargs"] == {"n_extra": 3}
+
+
+def test_average_refuses_files_of_different_networks(tmp_path):
+    a = _policy(tmp_path / "a.npz", 1.0)
+    other = weights.save(tmp_path / "o.npz", "ncc", {}, None,
+                         {"Dense_0": {"kernel": np.zeros((3, 2), np.float32), "bias": np.zeros(2, np.float32)}},
+                         kind="policy", policy_kwargs={"n_extra": 0})
+    with pytest.raises(InputError, match="policy_kwargs"):
+        weights.average([a, other], tmp_path / "x.npz")
+    wide = weights.save(tmp_path / "w.npz", "ncc", {}, None,
+                        {"Dense_0": {"kernel": np.zeros((4, 2), np.float32), "bias": np.zeros(2, np.float32)}},
+                        kind="policy", policy_kwargs={"n_extra": 3})
+    with pytest.raises(InputError, match="different parameters"):
+        weights.average([a, wide], tmp_path / "x.npz")
+    with pytest.raises(InputError, match="at least one"):
+        weights.average([], tmp_path / "x.npz")
+    with pytest.raises(InputError, match="not found"):
+        weights.average([tmp_path / "missing.npz"], tmp_path / "x.npz")
