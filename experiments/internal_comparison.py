@@ -22,7 +22,7 @@ import numpy as np
 from experiments.configs import splits
 from rdt_jax import benchmark, datasets, metrics
 from rdt_jax.api import Tracker
-from rdt_jax.config import SCALE_FROM
+from rdt_jax.config import ADMIT_FROM, SCALE_FROM
 
 
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, weights=None,
@@ -60,6 +60,7 @@ def main():
     ap.add_argument("--scale-penalty", type=float, default=None, help="TrackerConfig.scale_penalty")
     ap.add_argument("--scale-from", choices=SCALE_FROM, default=None,
                     help="TrackerConfig.scale_from")
+    ap.add_argument("--admit-from", choices=ADMIT_FROM, default=None, help="TrackerConfig.admit_from")
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
@@ -67,7 +68,8 @@ def main():
     paths = sequence_paths(a.data, a.sequences)
     over = {"interval": a.interval} if a.interval else {}
     over.update({k: v for k, v in (("scale_lr", a.scale_lr), ("scale_penalty", a.scale_penalty),
-                                   ("scale_from", a.scale_from)) if v is not None})
+                                   ("scale_from", a.scale_from), ("admit_from", a.admit_from))
+                 if v is not None})
     res = {}
     for v in a.variants:
         t0 = time.time()

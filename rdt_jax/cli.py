@@ -13,7 +13,7 @@ import warnings
 from pathlib import Path
 from typing import List, Optional
 
-from rdt_jax.config import SCALE_FROM
+from rdt_jax.config import ADMIT_FROM, SCALE_FROM
 
 DEMO_CLIP = Path(__file__).resolve().parent / "assets" / "demo" / "Crossing"
 
@@ -45,14 +45,16 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale-lr", type=float, default=None, help="scale damping (1 = paper)")
     p.add_argument("--scale-penalty", type=float, default=None, help="peak penalty for non-unit scales (1 = paper)")
     p.add_argument("--scale-from", choices=SCALE_FROM, default=None,
-                   help="box size from the chosen template (paper) or the initial one")
+                   help="box size from the chosen template (paper), the initial one, or their geometric mean (blend)")
+    p.add_argument("--admit-from", choices=ADMIT_FROM, default=None,
+                   help="cut new templates at the tracked box (paper) or at the initial template's box")
     p.add_argument("--seed", type=int, default=0)
 
 
 def _make_tracker(args):
     from rdt_jax.api import Tracker
     over = {}
-    for k in ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from"):
+    for k in ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from", "admit_from"):
         v = getattr(args, k, None)
         if v is not None:
             over[k] = v

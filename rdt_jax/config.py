@@ -8,6 +8,7 @@ from typing import Tuple
 
 VARIANTS = ("rdt", "ml", "rand", "single", "oracle")
 SCALE_FROM = ("chosen", "initial", "blend")      # TrackerConfig.scale_from
+ADMIT_FROM = ("box", "initial")                 # TrackerConfig.admit_from
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +44,10 @@ class TrackerConfig:
     # initial template's best-scale sizes (a newer template can move the size, but only
     # half as far unless the initial template agrees).
     scale_from: str = "chosen"
+    # Where a new template is cut. "box" (the paper): at the frame's tracked box.
+    # "initial": at the box the initial template gives in that frame, so a template cut
+    # while a newer one steers the box does not inherit that template's offset.
+    admit_from: str = "box"
     min_size: float = 4.0                   # pixels; boxes never shrink below this
 
     def __post_init__(self):
@@ -50,6 +55,8 @@ class TrackerConfig:
             raise ValueError(f"unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
         if self.scale_from not in SCALE_FROM:
             raise ValueError(f"unknown scale_from {self.scale_from!r}; choose from {', '.join(SCALE_FROM)}")
+        if self.admit_from not in ADMIT_FROM:
+            raise ValueError(f"unknown admit_from {self.admit_from!r}; choose from {', '.join(ADMIT_FROM)}")
         if self.pool_size < 1:
             raise ValueError("pool_size must be >= 1")
         if self.interval < 1:

@@ -254,3 +254,38 @@ def test_scale_from_initial_keeps_the_initial_templates_size():
     np.testing.assert_allclose(box[2:], np.sqrt(b[0, 2:] * b[1, 2:]), atol=1e-3)
     assert b[0, 2] + 0.5 < box[2] < b[1, 2] - 0.5
     np.testing.assert_allclose(box[:2] + box[2:] / 2, b[1, :2], atol=1e-3)
+
+
+def test_admit_from_initial_cuts_the_new_template_at_the_initial_templates_box():
+    """The paper cuts each new template at the tracked box; ``admit_from="initial"`` cuts
+    it at the box the initial template gives in that frame, even when another template
+    steered the box."""
+    import cv2
+    from rdt_jax import crops
+    m = matchers.get("ncc")
+    rs = np.random.RandomState(4)
+    tex = cv2.resize((rs.rand(8, 8, 3) * 255).astype(np.float32), (40, 40), interpolation=cv2.INTER_LINEAR)
+    f = np.full((160, 160, 3), 128, np.float32)
+    f[60:100, 60:100] = tex
+    frame = f.astype(np.uint8)
+    p = tracker.Params({}, None)
+    with pytest.raises(ValueError, match="admit_from"):
+        TrackerConfig(admit_from="chosen")
+    cfg = TrackerConfig(variant="oracle", interval=1)
+    st = tracker.init_state(p, frame, jnp.array([60.0, 60.0, 40.0, 40.0]), jax.random.PRNGKey(0), m, cfg)
+    ff = tracker.to_float_frame(jnp.asarray(frame))
+    fill = crops.mean_colour(ff)
+    st = tracker.admit(p, st, ff, jnp.array([88.0, 80.0, 50.0, 50.0]), fill, m, cfg)   # offset template
+    gt = np.array([63.0, 55.0, 50.0, 50.0])         # where the offset template points
+    outs = {}
+    for mode in ("box", "initial"):
+        new, box, info = tracker.step(p, st, frame, m, cfg.replace(admit_from=mode), gt_box=gt)
+        b = np.asarray(info.boxes)
+        assert int(info.chosen) == 1 and abs(b[1, 0] - b[0, 0]) > 4      # the offset one steered
+        assert int(np.sum(np.asarray(new.valid))) == 3
+        outs[mode] = np.asarray(new.crops[2])
+        bx = np.asarray(box)
+        cut = np.r_[bx[:2] + bx[2:] / 2, bx[2:]] if mode == "box" else b[0]    # centre form
+        want = m.crop_template(ff, jnp.asarray(cut, jnp.float32), fill)
+        np.testing.assert_allclose(outs[mode], np.asarray(want), atol=1e-3)
+    assert np.abs(outs["box"] - outs["initial"]).mean() > 1.0
