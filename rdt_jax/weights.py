@@ -129,8 +129,12 @@ def average(paths, out, **meta) -> Path:
             if set(flat) != set(ref) or any(flat[k].shape != ref[k].shape for k in ref):
                 raise InputError(f"weights file {p} has different parameters from {paths[0]}")
         trees.append(flat)
-    mean = {k: np.mean([t[k] for t in trees], axis=0).astype(np.float32) if trees[0][k].dtype.kind == "f"
-            else trees[-1][k] for k in trees[0]}
+    def mean_of(k):     # floats are averaged; anything else (counters) is the last file's
+        if trees[0][k].dtype.kind != "f":
+            return trees[-1][k]
+        return np.mean([t[k] for t in trees], axis=0).astype(np.float32)
+
+    mean = {k: mean_of(k) for k in trees[0]}
     tree = _unflatten(mean)
     last = dict(loaded[-1][0])
     for k in ("format", "matcher", "matcher_kwargs"):
