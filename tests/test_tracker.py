@@ -213,18 +213,23 @@ def test_pool_entries_carry_their_score_against_the_initial_template():
     assert abs(bias[1] - bias[0]) > 1e-4
 
 
+def _textured_square_frame(seed: int) -> np.ndarray:
+    """A 160×160 grey uint8 frame with a smooth random 40×40 texture at (60, 60)."""
+    import cv2
+    rs = np.random.RandomState(seed)
+    tex = cv2.resize((rs.rand(8, 8, 3) * 255).astype(np.float32), (40, 40), interpolation=cv2.INTER_LINEAR)
+    f = np.full((160, 160, 3), 128, np.float32)
+    f[60:100, 60:100] = tex
+    return f.astype(np.uint8)
+
+
 def test_scale_from_initial_keeps_the_initial_templates_size():
     """A template cut from a box 25 % too large sees the target small, so it grows the box;
     with ``scale_from="initial"`` the box keeps that template's position and takes the
     initial template's size."""
-    import cv2
     from rdt_jax import crops
     m = matchers.get("ncc")
-    rs = np.random.RandomState(3)
-    tex = cv2.resize((rs.rand(8, 8, 3) * 255).astype(np.float32), (40, 40), interpolation=cv2.INTER_LINEAR)
-    f = np.full((160, 160, 3), 128, np.float32)
-    f[60:100, 60:100] = tex
-    frame = f.astype(np.uint8)
+    frame = _textured_square_frame(3)
     p = tracker.Params({}, None)
     with pytest.raises(ValueError, match="scale_from"):
         TrackerConfig(scale_from="largest")
@@ -260,14 +265,9 @@ def test_admit_from_initial_cuts_the_new_template_at_the_initial_templates_box()
     """The paper cuts each new template at the tracked box; ``admit_from="initial"`` cuts
     it at the box the initial template gives in that frame, even when another template
     steered the box."""
-    import cv2
     from rdt_jax import crops
     m = matchers.get("ncc")
-    rs = np.random.RandomState(4)
-    tex = cv2.resize((rs.rand(8, 8, 3) * 255).astype(np.float32), (40, 40), interpolation=cv2.INTER_LINEAR)
-    f = np.full((160, 160, 3), 128, np.float32)
-    f[60:100, 60:100] = tex
-    frame = f.astype(np.uint8)
+    frame = _textured_square_frame(4)
     p = tracker.Params({}, None)
     with pytest.raises(ValueError, match="admit_from"):
         TrackerConfig(admit_from="chosen")
