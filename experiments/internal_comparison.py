@@ -61,6 +61,7 @@ def main():
     ap.add_argument("--scale-from", choices=SCALE_FROM, default=None,
                     help="TrackerConfig.scale_from")
     ap.add_argument("--admit-from", choices=ADMIT_FROM, default=None, help="TrackerConfig.admit_from")
+    ap.add_argument("--template-mix", type=float, default=None, help="TrackerConfig.template_mix")
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
@@ -68,7 +69,8 @@ def main():
     paths = sequence_paths(a.data, a.sequences)
     over = {"interval": a.interval} if a.interval else {}
     over.update({k: v for k, v in (("scale_lr", a.scale_lr), ("scale_penalty", a.scale_penalty),
-                                   ("scale_from", a.scale_from), ("admit_from", a.admit_from))
+                                   ("scale_from", a.scale_from), ("admit_from", a.admit_from),
+                                   ("template_mix", a.template_mix))
                  if v is not None})
     res = {}
     for v in a.variants:

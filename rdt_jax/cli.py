@@ -48,13 +48,15 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    help="box size from the chosen template (paper), the initial one, or their geometric mean (blend)")
     p.add_argument("--admit-from", choices=ADMIT_FROM, default=None,
                    help="cut new templates at the tracked box (paper) or at the initial template's box")
+    p.add_argument("--template-mix", type=float, default=None,
+                   help="mix each new template with the initial one: mix*initial + (1-mix)*new (paper: 0)")
     p.add_argument("--seed", type=int, default=0)
 
 
 def _make_tracker(args):
     from rdt_jax.api import Tracker
     over = {}
-    for k in ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from", "admit_from"):
+    for k in ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from", "admit_from", "template_mix"):
         v = getattr(args, k, None)
         if v is not None:
             over[k] = v

@@ -48,6 +48,11 @@ class TrackerConfig:
     # "initial": at the box the initial template gives in that frame, so a template cut
     # while a newer one steers the box does not inherit that template's offset.
     admit_from: str = "box"
+    # Each new template's pool entry, mixed with the initial template's:
+    # ``template_mix * initial + (1 - template_mix) * new`` (leaf by leaf). 0.0 (the
+    # paper): the new template alone. A mix keeps every template anchored to the target's
+    # first appearance while still following its change (a linear template update).
+    template_mix: float = 0.0
     min_size: float = 4.0                   # pixels; boxes never shrink below this
 
     def __post_init__(self):
@@ -57,6 +62,8 @@ class TrackerConfig:
             raise ValueError(f"unknown scale_from {self.scale_from!r}; choose from {', '.join(SCALE_FROM)}")
         if self.admit_from not in ADMIT_FROM:
             raise ValueError(f"unknown admit_from {self.admit_from!r}; choose from {', '.join(ADMIT_FROM)}")
+        if not 0.0 <= self.template_mix <= 1.0:
+            raise ValueError(f"template_mix must be in [0, 1], not {self.template_mix}")
         if self.pool_size < 1:
             raise ValueError("pool_size must be >= 1")
         if self.interval < 1:

@@ -165,10 +165,15 @@ def admit(params: Params, state: TrackerState, frame: jax.Array, box: jax.Array,
           fill: jax.Array, matcher: Matcher, cfg: TrackerConfig) -> TrackerState:
     """Cut a template at ``box`` (centre form) of the float ``frame`` and add it to the
     pool; its pool entry is made beside slot 0's (the initial template's), which a
-    matcher may score it against (``Matcher.pool_embed``)."""
+    matcher may score it against (``Matcher.pool_embed``), and mixed with it by
+    ``cfg.template_mix``."""
     crop = matcher.crop_template(frame, box, fill)
     first = jax.tree_util.tree_map(lambda x: x[0], state.pool)
-    return add_template(state, matcher.pool_embed(params.matcher, crop, first), crop, cfg)
+    emb = matcher.pool_embed(params.matcher, crop, first)
+    if cfg.template_mix > 0.0:
+        w = jnp.float32(cfg.template_mix)
+        emb = jax.tree_util.tree_map(lambda e, f0: (w * f0 + (1.0 - w) * e).astype(e.dtype), emb, first)
+    return add_template(state, emb, crop, cfg)
 
 
 @functools.partial(jax.jit, static_argnames=("matcher", "cfg", "policy_net"))

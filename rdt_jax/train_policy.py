@@ -146,7 +146,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     tcfg = TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
                          scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty,
                          scale_from=cfg.get("scale_from", "chosen"),
-                         admit_from=cfg.get("admit_from", "box"), variant="rdt")
+                         admit_from=cfg.get("admit_from", "box"),
+                         template_mix=float(cfg.get("template_mix", 0.0)), variant="rdt")
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
                            softmax=bool(cfg.get("policy_softmax", False)),

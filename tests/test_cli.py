@@ -90,6 +90,7 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--init", "900,900,5,5", "--matcher", "ncc"], "outside"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "bogus"], "unknown matcher"),
     (["track", "{seq}", "--output", "x.txt", "--variant", "best", "--matcher", "ncc"], "unknown variant"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--template-mix", "1.5"], "template_mix"),
     (["eval", "/no/such", "--output-dir", "o"], "no such"),
     (["eval", "{seq}", "--output-dir", "o", "--protocol", "xyz", "--matcher", "ncc"], "unknown protocol"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ycnn", "--weights", "/no/w.npz"], "not found"),

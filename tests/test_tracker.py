@@ -289,3 +289,33 @@ def test_admit_from_initial_cuts_the_new_template_at_the_initial_templates_box()
         want = m.crop_template(ff, jnp.asarray(cut, jnp.float32), fill)
         np.testing.assert_allclose(outs[mode], np.asarray(want), atol=1e-3)
     assert np.abs(outs["box"] - outs["initial"]).mean() > 1.0
+
+
+def test_template_mix_blends_each_new_pool_entry_with_the_initial_one():
+    """``template_mix=w``: a new template's pool entry is ``w * initial + (1 - w) * new``;
+    0 (the paper) stores the new template alone; the initial entry is never changed."""
+    from rdt_jax import crops
+    m = matchers.get("ncc")
+    frame = _textured_square_frame(5)
+    p = tracker.Params({}, None)
+    with pytest.raises(ValueError, match="template_mix"):
+        TrackerConfig(template_mix=1.5)
+    ff = tracker.to_float_frame(jnp.asarray(frame))
+    fill = crops.mean_colour(ff)
+    cut = jnp.array([88.0, 80.0, 50.0, 50.0])
+    entries = {}
+    for w in (0.0, 0.25, 1.0):
+        cfg = TrackerConfig(template_mix=w)
+        st = tracker.init_state(p, frame, jnp.array([60.0, 60.0, 40.0, 40.0]), jax.random.PRNGKey(0), m, cfg)
+        st = tracker.admit(p, st, ff, cut, fill, m, cfg)
+        first, new = (jax.tree_util.tree_map(lambda x, i=i: np.asarray(x[i]), st.pool) for i in (0, 1))
+        entries[w] = (first, new)
+    f0, raw = entries[0.0]
+    want = m.pool_embed(p.matcher, m.crop_template(ff, cut, fill), None)
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, np.asarray(b), atol=1e-5), raw, want)
+    assert max(np.abs(a - b).max() for a, b in zip(jax.tree_util.tree_leaves(raw),
+                                                    jax.tree_util.tree_leaves(f0))) > 1e-2
+    for w, (first, new) in entries.items():
+        jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, atol=1e-6), first, f0)
+        jax.tree_util.tree_map(lambda n, a, b, w=w: np.testing.assert_allclose(n, w * a + (1 - w) * b, atol=1e-5),
+                               new, f0, raw)

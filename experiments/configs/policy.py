@@ -30,6 +30,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.scale_penalty = 1.0
     c.scale_from = "chosen"     # TrackerConfig.scale_from: "chosen" (paper), "initial" or "blend"
     c.admit_from = "box"        # TrackerConfig.admit_from: "box" (paper) or "initial"
+    c.template_mix = 0.0        # TrackerConfig.template_mix: 0 (paper) .. 1 (initial only)
     c.canvas = (480, 360)       # training frames letterboxed to one size (W, H)
     c.policy_extra = 0          # 0: the paper's policy (map only); 3: + template features
     c.policy_softmax = False    # False: pi = sigma_i / sum sigma_j (paper); True: softmax of logits
