@@ -134,6 +134,16 @@ def export(path: Path, m, ts, net, episodes: int, cfg) -> Path:
                         episodes=episodes, updates=int(ts.step), config=json.loads(cfg.to_json()))
 
 
+def tracker_config(cfg) -> TrackerConfig:
+    """The ``TrackerConfig`` a policy config trains under (keys a config lacks: the
+    paper's rule)."""
+    return TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
+                         scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty,
+                         scale_from=cfg.get("scale_from", "chosen"),
+                         admit_from=cfg.get("admit_from", "box"),
+                         template_mix=float(cfg.get("template_mix", 0.0)), variant="rdt")
+
+
 def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     """Train (or resume) a policy; returns the final metrics. ``cfg``: a ConfigDict."""
     import orbax.checkpoint as ocp
@@ -143,11 +153,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     work.mkdir(parents=True, exist_ok=True)
     (work / "config.json").write_text(cfg.to_json(indent=2))
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
-    tcfg = TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
-                         scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty,
-                         scale_from=cfg.get("scale_from", "chosen"),
-                         admit_from=cfg.get("admit_from", "box"),
-                         template_mix=float(cfg.get("template_mix", 0.0)), variant="rdt")
+    tcfg = tracker_config(cfg)
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
                            softmax=bool(cfg.get("policy_softmax", False)),

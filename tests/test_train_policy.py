@@ -97,3 +97,15 @@ def test_cli_bad_init_policy_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2, r.stderr[-2000:]
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "not found" in lines[0] and "Traceback" not in r.stderr
+
+
+def test_tracker_config_takes_the_pool_rules_from_the_policy_config():
+    """``scale_from``, ``admit_from`` and ``template_mix`` reach the tracker the policy is
+    trained under; the shipped config keeps the paper's rule."""
+    base = load_config(str(ROOT / "experiments/configs/policy.py"), [])
+    t = train_policy.tracker_config(base)
+    assert (t.scale_from, t.admit_from, t.template_mix, t.variant) == ("chosen", "box", 0.0, "rdt")
+    cfg = load_config(str(ROOT / "experiments/configs/policy.py"),
+                      ["scale_from=blend", "admit_from=initial", "template_mix=0.5", "interval=20"])
+    t = train_policy.tracker_config(cfg)
+    assert (t.scale_from, t.admit_from, t.template_mix, t.interval) == ("blend", "initial", 0.5, 20)
