@@ -22,7 +22,7 @@ import numpy as np
 from experiments.configs import splits
 from rdt_jax import benchmark, datasets, metrics
 from rdt_jax.api import Tracker
-from rdt_jax.config import ADMIT_FROM, SCALE_FROM
+from rdt_jax.cli import add_config_args, config_overrides
 
 
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, weights=None,
@@ -55,23 +55,13 @@ def main():
     ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION))
     ap.add_argument("--policy-weights", default=None)
     ap.add_argument("--weights", default=None, help="matcher weights file (default: the shipped one)")
-    ap.add_argument("--interval", type=int, default=None)
-    ap.add_argument("--scale-lr", type=float, default=None, help="TrackerConfig.scale_lr")
-    ap.add_argument("--scale-penalty", type=float, default=None, help="TrackerConfig.scale_penalty")
-    ap.add_argument("--scale-from", choices=SCALE_FROM, default=None,
-                    help="TrackerConfig.scale_from")
-    ap.add_argument("--admit-from", choices=ADMIT_FROM, default=None, help="TrackerConfig.admit_from")
-    ap.add_argument("--template-mix", type=float, default=None, help="TrackerConfig.template_mix")
+    add_config_args(ap)
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args()
     paths = sequence_paths(a.data, a.sequences)
-    over = {"interval": a.interval} if a.interval else {}
-    over.update({k: v for k, v in (("scale_lr", a.scale_lr), ("scale_penalty", a.scale_penalty),
-                                   ("scale_from", a.scale_from), ("admit_from", a.admit_from),
-                                   ("template_mix", a.template_mix))
-                 if v is not None})
+    over = config_overrides(a)
     res = {}
     for v in a.variants:
         t0 = time.time()

@@ -32,14 +32,14 @@ def _parse_box(text: str):
     return vals
 
 
-def _add_tracker_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--matcher", default=None,
-                   help="ncc | ycnn | xcorr | xcorr_nano | nanotrack (default: the best shipped one)")
-    p.add_argument("--variant", default=None,
-                   help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
-    p.add_argument("--weights", default=None, help="weights file (.npz) for the matcher/policy")
-    p.add_argument("--policy-weights", default=None,
-                   help="policy weights (.npz); default: the shipped policy of the matcher")
+# TrackerConfig fields a command line may override (``add_config_args``)
+CONFIG_ARGS = ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from", "admit_from",
+               "template_mix")
+
+
+def add_config_args(p: argparse.ArgumentParser) -> None:
+    """``--interval``, ``--pool-size``, ... : one flag per ``CONFIG_ARGS`` field, default None
+    (the config's own value); ``config_overrides`` collects them."""
     p.add_argument("--interval", type=int, default=None, help="template update interval K (frames)")
     p.add_argument("--pool-size", type=int, default=None, help="templates in the pool (N)")
     p.add_argument("--scale-lr", type=float, default=None, help="scale damping (1 = paper)")
@@ -50,16 +50,28 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    help="cut new templates at the tracked box (paper) or at the initial template's box")
     p.add_argument("--template-mix", type=float, default=None,
                    help="mix each new template with the initial one: mix*initial + (1-mix)*new (paper: 0)")
+
+
+def config_overrides(args) -> dict:
+    """The ``CONFIG_ARGS`` fields set on ``args`` (an argparse namespace), for ``TrackerConfig``."""
+    return {k: getattr(args, k) for k in CONFIG_ARGS if getattr(args, k, None) is not None}
+
+
+def _add_tracker_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--matcher", default=None,
+                   help="ncc | ycnn | xcorr | xcorr_nano | nanotrack (default: the best shipped one)")
+    p.add_argument("--variant", default=None,
+                   help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
+    p.add_argument("--weights", default=None, help="weights file (.npz) for the matcher/policy")
+    p.add_argument("--policy-weights", default=None,
+                   help="policy weights (.npz); default: the shipped policy of the matcher")
+    add_config_args(p)
     p.add_argument("--seed", type=int, default=0)
 
 
 def _make_tracker(args):
     from rdt_jax.api import Tracker
-    over = {}
-    for k in ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from", "admit_from", "template_mix"):
-        v = getattr(args, k, None)
-        if v is not None:
-            over[k] = v
+    over = config_overrides(args)
     pw = getattr(args, "policy_weights", None)
     if args.weights:
         return Tracker(matcher=args.matcher or "ycnn", variant=args.variant or "ml",

@@ -210,9 +210,10 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     idx = state.frame_index + 1
     new = state.replace(box=box, frame_index=idx, ages=state.ages + 1, rng=rng)
     if effective_pool_size(cfg) > 1:
-        cut = box if cfg.admit_from == "box" else sanitize_box(out.boxes[0], box, f.shape[:2], cfg.min_size)
-        new = jax.lax.cond(idx % cfg.interval == 0,
-                           lambda s: admit(params, s, f, cut, fill, matcher, cfg), lambda s: s, new)
+        def admit_here(s):      # cut at the box TrackerConfig.admit_from names
+            at = box if cfg.admit_from == "box" else sanitize_box(out.boxes[0], box, f.shape[:2], cfg.min_size)
+            return admit(params, s, f, at, fill, matcher, cfg)
+        new = jax.lax.cond(idx % cfg.interval == 0, admit_here, lambda s: s, new)
     info = StepInfo(a, sc, pi, out.peaks, out.boxes,
                     out.maps, state.valid, extra)
     return new, cxcywh_to_xywh(box), info

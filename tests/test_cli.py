@@ -108,3 +108,18 @@ def test_empty_folder_is_a_clear_error(tmp_path):
     (tmp_path / "empty").mkdir()
     r = run("track", tmp_path / "empty", "--output", tmp_path / "x.txt", "--init", "1,1,5,5")
     assert r.returncode == 2 and "Traceback" not in r.stderr and "rdt: error" in r.stderr
+
+
+def test_config_args_parse_to_tracker_config_overrides():
+    """Every ``CONFIG_ARGS`` flag is a ``TrackerConfig`` field; unset flags stay out."""
+    import argparse
+    import dataclasses
+    from rdt_jax.cli import CONFIG_ARGS, add_config_args, config_overrides
+    from rdt_jax.config import TrackerConfig
+    assert set(CONFIG_ARGS) <= {f.name for f in dataclasses.fields(TrackerConfig)}
+    p = argparse.ArgumentParser()
+    add_config_args(p)
+    assert config_overrides(p.parse_args([])) == {}
+    over = config_overrides(p.parse_args(["--interval", "20", "--admit-from", "initial", "--template-mix", "0.5"]))
+    assert over == {"interval": 20, "admit_from": "initial", "template_mix": 0.5}
+    assert TrackerConfig().replace(**over).template_mix == 0.5
