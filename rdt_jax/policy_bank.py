@@ -1,0 +1,225 @@
+"""An offline state bank for the per-frame IoU objective (extension, ``reward="iou"``).
+
+The per-frame objective ``sum_i pi_i IoU_i`` is exact for a stored state: the rollout
+knows the box every template would have given. So the states can be collected once, by
+rollouts with a fixed behaviour policy, and the policy fitted to them for as many steps as
+wanted, where online training takes a handful of steps per expensive rollout.
+
+- ``collect``: rollouts of the training sequences (the trainer's episode sampler, canvas
+  and tracker config) with a behaviour policy; each rollout's real decisions (more than
+  one template, ground truth present, templates' IoUs not all equal) go to one chunk file
+  ``WORK/bank_NNNNN.npz``. Resumable: a rerun starts at the first missing chunk, and the
+  chunk index seeds its episodes.
+- ``load``: the chunks as one ``Bank``.
+- ``choice_iou``: the mean IoU a choice rule (``policy``, ``ml``, ``single``,
+  ``oracle``) takes on a bank, the greedy per-state proxy of tracking AUC.
+- ``fit``: minibatch Adagrad on ``reinforce.frame_iou_loss`` over a bank, with the
+  decisions of some sequences held out to pick the step count.
+"""
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Dict, List, NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rdt_jax import policy, reinforce
+
+
+class Bank(NamedTuple):
+    """``K`` stored decisions: maps ``(K, N, 31, 31)``, valid ``(K, N)``, extra
+    ``(K, N, 3)``, tiou ``(K, N)`` (each template's IoU, NaN where invalid), seq ``(K,)``
+    (sequence names)."""
+
+    maps: np.ndarray
+    valid: np.ndarray
+    extra: np.ndarray
+    tiou: np.ndarray
+    seq: np.ndarray
+
+    def subset(self, idx) -> "Bank":
+        return Bank(*(a[idx] for a in self))
+
+    def __len__(self):
+        return len(self.seq)
+
+
+def decisions(ro: reinforce.Rollout, name: str, min_spread: float = 1e-3) -> Bank:
+    """The real decisions of a rollout: in the episode, more than one template, ground
+    truth present, and the templates' IoUs spread by more than ``min_spread`` (others
+    carry no gradient)."""
+    g = lambda x: np.asarray(jax.device_get(x))
+    B, T = g(ro.actions).shape
+    flat = lambda x: g(x).reshape((B * T,) + g(x).shape[2:])
+    maps, valid, extra, tiou = flat(ro.maps), flat(ro.valid), flat(ro.extra), flat(ro.template_ious)
+    ok = valid & np.isfinite(tiou)
+    hi = np.where(ok, np.nan_to_num(tiou), -np.inf).max(-1)
+    lo = np.where(ok, np.nan_to_num(tiou), np.inf).min(-1)
+    keep = flat(ro.mask) & (valid.sum(-1) > 1) & (ok.sum(-1) > 1) & (hi - lo > min_spread)
+    return Bank(maps[keep].astype(np.float16), valid[keep], extra[keep].astype(np.float32),
+                np.where(valid[keep], tiou[keep], np.nan).astype(np.float32),
+                np.array([name] * int(keep.sum())))
+
+
+def save_chunk(path: Path, b: Bank) -> None:
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, maps=b.maps, valid=b.valid, extra=b.extra, tiou=b.tiou, seq=b.seq)
+    tmp.rename(path)
+
+
+def load(dirs: Sequence[str]) -> Bank:
+    """All ``bank_*.npz`` chunks under the given folders, as one ``Bank``."""
+    parts = []
+    for d in dirs:
+        files = sorted(Path(d).glob("bank_[0-9]*.npz"))
+        if not files:
+            raise FileNotFoundError(f"no bank chunks in {d}")
+        for f in files:
+            z = np.load(f)
+            parts.append(Bank(z["maps"], z["valid"], z["extra"], z["tiou"], z["seq"]))
+    pools = sorted({b.maps.shape[1] for b in parts})
+    if len(pools) > 1:
+        raise ValueError(f"bank chunks hold different pool sizes {pools}: one bank per tracker config")
+    return Bank(*(np.concatenate(a) for a in zip(*parts)))
+
+
+def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optional[str] = None,
+            progress: bool = True) -> Dict:
+    """Collect ``rollouts`` chunks (``cfg.batch`` episodes each) into ``workdir``.
+
+    ``behaviour``: a policy weights file to act with (sampling from its pi); without one,
+    a freshly initialised policy of the config's options (seed ``cfg.seed``)."""
+    from tqdm import tqdm
+
+    from rdt_jax import datasets, tracker
+    from rdt_jax.api import matcher_for
+    from rdt_jax.train_policy import (Canvas, bucket, init_policy_params, letterbox,
+                                      matcher_params, sample_batch, tracker_config)
+
+    work = Path(workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
+    tcfg = tracker_config(cfg)
+    net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
+                           softmax=bool(cfg.get("policy_softmax", False)))
+    pp = init_policy_params(behaviour, net) if behaviour else None
+    if pp is None:
+        pp = policy.init_policy(jax.random.PRNGKey(cfg.seed), net)
+    mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
+    params = tracker.Params(mparams, pp)
+    (work / "bank.json").write_text(json.dumps({"config": json.loads(cfg.to_json()),
+                                                "behaviour": behaviour or "init"}, indent=2))
+    done = len(list(work.glob("bank_[0-9]*.npz")))
+    if done >= rollouts:
+        return {"chunks": done, "new": 0}
+    seqs = []
+    for name in tqdm(list(cfg.train_sequences), desc="loading", disable=not progress, leave=False):
+        c = letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas))
+        seqs.append(Canvas(c.name, jnp.asarray(c.frames), jnp.asarray(c.gt)))
+    n_dec = 0
+    with tqdm(total=rollouts, initial=done, desc=f"bank/{m.name}", unit="rollout",
+              disable=not progress) as bar:
+        for i in range(done, rollouts):
+            rs = np.random.RandomState(cfg.seed * 100003 + i)
+            c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
+            rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7), i)
+            ro = reinforce.rollout(params, c.frames, c.gt, jnp.asarray(starts),
+                                   jnp.asarray(lengths), rng, m, tcfg,
+                                   bucket(int(lengths.max()) - 1), net)
+            b = decisions(ro, c.name)
+            save_chunk(work / f"bank_{i:05d}.npz", b)
+            n_dec += len(b)
+            bar.update(1)
+            bar.set_postfix(decisions=n_dec, seq=c.name)
+    return {"chunks": rollouts, "new_decisions": n_dec}
+
+
+# ----- choice rules on a bank ---------------------------------------------------------
+def _greedy_iou(tiou: np.ndarray, choice: np.ndarray) -> float:
+    return float(np.nanmean(np.take_along_axis(tiou, choice[:, None], 1)[:, 0]))
+
+
+@functools.partial(jax.jit, static_argnames=("net",))
+def _policy_logits(pp, maps, valid, extra, net):
+    lg = jax.vmap(lambda m, e: policy.logits(pp, m, net, extra=e))(maps.astype(jnp.float32), extra)
+    return jnp.where(valid, lg, -jnp.inf)
+
+
+def policy_choice(pp, b: Bank, net: policy.PolicyNet, chunk: int = 4096) -> np.ndarray:
+    out = [np.asarray(_policy_logits(pp, jnp.asarray(b.maps[i:i + chunk]), jnp.asarray(b.valid[i:i + chunk]),
+                                     jnp.asarray(b.extra[i:i + chunk]), net))
+           for i in range(0, len(b), chunk)]
+    return np.concatenate(out).argmax(-1)
+
+
+def choice_iou(b: Bank, pp=None, net: Optional[policy.PolicyNet] = None) -> Dict[str, float]:
+    """Mean IoU taken per decision by ``oracle`` (best template), ``single`` (slot 0),
+    ``ml`` (highest map peak) and, with policy parameters, ``policy`` (argmax of pi)."""
+    t = np.where(b.valid, b.tiou, np.nan)
+    peak = np.where(b.valid, b.maps.reshape(len(b), b.maps.shape[1], -1).max(-1), -np.inf)
+    out = {"oracle": float(np.nanmean(np.nanmax(t, -1))),
+           "single": _greedy_iou(t, np.zeros(len(b), int)),
+           "ml": _greedy_iou(t, peak.argmax(-1)),
+           "mean": float(np.nanmean(np.nanmean(t, -1)))}
+    if pp is not None:
+        out["policy"] = _greedy_iou(t, policy_choice(pp, b, net))
+    return out
+
+
+# ----- fitting --------------------------------------------------------------------------
+def fit(b: Bank, net: policy.PolicyNet, steps: int, lr: float = 3e-3, batch: int = 256,
+        seed: int = 0, holdout: Sequence[str] = (), eval_every: int = 200, params=None,
+        progress: bool = True) -> Dict:
+    """Adagrad on ``sum over a minibatch of frame_iou_loss`` for ``steps`` steps.
+
+    Decisions of the ``holdout`` sequences are not trained on; every ``eval_every`` steps
+    the greedy choice IoU on the training and held-out decisions is logged, and the
+    parameters with the best held-out IoU are returned as ``best`` (the last as ``last``).
+    """
+    from tqdm import tqdm
+
+    hold = np.isin(b.seq, np.asarray(list(holdout)))
+    tr, ho = b.subset(~hold), b.subset(hold)
+    if len(tr) == 0:
+        raise ValueError("no training decisions left after the holdout")
+    opt = reinforce.make_optimizer(lr)
+    pp = params if params is not None else policy.init_policy(jax.random.PRNGKey(seed), net)
+    opt_state = opt.init(pp)
+    t_maps, t_valid = jnp.asarray(tr.maps), jnp.asarray(tr.valid)
+    t_extra, t_tiou = jnp.asarray(tr.extra), jnp.asarray(tr.tiou)
+
+    @jax.jit
+    def step(pp, opt_state, key):
+        k_i, k_d = jax.random.split(key)
+        idx = jax.random.randint(k_i, (batch,), 0, t_maps.shape[0])
+        keys = jax.random.split(k_d, batch)
+
+        def total(p):
+            return jax.vmap(lambda m, v, r, k, e: reinforce.frame_iou_loss(
+                p, m.astype(jnp.float32), v, r, k, net, True, e))(
+                t_maps[idx], t_valid[idx], t_tiou[idx], keys, t_extra[idx]).sum()
+
+        loss, g = jax.value_and_grad(total)(pp)
+        upd, opt_state = opt.update(g, opt_state, pp)
+        return jax.tree_util.tree_map(lambda a, u: a + u, pp, upd), opt_state, loss
+
+    key = jax.random.PRNGKey(seed + 1)
+    log: List[Dict] = []
+    best = (-np.inf, pp, 0)
+    for s in tqdm(range(1, steps + 1), desc="fit", disable=not progress):
+        pp, opt_state, loss = step(pp, opt_state, jax.random.fold_in(key, s))
+        if s % eval_every == 0 or s == steps:
+            rec = {"step": s, "loss": float(loss), "train": choice_iou(tr, pp, net)["policy"]}
+            if len(ho):
+                rec["holdout"] = choice_iou(ho, pp, net)["policy"]
+                if rec["holdout"] > best[0]:
+                    best = (rec["holdout"], pp, s)
+            log.append(rec)
+    if not len(ho):
+        best = (np.nan, pp, steps)
+    return {"best": best[1], "best_step": best[2], "last": pp, "log": log,
+            "baselines_train": choice_iou(tr), "baselines_holdout": choice_iou(ho) if len(ho) else {}}

@@ -1,0 +1,117 @@
+"""Offline state bank: collection (resumable), the choice rules' IoU, and fitting."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rdt_jax import policy, policy_bank, reinforce, synthetic, weights
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+from common import load_config  # noqa: E402
+
+
+def _bank(k=6, n=3, seq="a"):
+    rs = np.random.RandomState(0)
+    return policy_bank.Bank(rs.rand(k, n, 31, 31).astype(np.float16), np.ones((k, n), bool),
+                            np.zeros((k, n, 3), np.float32), rs.rand(k, n).astype(np.float32),
+                            np.array([seq] * k))
+
+
+def test_choice_iou_hand_computed():
+    maps = np.zeros((2, 3, 31, 31), np.float16)
+    maps[0, 2, 5, 5] = 0.9          # decision 0: slot 2 has the highest peak
+    maps[1, 1, 0, 0] = 0.5          # decision 1: slot 1
+    valid = np.array([[True, True, True], [True, True, False]])
+    tiou = np.array([[0.5, 0.7, 0.1], [0.2, 0.6, np.nan]], np.float32)
+    b = policy_bank.Bank(maps, valid, np.zeros((2, 3, 3), np.float32), tiou, np.array(["s", "s"]))
+    r = policy_bank.choice_iou(b)
+    assert r["single"] == pytest.approx((0.5 + 0.2) / 2)
+    assert r["ml"] == pytest.approx((0.1 + 0.6) / 2)
+    assert r["oracle"] == pytest.approx((0.7 + 0.6) / 2)
+    assert r["mean"] == pytest.approx((1.3 / 3 + 0.4) / 2)
+
+
+def test_decisions_keep_only_real_choices():
+    B, T, N = 1, 4, 2
+    tiou = np.array([[[0.5, 0.5], [0.2, 0.6], [0.3, np.nan], [0.1, 0.9]]], np.float32)
+    valid = np.array([[[True, True], [True, True], [True, False], [True, True]]])
+    mask = np.array([[True, True, True, False]])          # the last one is past the episode
+    ro = reinforce.Rollout(np.zeros((B, T, N, 31, 31), np.float32), valid,
+                           np.zeros((B, T), np.int32), mask, np.zeros((B, T, N, 3), np.float32),
+                           np.zeros((B, T, 4), np.float32), np.zeros((B, T), np.float32),
+                           np.ones((B,), bool), tiou)
+    b = policy_bank.decisions(ro, "x")
+    assert len(b) == 1 and b.tiou.tolist() == [[pytest.approx(0.2), pytest.approx(0.6)]]
+    assert b.maps.shape == (1, N, 31, 31) and b.seq.tolist() == ["x"]
+
+
+def test_save_load_round_trip(tmp_path):
+    b = _bank()
+    policy_bank.save_chunk(tmp_path / "bank_00000.npz", b)
+    policy_bank.save_chunk(tmp_path / "bank_00001.npz", _bank(seq="b"))
+    got = policy_bank.load([tmp_path])
+    assert len(got) == 12 and sorted(set(got.seq)) == ["a", "b"]
+    np.testing.assert_array_equal(got.maps[:6], b.maps)
+    policy_bank.save_chunk(tmp_path / "bank_00002.npz", _bank(n=2))
+    with pytest.raises(ValueError, match="pool sizes"):
+        policy_bank.load([tmp_path])
+    with pytest.raises(FileNotFoundError, match="no bank chunks"):
+        policy_bank.load([tmp_path / "empty"])
+
+
+def test_fit_learns_what_the_peak_gets_wrong():
+    """The best template is marked by an extra input while its map's peak is the lowest:
+    ``ml`` loses, and a fitted policy must learn to read the input (a wrong sign would
+    drive it to the worst template)."""
+    rs = np.random.RandomState(1)
+    k, n = 400, 3
+    best = rs.randint(n, size=k)
+    maps = rs.rand(k, n, 31, 31).astype(np.float32) * 0.5
+    maps[np.arange(k), best] *= 0.5                     # the right one peaks lowest
+    extra = np.zeros((k, n, 3), np.float32)
+    extra[np.arange(k), best, 2] = 1.0
+    tiou = np.full((k, n), 0.2, np.float32)
+    tiou[np.arange(k), best] = 0.8
+    seq = np.where(np.arange(k) < 300, "tr", "ho")
+    b = policy_bank.Bank(maps.astype(np.float16), np.ones((k, n), bool), extra, tiou, seq)
+    net = policy.PolicyNet(n_extra=3, softmax=True)
+    base = policy_bank.choice_iou(b)
+    assert base["ml"] == pytest.approx(0.2, abs=1e-6)
+    res = policy_bank.fit(b, net, steps=150, lr=0.03, batch=64, holdout=["ho"], eval_every=50,
+                          progress=False)
+    assert [r["step"] for r in res["log"]] == [50, 100, 150]
+    ho = b.subset(seq == "ho")
+    assert policy_bank.choice_iou(ho, res["best"], net)["policy"] > 0.75
+    with pytest.raises(ValueError, match="no training decisions"):
+        policy_bank.fit(b, net, 1, holdout=["tr", "ho"], progress=False)
+
+
+def test_collect_resumes_and_fit_cli_writes_weights(tmp_path):
+    data = tmp_path / "data"
+    for s in (1, 2):
+        synthetic.write_sequence(synthetic.make_sequence(s, n_frames=30, size=(128, 96),
+                                                         target_size=(24, 24), name=f"syn{s}"),
+                                 data / f"syn{s}")
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["policy_softmax=True"])
+    work = tmp_path / "bank"
+    r = policy_bank.collect(cfg, str(work), str(data), 1, progress=False)
+    assert r["chunks"] == 1 and (work / "bank_00000.npz").is_file()
+    first = (work / "bank_00000.npz").read_bytes()
+    r = policy_bank.collect(cfg, str(work), str(data), 2, progress=False)
+    assert (work / "bank_00001.npz").is_file() and (work / "bank_00000.npz").read_bytes() == first
+    # a bank with decisions for the CLI's fit (the synthetic rollouts may hold few)
+    policy_bank.save_chunk(work / "bank_00002.npz", _bank(k=40, n=4))
+    out = tmp_path / "p.npz"
+    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
+                        "--bank", str(work), "--out", str(out), "--steps", "4", "--batch", "8",
+                        "policy_softmax=True"], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    meta, m, pp = weights.load(out)
+    assert pp is not None and meta["policy_kwargs"]["softmax"] is True and meta["steps"] == 4
+    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
+                        "--bank", str(tmp_path / "nothing"), "--out", str(out)],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
