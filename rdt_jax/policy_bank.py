@@ -33,13 +33,15 @@ from rdt_jax import policy, reinforce
 class Bank(NamedTuple):
     """``K`` stored decisions: maps ``(K, N, 31, 31)``, valid ``(K, N)``, extra
     ``(K, N, 3)``, tiou ``(K, N)`` (each template's IoU, NaN where invalid), seq ``(K,)``
-    (sequence names)."""
+    (sequence names), boxes ``(K, N, 4)`` (each template's box, cx, cy, w, h; NaN when
+    the rollout did not record them)."""
 
     maps: np.ndarray
     valid: np.ndarray
     extra: np.ndarray
     tiou: np.ndarray
     seq: np.ndarray
+    boxes: np.ndarray
 
     def subset(self, idx) -> "Bank":
         return Bank(*(a[idx] for a in self))
@@ -56,18 +58,21 @@ def decisions(ro: reinforce.Rollout, name: str, min_spread: float = 1e-3) -> Ban
     B, T = g(ro.actions).shape
     flat = lambda x: g(x).reshape((B * T,) + g(x).shape[2:])
     maps, valid, extra, tiou = flat(ro.maps), flat(ro.valid), flat(ro.extra), flat(ro.template_ious)
+    boxes = (flat(ro.template_boxes) if ro.template_boxes is not None
+             else np.full(valid.shape + (4,), np.nan, np.float32))
     ok = valid & np.isfinite(tiou)
     hi = np.where(ok, np.nan_to_num(tiou), -np.inf).max(-1)
     lo = np.where(ok, np.nan_to_num(tiou), np.inf).min(-1)
     keep = flat(ro.mask) & (valid.sum(-1) > 1) & (ok.sum(-1) > 1) & (hi - lo > min_spread)
     return Bank(maps[keep].astype(np.float16), valid[keep], extra[keep].astype(np.float32),
                 np.where(valid[keep], tiou[keep], np.nan).astype(np.float32),
-                np.array([name] * int(keep.sum())))
+                np.array([name] * int(keep.sum())), boxes[keep].astype(np.float32))
 
 
 def save_chunk(path: Path, b: Bank) -> None:
     tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, maps=b.maps, valid=b.valid, extra=b.extra, tiou=b.tiou, seq=b.seq)
+    np.savez_compressed(tmp, maps=b.maps, valid=b.valid, extra=b.extra, tiou=b.tiou, seq=b.seq,
+                        boxes=b.boxes)
     tmp.rename(path)
 
 
@@ -80,7 +85,7 @@ def load(dirs: Sequence[str]) -> Bank:
             raise FileNotFoundError(f"no bank chunks in {d}")
         for f in files:
             z = np.load(f)
-            parts.append(Bank(z["maps"], z["valid"], z["extra"], z["tiou"], z["seq"]))
+            parts.append(Bank(z["maps"], z["valid"], z["extra"], z["tiou"], z["seq"], z["boxes"]))
     pools = sorted({b.maps.shape[1] for b in parts})
     if len(pools) > 1:
         raise ValueError(f"bank chunks hold different pool sizes {pools}: one bank per tracker config")

@@ -46,6 +46,7 @@ class Rollout(NamedTuple):
     ious: jax.Array      # (B, T) IoU with ground truth (NaN where it is invalid)
     success: jax.Array   # (B,) bool
     template_ious: Any = None   # (B, T, N) IoU of each template's box with ground truth
+    template_boxes: Any = None  # (B, T, N, 4) each template's box (cx, cy, w, h)
 
 
 def success_of(ious: jax.Array, mask: jax.Array, last_n: int = LAST_N,
@@ -103,16 +104,17 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
             iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), g_c)
             t_iou = tracker.box_iou(info.boxes, g_c[None])           # every template's box
             out = (info.maps, info.valid, info.chosen, t < length, info.extra, box,
-                   jnp.where(g_ok, iou, jnp.nan), jnp.where(g_ok & info.valid, t_iou, jnp.nan))
+                   jnp.where(g_ok, iou, jnp.nan), jnp.where(g_ok & info.valid, t_iou, jnp.nan),
+                   info.boxes)
             return st, out
 
         _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
         return outs
 
     keys = jax.random.split(rng, starts.shape[0])
-    maps, valid, acts, mask, extra, boxes, ious, t_ious = jax.vmap(one)(starts, lengths, keys)
+    maps, valid, acts, mask, extra, boxes, ious, t_ious, t_boxes = jax.vmap(one)(starts, lengths, keys)
     succ = jax.vmap(success_of)(ious, mask)
-    return Rollout(maps, valid, acts, mask, extra, boxes, ious, succ, t_ious)
+    return Rollout(maps, valid, acts, mask, extra, boxes, ious, succ, t_ious, t_boxes)
 
 
 # ----- replay memories ------------------------------------------------------------------

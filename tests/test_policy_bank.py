@@ -17,7 +17,7 @@ def _bank(k=6, n=3, seq="a"):
     rs = np.random.RandomState(0)
     return policy_bank.Bank(rs.rand(k, n, 31, 31).astype(np.float16), np.ones((k, n), bool),
                             np.zeros((k, n, 3), np.float32), rs.rand(k, n).astype(np.float32),
-                            np.array([seq] * k))
+                            np.array([seq] * k), np.ones((k, n, 4), np.float32))
 
 
 def test_choice_iou_hand_computed():
@@ -26,7 +26,8 @@ def test_choice_iou_hand_computed():
     maps[1, 1, 0, 0] = 0.5          # decision 1: slot 1
     valid = np.array([[True, True, True], [True, True, False]])
     tiou = np.array([[0.5, 0.7, 0.1], [0.2, 0.6, np.nan]], np.float32)
-    b = policy_bank.Bank(maps, valid, np.zeros((2, 3, 3), np.float32), tiou, np.array(["s", "s"]))
+    b = policy_bank.Bank(maps, valid, np.zeros((2, 3, 3), np.float32), tiou, np.array(["s", "s"]),
+                         np.ones((2, 3, 4), np.float32))
     r = policy_bank.choice_iou(b)
     assert r["single"] == pytest.approx((0.5 + 0.2) / 2)
     assert r["ml"] == pytest.approx((0.1 + 0.6) / 2)
@@ -42,7 +43,7 @@ def test_decisions_keep_only_real_choices():
     ro = reinforce.Rollout(np.zeros((B, T, N, 31, 31), np.float32), valid,
                            np.zeros((B, T), np.int32), mask, np.zeros((B, T, N, 3), np.float32),
                            np.zeros((B, T, 4), np.float32), np.zeros((B, T), np.float32),
-                           np.ones((B,), bool), tiou)
+                           np.ones((B,), bool), tiou, np.ones((B, T, N, 4), np.float32))
     b = policy_bank.decisions(ro, "x")
     assert len(b) == 1 and b.tiou.tolist() == [[pytest.approx(0.2), pytest.approx(0.6)]]
     assert b.maps.shape == (1, N, 31, 31) and b.seq.tolist() == ["x"]
@@ -76,7 +77,8 @@ def test_fit_learns_what_the_peak_gets_wrong():
     tiou = np.full((k, n), 0.2, np.float32)
     tiou[np.arange(k), best] = 0.8
     seq = np.where(np.arange(k) < 300, "tr", "ho")
-    b = policy_bank.Bank(maps.astype(np.float16), np.ones((k, n), bool), extra, tiou, seq)
+    b = policy_bank.Bank(maps.astype(np.float16), np.ones((k, n), bool), extra, tiou, seq,
+                         np.ones((k, n, 4), np.float32))
     net = policy.PolicyNet(n_extra=3, softmax=True)
     base = policy_bank.choice_iou(b)
     assert base["ml"] == pytest.approx(0.2, abs=1e-6)

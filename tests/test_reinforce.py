@@ -238,3 +238,10 @@ def test_rollout_records_every_templates_iou():
     # the chosen template's IoU is the tracker's own IoU for that frame
     chosen = np.take_along_axis(t, np.asarray(ro.actions)[..., None], -1)[..., 0]
     np.testing.assert_allclose(chosen, np.asarray(ro.ious), atol=1e-4)
+    # every template's box: the chosen one is the tracker's box (x, y, w, h -> cx, cy, w, h)
+    tb = np.asarray(ro.template_boxes)
+    assert tb.shape == (1, 20, 4, 4)
+    got = np.take_along_axis(tb, np.asarray(ro.actions)[..., None, None], 2)[:, :, 0]
+    b = np.asarray(ro.boxes)
+    np.testing.assert_allclose(got[..., 2:], b[..., 2:], rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(got[..., :2], b[..., :2] + b[..., 2:] / 2, rtol=1e-4, atol=1e-3)
