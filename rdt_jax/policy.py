@@ -72,6 +72,11 @@ class PolicyNet(nn.Module):
 
 
 N_EXTRA = 3
+# the softmax's logit for an empty slot: exp(MASKED - max) is exactly 0 beside any valid
+# slot, and a state with no valid slot (a replay draw from an empty memory, weighted 0)
+# stays finite, where -inf would give NaN losses and NaN gradients.
+MASKED = -1e9
+N_EXTRA_RICH = 6
 
 
 def template_features(valid: jax.Array, ages: jax.Array, boxes: jax.Array, interval: int) -> jax.Array:
@@ -84,6 +89,33 @@ def template_features(valid: jax.Array, ages: jax.Array, boxes: jax.Array, inter
     age = jnp.minimum(ages.astype(jnp.float32) / interval, 10.0) / 10.0
     agree = box_iou(boxes, boxes[0][None])
     return jnp.stack([init, age, agree], -1)
+
+
+def rich_features(base: jax.Array, maps: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
+    """``(N, 6)``: ``base`` (``template_features``, ``(N, 3)``) and three inputs that compare
+    each template with the others, which a per-template net cannot derive from its own map:
+    the log of its box's area over the initial template's box's (/ 2: a size ratio), its
+    map's peak minus the initial template's peak, and its peak minus the pool's highest
+    valid peak (0 for the ``ml`` choice). ``maps`` ``(N, 31, 31)``, ``boxes`` ``(N, 4)``
+    cx, cy, w, h. Used by ``PolicyNet(n_extra=4..6)`` (its first ``n_extra`` columns)."""
+    area = jnp.maximum(boxes[:, 2] * boxes[:, 3], 1e-6)
+    size = 0.5 * jnp.log(area / area[0])
+    peak = maps.reshape(maps.shape[0], -1).max(-1)
+    top = jnp.max(jnp.where(valid, peak, -jnp.inf))
+    rel = jnp.stack([size, peak - peak[0], jnp.where(valid, peak - top, 0.0)], -1)
+    rel = jnp.where(valid[:, None], jnp.nan_to_num(rel), 0.0)
+    return jnp.concatenate([base, rel.astype(base.dtype)], -1)
+
+
+def net_features(net: PolicyNet, base: jax.Array, maps: jax.Array, boxes: jax.Array,
+                 valid: jax.Array) -> jax.Array:
+    """The per-template inputs ``net`` reads: ``base`` for up to 3 extras, else the first
+    ``net.n_extra`` columns of ``rich_features``."""
+    if net.n_extra <= N_EXTRA:
+        return base
+    if net.n_extra > N_EXTRA_RICH:
+        raise ValueError(f"n_extra is at most {N_EXTRA_RICH}, got {net.n_extra}")
+    return rich_features(base, maps, boxes, valid)[:, :net.n_extra]
 
 
 def init_policy(rng: jax.Array, net: PolicyNet = PolicyNet()):
@@ -120,7 +152,7 @@ def policy_probabilities(logit: jax.Array, valid: jax.Array, net: PolicyNet = Po
     """pi over the valid templates from the logits: the paper's sigmoid ratio, or the
     softmax when ``net.softmax``; ``(N,)``, zero where invalid."""
     if net.softmax:
-        return jax.nn.softmax(jnp.where(valid, logit, -jnp.inf))
+        return jax.nn.softmax(jnp.where(valid, logit, MASKED))
     return probabilities(jax.nn.sigmoid(logit), valid)
 
 
@@ -129,6 +161,6 @@ def log_prob(params, maps, valid, action, net: PolicyNet = PolicyNet(), train=Fa
     """log pi(action | maps) for one decision."""
     lg = logits(params, maps, net, train, rng, extra)
     if net.softmax:
-        return jax.nn.log_softmax(jnp.where(valid, lg, -jnp.inf))[action]
+        return jax.nn.log_softmax(jnp.where(valid, lg, MASKED))[action]
     p = probabilities(jax.nn.sigmoid(lg), valid)
     return jnp.log(jnp.maximum(p[action], 1e-12))

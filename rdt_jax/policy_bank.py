@@ -154,9 +154,22 @@ def _policy_logits(pp, maps, valid, extra, net):
     return jnp.where(valid, lg, -jnp.inf)
 
 
+def features(b: Bank, net: policy.PolicyNet) -> np.ndarray:
+    """The per-template inputs ``net`` reads for each stored decision, computed from the
+    stored state as ``tracker.step`` computes them (``policy.net_features``)."""
+    if net.n_extra <= policy.N_EXTRA:
+        return b.extra
+    if not np.all(np.isfinite(b.boxes[b.valid])):
+        raise ValueError("this bank has no template boxes: collect it again for n_extra > 3")
+    f = jax.jit(jax.vmap(lambda e, m, x, v: policy.net_features(net, e, m.astype(jnp.float32), x, v)))
+    return np.concatenate([np.asarray(f(b.extra[i:i + 4096], b.maps[i:i + 4096], b.boxes[i:i + 4096],
+                                        b.valid[i:i + 4096])) for i in range(0, len(b), 4096)])
+
+
 def policy_choice(pp, b: Bank, net: policy.PolicyNet, chunk: int = 4096) -> np.ndarray:
+    ex = features(b, net)
     out = [np.asarray(_policy_logits(pp, jnp.asarray(b.maps[i:i + chunk]), jnp.asarray(b.valid[i:i + chunk]),
-                                     jnp.asarray(b.extra[i:i + chunk]), net))
+                                     jnp.asarray(ex[i:i + chunk]), net))
            for i in range(0, len(b), chunk)]
     return np.concatenate(out).argmax(-1)
 
@@ -195,7 +208,7 @@ def fit(b: Bank, net: policy.PolicyNet, steps: int, lr: float = 3e-3, batch: int
     pp = params if params is not None else policy.init_policy(jax.random.PRNGKey(seed), net)
     opt_state = opt.init(pp)
     t_maps, t_valid = jnp.asarray(tr.maps), jnp.asarray(tr.valid)
-    t_extra, t_tiou = jnp.asarray(tr.extra), jnp.asarray(tr.tiou)
+    t_extra, t_tiou = jnp.asarray(features(tr, net)), jnp.asarray(tr.tiou)
 
     @jax.jit
     def step(pp, opt_state, key):

@@ -132,9 +132,9 @@ class Memory:
     tiou: jax.Array      # (C, N) float32, each template's IoU (reward="iou"; NaN otherwise)
 
 
-def empty_memory(capacity: int, pool: int, map_size: int = 31) -> Memory:
+def empty_memory(capacity: int, pool: int, map_size: int = 31, n_extra: int = 3) -> Memory:
     return Memory(jnp.zeros((capacity, pool, map_size, map_size), jnp.float32),
-                  jnp.zeros((capacity, pool), bool), jnp.zeros((capacity, pool, 3), jnp.float32),
+                  jnp.zeros((capacity, pool), bool), jnp.zeros((capacity, pool, n_extra), jnp.float32),
                   jnp.zeros((capacity,), jnp.int32),
                   jnp.zeros((capacity,), jnp.float32), jnp.zeros((), jnp.int32),
                   jnp.zeros((), jnp.int32), jnp.full((capacity, pool), jnp.nan, jnp.float32))
@@ -149,7 +149,7 @@ def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None, tiou=
     pos = jnp.where(keep > 0, pos, cap)          # out of range: dropped by mode="drop"
     n = keep.sum()
     if extra is None:
-        extra = jnp.zeros(valid.shape + (3,), jnp.float32)
+        extra = jnp.zeros(valid.shape + (mem.extra.shape[-1],), jnp.float32)
     if tiou is None:
         tiou = jnp.full(valid.shape, jnp.nan, jnp.float32)
     return Memory(
@@ -190,8 +190,9 @@ class Replay:
     failure: Memory
 
 
-def empty_replay(capacity_success: int, capacity_failure: int, pool: int) -> Replay:
-    return Replay(empty_memory(capacity_success, pool), empty_memory(capacity_failure, pool))
+def empty_replay(capacity_success: int, capacity_failure: int, pool: int, n_extra: int = 3) -> Replay:
+    return Replay(empty_memory(capacity_success, pool, n_extra=n_extra),
+                  empty_memory(capacity_failure, pool, n_extra=n_extra))
 
 
 # ----- the update -----------------------------------------------------------------------
@@ -339,5 +340,6 @@ def init_train_state(rng, optimizer, pool: int, capacity_success: int = 5000,
                      params=None) -> PolicyTrainState:
     k_p, k_r = jax.random.split(rng)
     p = params if params is not None else policy.init_policy(k_p, policy_net)
-    return PolicyTrainState(p, optimizer.init(p), empty_replay(capacity_success, capacity_failure, pool),
+    width = max(policy.N_EXTRA, policy_net.n_extra)     # the rollout's extra inputs
+    return PolicyTrainState(p, optimizer.init(p), empty_replay(capacity_success, capacity_failure, pool, width),
                             jnp.zeros((), jnp.int32), k_r)

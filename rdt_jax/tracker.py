@@ -58,7 +58,7 @@ class StepInfo(NamedTuple):
     boxes: jax.Array     # (N, 4) the box each template would give (cx, cy, w, h)
     maps: jax.Array      # (N, 31, 31) the maps the policy saw
     valid: jax.Array     # (N,) bool
-    extra: jax.Array     # (N, 3) per-template features (extended policy only)
+    extra: jax.Array     # (N, F) per-template features (F = 3, or n_extra > 3: policy.rich_features)
 
 
 def effective_pool_size(cfg: TrackerConfig) -> int:
@@ -189,6 +189,7 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     rng, k_sel = jax.random.split(state.rng)
     out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)
     extra = policy.template_features(state.valid, state.ages, out.boxes, cfg.interval)
+    extra = policy.net_features(policy_net, extra, out.maps, out.boxes, state.valid)
     if params.policy is not None and cfg.variant == "rdt":
         lg = policy.logits(params.policy, out.maps, policy_net, extra=extra)
         sc = jax.nn.sigmoid(lg)

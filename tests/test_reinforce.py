@@ -104,6 +104,58 @@ def test_extended_policy_features_and_net():
     assert a.shape == (4,) and not np.allclose(a[0], b[0])
 
 
+def test_rich_features_compare_each_template_with_the_pool():
+    valid = jnp.array([True, True, True, False])
+    base = jnp.zeros((4, 3))
+    boxes = jnp.array([[10.0, 10, 4, 4], [12.0, 10, 8, 8], [10.0, 10, 2, 8], [0, 0, 1, 1]])
+    maps = jnp.zeros((4, 31, 31)).at[0, 3, 3].set(0.5).at[1, 7, 7].set(0.9).at[2, 0, 0].set(0.2)
+    maps = maps.at[3, 0, 0].set(5.0)                     # invalid: ignored
+    f = np.asarray(policy.rich_features(base, maps, boxes, valid))
+    assert f.shape == (4, 6)
+    np.testing.assert_allclose(f[:3, 3], [0.0, np.log(2.0), 0.0], atol=1e-6)    # sqrt(area ratio)
+    np.testing.assert_allclose(f[:3, 4], [0.0, 0.4, -0.3], atol=1e-6)           # peak - initial's
+    np.testing.assert_allclose(f[:3, 5], [-0.4, 0.0, -0.7], atol=1e-6)          # peak - highest
+    assert np.all(f[3] == 0)
+    net = policy.PolicyNet(n_extra=5, softmax=True)
+    assert policy.net_features(net, base, maps, boxes, valid).shape == (4, 5)
+    assert policy.net_features(policy.PolicyNet(n_extra=3), base, maps, boxes, valid) is base
+    with pytest.raises(ValueError, match="at most"):
+        policy.net_features(policy.PolicyNet(n_extra=7), base, maps, boxes, valid)
+
+
+def test_softmax_policy_stays_finite_on_a_state_with_no_template():
+    """A replay draw from an empty memory has no valid slot and weight 0: its loss and
+    gradient must be 0, not NaN."""
+    net = policy.PolicyNet(n_extra=3, softmax=True)
+    p = policy.init_policy(jax.random.PRNGKey(0), net)
+    maps, none = jnp.zeros((4, 31, 31)), jnp.zeros((4,), bool)
+    g = jax.grad(lambda q: reinforce.reinforce_loss(q, maps, none, 0, 0.0, None, net, False))(p)
+    assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(g))
+    g = jax.grad(lambda q: jnp.where(False, reinforce.frame_iou_loss(
+        q, maps, none, jnp.zeros(4), None, net, False), 0.0))(p)
+    assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(g))
+    pi = policy.policy_probabilities(jnp.array([0.3, 2.0, 0.0, 0.0]), jnp.array([True, True, False, False]), net)
+    np.testing.assert_allclose(np.asarray(pi), np.r_[np.asarray(jax.nn.softmax(jnp.array([0.3, 2.0]))), 0, 0],
+                               rtol=1e-6)
+
+
+def test_tracker_and_rollout_run_a_rich_policy():
+    """``n_extra=6``: the tracker feeds the net the rich inputs, and the online update's
+    replay memories take their width."""
+    seq = synthetic.make_sequence(5, n_frames=14, size=(128, 96), target_size=(24, 24))
+    frames = jnp.asarray(np.stack([seq.frame(i) for i in range(len(seq))]))
+    gt = jnp.asarray(seq.gt, jnp.float32)
+    net = policy.PolicyNet(n_extra=6, softmax=True)
+    params = tracker.Params({}, policy.init_policy(jax.random.PRNGKey(0), net))
+    ro = reinforce.rollout(params, frames, gt, jnp.array([0]), jnp.array([13]),
+                           jax.random.PRNGKey(1), matchers.get("ncc"), TrackerConfig(interval=4), 12, net)
+    assert ro.extra.shape == (1, 12, 4, 6)
+    opt = reinforce.make_optimizer(1e-2)
+    ts = reinforce.init_train_state(jax.random.PRNGKey(2), opt, 4, 20, 20, net)
+    ts, met = reinforce.update(ts, ro, opt, 0.95, 4, net)
+    assert ts.replay.success.extra.shape == (20, 4, 6) and np.isfinite(float(met["loss"]))
+
+
 def test_softmax_policy_probabilities_and_gradient_when_saturated():
     valid = jnp.array([True, True, True, False])
     lg = jnp.array([20.0, 21.0, 19.0, 50.0])     # every sigmoid saturated at ~1
