@@ -2,7 +2,7 @@
 
   python experiments/policy_bank.py collect --workdir runs/bank-M --rollouts 20 [--behaviour W] [key=value ...]
   python experiments/policy_bank.py fit --bank runs/bank-M [runs/bank-M2 ...] --out W.npz
-         [--steps 3000] [--lr 3e-3] [--holdout NAME ...] [key=value ...]
+         [--steps 3000] [--lr 3e-3] [--optimizer adagrad|adam] [--holdout NAME ...] [key=value ...]
 
 ``collect`` uses the policy config (experiments/configs/policy.py) and its overrides
 (matcher, policy_extra, policy_softmax, template_mix, ...), so the bank's states are those
@@ -32,6 +32,7 @@ def main():
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--holdout", nargs="*", default=[])
+    ap.add_argument("--optimizer", choices=("adagrad", "adam"), default="adagrad")
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_intermixed_args()
@@ -52,7 +53,8 @@ def main():
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
                            softmax=bool(cfg.get("policy_softmax", False)))
     print(f"{len(bank)} decisions from {len(set(bank.seq))} sequences")
-    res = policy_bank.fit(bank, net, a.steps, a.lr, a.batch, cfg.seed, a.holdout)
+    res = policy_bank.fit(bank, net, a.steps, a.lr, a.batch, cfg.seed, a.holdout,
+                          optimizer=a.optimizer)
     for rec in res["log"]:
         print(json.dumps(rec))
     print("baselines train", json.dumps(res["baselines_train"]))
@@ -65,7 +67,7 @@ def main():
     weights.save(Path(a.out), cfg.matcher, {}, None, policy_params=jax.device_get(res["best"]),
                  kind="policy", policy_kwargs=train_policy.policy_kwargs(net),
                  bank=[str(b) for b in a.bank], bank_decisions=len(bank), steps=res["best_step"],
-                 holdout=list(a.holdout), config=json.loads(cfg.to_json()))
+                 holdout=list(a.holdout), optimizer=a.optimizer, lr=a.lr, config=json.loads(cfg.to_json()))
     print(f"wrote {a.out} (step {res['best_step']})")
     return 0
 

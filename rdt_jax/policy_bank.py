@@ -26,6 +26,7 @@ from typing import Dict, List, NamedTuple, Optional, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from rdt_jax import policy, reinforce
 
@@ -191,8 +192,9 @@ def choice_iou(b: Bank, pp=None, net: Optional[policy.PolicyNet] = None) -> Dict
 # ----- fitting --------------------------------------------------------------------------
 def fit(b: Bank, net: policy.PolicyNet, steps: int, lr: float = 3e-3, batch: int = 256,
         seed: int = 0, holdout: Sequence[str] = (), eval_every: int = 200, params=None,
-        progress: bool = True) -> Dict:
-    """Adagrad on ``sum over a minibatch of frame_iou_loss`` for ``steps`` steps.
+        progress: bool = True, optimizer: str = "adagrad") -> Dict:
+    """``optimizer`` (Adagrad, the paper's, or ``"adam"``) on ``sum over a minibatch of
+    frame_iou_loss`` for ``steps`` steps.
 
     Decisions of the ``holdout`` sequences are not trained on; every ``eval_every`` steps
     the greedy choice IoU on the training and held-out decisions is logged, and the
@@ -204,7 +206,9 @@ def fit(b: Bank, net: policy.PolicyNet, steps: int, lr: float = 3e-3, batch: int
     tr, ho = b.subset(~hold), b.subset(hold)
     if len(tr) == 0:
         raise ValueError("no training decisions left after the holdout")
-    opt = reinforce.make_optimizer(lr)
+    if optimizer not in ("adagrad", "adam"):
+        raise ValueError(f"optimizer must be 'adagrad' or 'adam', not {optimizer!r}")
+    opt = reinforce.make_optimizer(lr) if optimizer == "adagrad" else optax.adam(lr)
     pp = params if params is not None else policy.init_policy(jax.random.PRNGKey(seed), net)
     opt_state = opt.init(pp)
     t_maps, t_valid = jnp.asarray(tr.maps), jnp.asarray(tr.valid)

@@ -87,6 +87,11 @@ def test_fit_learns_what_the_peak_gets_wrong():
     assert [r["step"] for r in res["log"]] == [50, 100, 150]
     ho = b.subset(seq == "ho")
     assert policy_bank.choice_iou(ho, res["best"], net)["policy"] > 0.75
+    res = policy_bank.fit(b, net, steps=150, lr=3e-3, batch=64, holdout=["ho"], eval_every=150,
+                          progress=False, optimizer="adam")
+    assert policy_bank.choice_iou(ho, res["best"], net)["policy"] > 0.75
+    with pytest.raises(ValueError, match="optimizer"):
+        policy_bank.fit(b, net, 1, progress=False, optimizer="sgd")
     with pytest.raises(ValueError, match="no training decisions"):
         policy_bank.fit(b, net, 1, holdout=["tr", "ho"], progress=False)
 
