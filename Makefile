@@ -48,6 +48,18 @@ PMATCHER ?= $(or $(MATCHER),ncc)
 train-policy: $(STAMP)
 	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir runs/policy-$(PMATCHER) matcher=$(PMATCHER) $(POLICY_ARGS)
 
+## make policy-bank [MATCHER=xcorr_nano ROLLOUTS=20 BANK_ARGS="key=value ..." FIT_ARGS="--steps 3000 ..."]:
+## collect an offline state bank by rollouts on the training sequences (resumable: rerun to
+## add chunks), then fit a policy to it -> runs/bank-M/policy_M.npz (rdt_jax/policy_bank.py)
+ROLLOUTS ?= 20
+BANK_ARGS ?= policy_extra=3 policy_softmax=True
+FIT_ARGS ?=
+BMATCHER ?= $(or $(MATCHER),xcorr_nano)
+.PHONY: policy-bank train-policy internal-comparison ablation-interval
+policy-bank: $(STAMP)
+	$(PY) experiments/policy_bank.py collect --workdir runs/bank-$(BMATCHER) --rollouts $(ROLLOUTS) matcher=$(BMATCHER) $(BANK_ARGS)
+	$(PY) experiments/policy_bank.py fit --bank runs/bank-$(BMATCHER) --out runs/bank-$(BMATCHER)/policy_$(BMATCHER).npz matcher=$(BMATCHER) $(BANK_ARGS) $(FIT_ARGS)
+
 ## make internal-comparison [MATCHER=ncc] [POLICY=file.npz]: rdt / ml / rand / single / oracle
 ## on validation (rdt uses the shipped policy of the matcher unless POLICY is given)
 POLICY ?=

@@ -2,7 +2,7 @@
 
   python experiments/policy_bank.py collect --workdir runs/bank-M --rollouts 20 [--behaviour W] [key=value ...]
   python experiments/policy_bank.py fit --bank runs/bank-M [runs/bank-M2 ...] --out W.npz
-         [--steps 3000] [--lr 3e-3] [--optimizer adagrad|adam] [--holdout NAME ...] [key=value ...]
+         [--steps 3000] [--lr 3e-3] [--optimizer adagrad|adam] [--holdout A,B,...] [key=value ...]
 
 ``collect`` uses the policy config (experiments/configs/policy.py) and its overrides
 (matcher, policy_extra, policy_softmax, template_mix, ...), so the bank's states are those
@@ -14,6 +14,7 @@ format ``--policy-weights`` reads), the one with the best held-out choice IoU wh
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from common import ROOT, load_config, one_line_errors  # noqa: E402
 
@@ -31,7 +32,7 @@ def main():
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument("--holdout", nargs="*", default=[])
+    ap.add_argument("--holdout", default="", help="fit: training sequences to hold out, comma-separated")
     ap.add_argument("--optimizer", choices=("adagrad", "adam"), default="adagrad")
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("overrides", nargs="*")
@@ -50,24 +51,34 @@ def main():
         bank = policy_bank.load(a.bank)
     except (FileNotFoundError, ValueError) as e:
         raise InputError(str(e))
+    holdout = [h for h in a.holdout.split(",") if h]
+    unknown = sorted(set(holdout) - set(bank.seq))
+    if unknown:
+        raise InputError(f"--holdout names sequences the bank does not hold: {', '.join(unknown)}")
+    for d in a.bank:          # the bank's matcher is the policy's
+        meta = Path(d) / "bank.json"
+        got = json.loads(meta.read_text())["config"]["matcher"] if meta.is_file() else cfg.matcher
+        if got != cfg.matcher:
+            raise InputError(f"{d} was collected with matcher={got}; this fit has matcher={cfg.matcher}")
     net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
                            softmax=bool(cfg.get("policy_softmax", False)))
     print(f"{len(bank)} decisions from {len(set(bank.seq))} sequences")
-    res = policy_bank.fit(bank, net, a.steps, a.lr, a.batch, cfg.seed, a.holdout,
-                          optimizer=a.optimizer)
+    try:
+        res = policy_bank.fit(bank, net, a.steps, a.lr, a.batch, cfg.seed, holdout,
+                              optimizer=a.optimizer)
+    except ValueError as e:
+        raise InputError(str(e))
     for rec in res["log"]:
         print(json.dumps(rec))
     print("baselines train", json.dumps(res["baselines_train"]))
     print("baselines holdout", json.dumps(res["baselines_holdout"]))
-    from pathlib import Path
-
     import jax
 
     from rdt_jax import train_policy, weights
     weights.save(Path(a.out), cfg.matcher, {}, None, policy_params=jax.device_get(res["best"]),
                  kind="policy", policy_kwargs=train_policy.policy_kwargs(net),
                  bank=[str(b) for b in a.bank], bank_decisions=len(bank), steps=res["best_step"],
-                 holdout=list(a.holdout), optimizer=a.optimizer, lr=a.lr, config=json.loads(cfg.to_json()))
+                 holdout=holdout, optimizer=a.optimizer, lr=a.lr, config=json.loads(cfg.to_json()))
     print(f"wrote {a.out} (step {res['best_step']})")
     return 0
 

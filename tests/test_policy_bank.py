@@ -111,14 +111,24 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path):
     assert (work / "bank_00001.npz").is_file() and (work / "bank_00000.npz").read_bytes() == first
     # a bank with decisions for the CLI's fit (the synthetic rollouts may hold few)
     policy_bank.save_chunk(work / "bank_00002.npz", _bank(k=40, n=4))
+    policy_bank.save_chunk(work / "bank_00003.npz", _bank(k=20, n=4, seq="b"))
     out = tmp_path / "p.npz"
     p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
                         "--bank", str(work), "--out", str(out), "--steps", "4", "--batch", "8",
-                        "policy_softmax=True"], capture_output=True, text=True, cwd=ROOT)
+                        "--holdout", "b", "policy_softmax=True", "policy_extra=6"], capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     meta, m, pp = weights.load(out)
-    assert pp is not None and meta["policy_kwargs"]["softmax"] is True and meta["steps"] == 4
+    assert pp is not None and meta["policy_kwargs"] == {"n_extra": 6, "softmax": True}
+    assert meta["holdout"] == ["b"] and meta["steps"] == 4
     p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
                         "--bank", str(tmp_path / "nothing"), "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
+                        "--bank", str(work), "--out", str(out), "--holdout", "a,nope"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and "nope" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
+                        "--bank", str(work), "--out", str(out), "matcher=xcorr"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and "matcher=ncc" in p.stderr
