@@ -8,8 +8,8 @@
 (matcher, policy_extra, policy_softmax, template_mix, ...), so the bank's states are those
 the online trainer would see; a rerun resumes at the first missing chunk. ``fit`` trains a
 fresh policy of the config's options on the bank and writes a policy weights file (the
-format ``--policy-weights`` reads), the one with the best held-out choice IoU when
-``--holdout`` names training sequences to hold out, else the last.
+format ``--policy-weights`` reads): with ``--holdout`` (training sequences held out), the
+parameters with the best held-out choice IoU, or the last with ``--select last``.
 """
 import argparse
 import json
@@ -34,6 +34,8 @@ def main():
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--holdout", default="", help="fit: training sequences to hold out, comma-separated")
     ap.add_argument("--optimizer", choices=("adagrad", "adam"), default="adagrad")
+    ap.add_argument("--select", choices=("best", "last"), default="best",
+                    help="fit: write the parameters with the best held-out choice IoU, or the last")
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_intermixed_args()
@@ -75,11 +77,12 @@ def main():
     import jax
 
     from rdt_jax import train_policy, weights
-    weights.save(Path(a.out), cfg.matcher, {}, None, policy_params=jax.device_get(res["best"]),
+    step = res["best_step"] if a.select == "best" else a.steps
+    weights.save(Path(a.out), cfg.matcher, {}, None, policy_params=jax.device_get(res[a.select]),
                  kind="policy", policy_kwargs=train_policy.policy_kwargs(net),
-                 bank=[str(b) for b in a.bank], bank_decisions=len(bank), steps=res["best_step"],
+                 bank=[str(b) for b in a.bank], bank_decisions=len(bank), steps=step,
                  holdout=holdout, optimizer=a.optimizer, lr=a.lr, config=json.loads(cfg.to_json()))
-    print(f"wrote {a.out} (step {res['best_step']})")
+    print(f"wrote {a.out} (step {step})")
     return 0
 
 
