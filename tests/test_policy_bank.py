@@ -6,11 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rdt_jax import policy, policy_bank, reinforce, synthetic, weights
+from rdt_jax import policy, policy_bank, reinforce, weights
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from common import load_config  # noqa: E402
+from conftest import synthetic_sequences  # noqa: E402
 
 
 def _bank(k=6, n=3, seq="a"):
@@ -97,11 +98,7 @@ def test_fit_learns_what_the_peak_gets_wrong():
 
 
 def test_collect_resumes_and_fit_cli_writes_weights(tmp_path):
-    data = tmp_path / "data"
-    for s in (1, 2):
-        synthetic.write_sequence(synthetic.make_sequence(s, n_frames=30, size=(128, 96),
-                                                         target_size=(24, 24), name=f"syn{s}"),
-                                 data / f"syn{s}")
+    data = synthetic_sequences(tmp_path / "data")
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["policy_softmax=True"])
     work = tmp_path / "bank"
     r = policy_bank.collect(cfg, str(work), str(data), 1, progress=False)

@@ -9,15 +9,11 @@ from rdt_jax import synthetic, train_policy, weights
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from common import load_config  # noqa: E402
+from conftest import synthetic_sequences  # noqa: E402
 
 
 def _synthetic_data(tmp_path):
-    data = tmp_path / "data"
-    for s in (1, 2):
-        synthetic.write_sequence(synthetic.make_sequence(s, n_frames=30, size=(128, 96),
-                                                         target_size=(24, 24), name=f"syn{s}"),
-                                 data / f"syn{s}")
-    return data
+    return synthetic_sequences(tmp_path / "data")
 
 
 def test_smoke_run_and_resume(tmp_path):
