@@ -29,6 +29,7 @@ import numpy as np
 import optax
 
 from rdt_jax import policy, reinforce
+from rdt_jax.errors import InputError
 
 
 class Bank(NamedTuple):
@@ -55,9 +56,12 @@ def decisions(ro: reinforce.Rollout, name: str, min_spread: float = 1e-3) -> Ban
     """The real decisions of a rollout: in the episode, more than one template, ground
     truth present, and the templates' IoUs spread by more than ``min_spread`` (others
     carry no gradient)."""
-    g = lambda x: np.asarray(jax.device_get(x))
-    B, T = g(ro.actions).shape
-    flat = lambda x: g(x).reshape((B * T,) + g(x).shape[2:])
+    B, T = ro.actions.shape
+
+    def flat(x):
+        x = np.asarray(jax.device_get(x))
+        return x.reshape((B * T,) + x.shape[2:])
+
     maps, valid, extra, tiou = flat(ro.maps), flat(ro.valid), flat(ro.extra), flat(ro.template_ious)
     boxes = (flat(ro.template_boxes) if ro.template_boxes is not None
              else np.full(valid.shape + (4,), np.nan, np.float32))
@@ -117,9 +121,13 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
         pp = policy.init_policy(jax.random.PRNGKey(cfg.seed), net)
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
     params = tracker.Params(mparams, pp)
-    (work / "bank.json").write_text(json.dumps({"config": json.loads(cfg.to_json()),
-                                                "behaviour": behaviour or "init"}, indent=2))
     done = len(list(work.glob("bank_[0-9]*.npz")))
+    info = {"config": json.loads(cfg.to_json()), "behaviour": behaviour or "init"}
+    meta = work / "bank.json"
+    if done and meta.is_file() and json.loads(meta.read_text()) != info:
+        raise InputError(f"{work} holds a bank collected with another config or behaviour "
+                         f"(see {meta}): use a new --workdir")
+    meta.write_text(json.dumps(info, indent=2))
     if done >= rollouts:
         return {"chunks": done, "new": 0}
     seqs = []
@@ -162,20 +170,26 @@ def features(b: Bank, net: policy.PolicyNet) -> np.ndarray:
         return b.extra
     if not np.all(np.isfinite(b.boxes[b.valid])):
         raise ValueError("this bank has no template boxes: collect it again for n_extra > 3")
-    f = jax.jit(jax.vmap(lambda e, m, x, v: policy.net_features(net, e, m.astype(jnp.float32), x, v)))
-    return np.concatenate([np.asarray(f(b.extra[i:i + 4096], b.maps[i:i + 4096], b.boxes[i:i + 4096],
-                                        b.valid[i:i + 4096])) for i in range(0, len(b), 4096)])
+    return np.concatenate([np.asarray(_features(b.extra[i:i + 4096], b.maps[i:i + 4096], b.boxes[i:i + 4096],
+                                                b.valid[i:i + 4096], net)) for i in range(0, len(b), 4096)])
 
 
-def policy_choice(pp, b: Bank, net: policy.PolicyNet, chunk: int = 4096) -> np.ndarray:
-    ex = features(b, net)
+@functools.partial(jax.jit, static_argnames=("net",))
+def _features(extra, maps, boxes, valid, net):
+    return jax.vmap(lambda e, m, x, v: policy.net_features(net, e, m.astype(jnp.float32), x, v))(
+        extra, maps, boxes, valid)
+
+
+def policy_choice(pp, b: Bank, net: policy.PolicyNet, chunk: int = 4096, extra=None) -> np.ndarray:
+    """argmax of pi per stored decision; ``extra``: ``features(b, net)`` if already computed."""
+    ex = features(b, net) if extra is None else extra
     out = [np.asarray(_policy_logits(pp, jnp.asarray(b.maps[i:i + chunk]), jnp.asarray(b.valid[i:i + chunk]),
                                      jnp.asarray(ex[i:i + chunk]), net))
            for i in range(0, len(b), chunk)]
     return np.concatenate(out).argmax(-1)
 
 
-def choice_iou(b: Bank, pp=None, net: Optional[policy.PolicyNet] = None) -> Dict[str, float]:
+def choice_iou(b: Bank, pp=None, net: Optional[policy.PolicyNet] = None, extra=None) -> Dict[str, float]:
     """Mean IoU taken per decision by ``oracle`` (best template), ``single`` (slot 0),
     ``ml`` (highest map peak) and, with policy parameters, ``policy`` (argmax of pi)."""
     t = np.where(b.valid, b.tiou, np.nan)
@@ -185,7 +199,7 @@ def choice_iou(b: Bank, pp=None, net: Optional[policy.PolicyNet] = None) -> Dict
            "ml": _greedy_iou(t, peak.argmax(-1)),
            "mean": float(np.nanmean(np.nanmean(t, -1)))}
     if pp is not None:
-        out["policy"] = _greedy_iou(t, policy_choice(pp, b, net))
+        out["policy"] = _greedy_iou(t, policy_choice(pp, b, net, extra=extra))
     return out
 
 
@@ -212,7 +226,8 @@ def fit(b: Bank, net: policy.PolicyNet, steps: int, lr: float = 3e-3, batch: int
     pp = params if params is not None else policy.init_policy(jax.random.PRNGKey(seed), net)
     opt_state = opt.init(pp)
     t_maps, t_valid = jnp.asarray(tr.maps), jnp.asarray(tr.valid)
-    t_extra, t_tiou = jnp.asarray(features(tr, net)), jnp.asarray(tr.tiou)
+    tr_extra, ho_extra = features(tr, net), (features(ho, net) if len(ho) else None)
+    t_extra, t_tiou = jnp.asarray(tr_extra), jnp.asarray(tr.tiou)
 
     @jax.jit
     def step(pp, opt_state, key):
@@ -235,9 +250,9 @@ def fit(b: Bank, net: policy.PolicyNet, steps: int, lr: float = 3e-3, batch: int
     for s in tqdm(range(1, steps + 1), desc="fit", disable=not progress):
         pp, opt_state, loss = step(pp, opt_state, jax.random.fold_in(key, s))
         if s % eval_every == 0 or s == steps:
-            rec = {"step": s, "loss": float(loss), "train": choice_iou(tr, pp, net)["policy"]}
+            rec = {"step": s, "loss": float(loss), "train": choice_iou(tr, pp, net, tr_extra)["policy"]}
             if len(ho):
-                rec["holdout"] = choice_iou(ho, pp, net)["policy"]
+                rec["holdout"] = choice_iou(ho, pp, net, ho_extra)["policy"]
                 if rec["holdout"] > best[0]:
                     best = (rec["holdout"], pp, s)
             log.append(rec)

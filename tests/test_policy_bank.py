@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rdt_jax import policy, policy_bank, reinforce, weights
+from rdt_jax.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -106,6 +107,9 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path):
     first = (work / "bank_00000.npz").read_bytes()
     r = policy_bank.collect(cfg, str(work), str(data), 2, progress=False)
     assert (work / "bank_00001.npz").is_file() and (work / "bank_00000.npz").read_bytes() == first
+    cfg.seed = 5                                   # another config: refused, not mixed in
+    with pytest.raises(InputError, match="another config"):
+        policy_bank.collect(cfg, str(work), str(data), 3, progress=False)
     # a bank with decisions for the CLI's fit (the synthetic rollouts may hold few)
     policy_bank.save_chunk(work / "bank_00002.npz", _bank(k=40, n=4))
     policy_bank.save_chunk(work / "bank_00003.npz", _bank(k=20, n=4, seq="b"))
