@@ -40,7 +40,7 @@ def main():
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_intermixed_args()
     cfg = load_config(a.config, a.overrides)
-    from rdt_jax import policy, policy_bank
+    from rdt_jax import policy_bank
     from rdt_jax.errors import InputError
     if a.command == "collect":
         if not a.workdir:
@@ -62,8 +62,8 @@ def main():
         got = json.loads(meta.read_text())["config"]["matcher"] if meta.is_file() else cfg.matcher
         if got != cfg.matcher:
             raise InputError(f"{d} was collected with matcher={got}; this fit has matcher={cfg.matcher}")
-    net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
-                           softmax=bool(cfg.get("policy_softmax", False)))
+    from rdt_jax import train_policy
+    net = train_policy.policy_net(cfg)
     print(f"{len(bank)} decisions from {len(set(bank.seq))} sequences")
     try:
         res = policy_bank.fit(bank, net, a.steps, a.lr, a.batch, cfg.seed, holdout,
@@ -76,7 +76,7 @@ def main():
     print("baselines holdout", json.dumps(res["baselines_holdout"]))
     import jax
 
-    from rdt_jax import train_policy, weights
+    from rdt_jax import weights
     step = res["best_step"] if a.select == "best" else a.steps
     weights.save(Path(a.out), cfg.matcher, {}, None, policy_params=jax.device_get(res[a.select]),
                  kind="policy", policy_kwargs=train_policy.policy_kwargs(net),

@@ -68,7 +68,7 @@ def decisions(ro: reinforce.Rollout, name: str, min_spread: float = 1e-3) -> Ban
     ok = valid & np.isfinite(tiou)
     hi = np.where(ok, np.nan_to_num(tiou), -np.inf).max(-1)
     lo = np.where(ok, np.nan_to_num(tiou), np.inf).min(-1)
-    keep = flat(ro.mask) & (valid.sum(-1) > 1) & (ok.sum(-1) > 1) & (hi - lo > min_spread)
+    keep = flat(ro.mask) & (ok.sum(-1) > 1) & (hi - lo > min_spread)      # ok implies valid
     return Bank(maps[keep].astype(np.float16), valid[keep], extra[keep].astype(np.float32),
                 np.where(valid[keep], tiou[keep], np.nan).astype(np.float32),
                 np.array([name] * int(keep.sum())), boxes[keep].astype(np.float32))
@@ -105,22 +105,13 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     a freshly initialised policy of the config's options (seed ``cfg.seed``)."""
     from tqdm import tqdm
 
-    from rdt_jax import datasets, tracker
+    from rdt_jax import tracker
     from rdt_jax.api import matcher_for
-    from rdt_jax.train_policy import (Canvas, bucket, init_policy_params, letterbox,
-                                      matcher_params, sample_batch, tracker_config)
+    from rdt_jax.train_policy import (bucket, init_policy_params, load_canvases, matcher_params,
+                                      policy_net, sample_batch, tracker_config)
 
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
-    m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
-    tcfg = tracker_config(cfg)
-    net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
-                           softmax=bool(cfg.get("policy_softmax", False)))
-    pp = init_policy_params(behaviour, net) if behaviour else None
-    if pp is None:
-        pp = policy.init_policy(jax.random.PRNGKey(cfg.seed), net)
-    mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
-    params = tracker.Params(mparams, pp)
     done = len(list(work.glob("bank_[0-9]*.npz")))
     info = {"config": json.loads(cfg.to_json()), "behaviour": behaviour or "init"}
     meta = work / "bank.json"
@@ -130,10 +121,16 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     meta.write_text(json.dumps(info, indent=2))
     if done >= rollouts:
         return {"chunks": done, "new": 0}
-    seqs = []
-    for name in tqdm(list(cfg.train_sequences), desc="loading", disable=not progress, leave=False):
-        c = letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas))
-        seqs.append(Canvas(c.name, jnp.asarray(c.frames), jnp.asarray(c.gt)))
+    m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
+    tcfg = tracker_config(cfg)
+    net = policy_net(cfg)
+    pp = init_policy_params(behaviour, net) if behaviour else None
+    if pp is None:
+        pp = policy.init_policy(jax.random.PRNGKey(cfg.seed), net)
+    mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
+    params = tracker.Params(mparams, pp)
+    seqs = load_canvases(cfg, data_root, progress)
+    gts = {c.name: jnp.asarray(c.gt) for c in seqs}
     n_dec = 0
     with tqdm(total=rollouts, initial=done, desc=f"bank/{m.name}", unit="rollout",
               disable=not progress) as bar:
@@ -141,7 +138,7 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
             rs = np.random.RandomState(cfg.seed * 100003 + i)
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7), i)
-            ro = reinforce.rollout(params, c.frames, c.gt, jnp.asarray(starts),
+            ro = reinforce.rollout(params, c.frames, gts[c.name], jnp.asarray(starts),
                                    jnp.asarray(lengths), rng, m, tcfg,
                                    bucket(int(lengths.max()) - 1), net)
             b = decisions(ro, c.name)
@@ -189,6 +186,11 @@ def policy_choice(pp, b: Bank, net: policy.PolicyNet, chunk: int = 4096, extra=N
     return np.concatenate(out).argmax(-1)
 
 
+def policy_iou(b: Bank, pp, net: policy.PolicyNet, extra=None) -> float:
+    """Mean IoU taken per decision by the argmax of pi."""
+    return _greedy_iou(np.where(b.valid, b.tiou, np.nan), policy_choice(pp, b, net, extra=extra))
+
+
 def choice_iou(b: Bank, pp=None, net: Optional[policy.PolicyNet] = None, extra=None) -> Dict[str, float]:
     """Mean IoU taken per decision by ``oracle`` (best template), ``single`` (slot 0),
     ``ml`` (highest map peak) and, with policy parameters, ``policy`` (argmax of pi)."""
@@ -199,7 +201,7 @@ def choice_iou(b: Bank, pp=None, net: Optional[policy.PolicyNet] = None, extra=N
            "ml": _greedy_iou(t, peak.argmax(-1)),
            "mean": float(np.nanmean(np.nanmean(t, -1)))}
     if pp is not None:
-        out["policy"] = _greedy_iou(t, policy_choice(pp, b, net, extra=extra))
+        out["policy"] = policy_iou(b, pp, net, extra)
     return out
 
 
@@ -225,34 +227,34 @@ def fit(b: Bank, net: policy.PolicyNet, steps: int, lr: float = 3e-3, batch: int
     opt = reinforce.make_optimizer(lr) if optimizer == "adagrad" else optax.adam(lr)
     pp = params if params is not None else policy.init_policy(jax.random.PRNGKey(seed), net)
     opt_state = opt.init(pp)
-    t_maps, t_valid = jnp.asarray(tr.maps), jnp.asarray(tr.valid)
     tr_extra, ho_extra = features(tr, net), (features(ho, net) if len(ho) else None)
-    t_extra, t_tiou = jnp.asarray(tr_extra), jnp.asarray(tr.tiou)
+    data = tuple(jnp.asarray(x) for x in (tr.maps, tr.valid, tr.tiou, tr_extra))
 
     @jax.jit
-    def step(pp, opt_state, key):
+    def step(pp, opt_state, key, data):
+        maps, valid, tiou, extra = data
         k_i, k_d = jax.random.split(key)
-        idx = jax.random.randint(k_i, (batch,), 0, t_maps.shape[0])
+        idx = jax.random.randint(k_i, (batch,), 0, maps.shape[0])
         keys = jax.random.split(k_d, batch)
 
         def total(p):
             return jax.vmap(lambda m, v, r, k, e: reinforce.frame_iou_loss(
                 p, m.astype(jnp.float32), v, r, k, net, True, e))(
-                t_maps[idx], t_valid[idx], t_tiou[idx], keys, t_extra[idx]).sum()
+                maps[idx], valid[idx], tiou[idx], keys, extra[idx]).sum()
 
         loss, g = jax.value_and_grad(total)(pp)
         upd, opt_state = opt.update(g, opt_state, pp)
-        return jax.tree_util.tree_map(lambda a, u: a + u, pp, upd), opt_state, loss
+        return optax.apply_updates(pp, upd), opt_state, loss
 
     key = jax.random.PRNGKey(seed + 1)
     log: List[Dict] = []
     best = (-np.inf, pp, 0)
     for s in tqdm(range(1, steps + 1), desc="fit", disable=not progress):
-        pp, opt_state, loss = step(pp, opt_state, jax.random.fold_in(key, s))
+        pp, opt_state, loss = step(pp, opt_state, jax.random.fold_in(key, s), data)
         if s % eval_every == 0 or s == steps:
-            rec = {"step": s, "loss": float(loss), "train": choice_iou(tr, pp, net, tr_extra)["policy"]}
+            rec = {"step": s, "loss": float(loss), "train": policy_iou(tr, pp, net, tr_extra)}
             if len(ho):
-                rec["holdout"] = choice_iou(ho, pp, net, ho_extra)["policy"]
+                rec["holdout"] = policy_iou(ho, pp, net, ho_extra)
                 if rec["holdout"] > best[0]:
                     best = (rec["holdout"], pp, s)
             log.append(rec)

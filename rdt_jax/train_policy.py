@@ -144,6 +144,25 @@ def tracker_config(cfg) -> TrackerConfig:
                          template_mix=float(cfg.get("template_mix", 0.0)), variant="rdt")
 
 
+def policy_net(cfg) -> policy.PolicyNet:
+    """The ``PolicyNet`` a policy config names (keys a config lacks: the paper's net)."""
+    return policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
+                            softmax=bool(cfg.get("policy_softmax", False)),
+                            peak_gain=float(cfg.get("policy_peak_gain", 0.0)),
+                            init_gain=float(cfg.get("policy_init_gain", 0.0)))
+
+
+def load_canvases(cfg, data_root: str, progress: bool = True) -> List[Canvas]:
+    """The config's training sequences letterboxed to its canvas, frames on the device
+    (once per sequence, not once per rollout)."""
+    from tqdm import tqdm
+    seqs = []
+    for name in tqdm(list(cfg.train_sequences), desc="loading", disable=not progress, leave=False):
+        c = letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas))
+        seqs.append(Canvas(c.name, jnp.asarray(c.frames), c.gt))
+    return seqs
+
+
 def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     """Train (or resume) a policy; returns the final metrics. ``cfg``: a ConfigDict."""
     import orbax.checkpoint as ocp
@@ -155,10 +174,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
-    net = policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
-                           softmax=bool(cfg.get("policy_softmax", False)),
-                           peak_gain=float(cfg.get("policy_peak_gain", 0.0)),
-                           init_gain=float(cfg.get("policy_init_gain", 0.0)))
+    net = policy_net(cfg)
     opt = reinforce.make_optimizer(cfg.lr)
     mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
     # a checkpoint (resume) takes precedence over the file to fine-tune from
@@ -172,11 +188,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
         ts, episodes = restored["ts"], int(restored["episodes"])
         print(f"resumed from update {int(ts.step)} ({episodes} episodes)")
 
-    seqs = []
-    for name in tqdm(list(cfg.train_sequences), desc="loading", disable=not progress, leave=False):
-        c = letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas))
-        # on the device once per sequence, not once per update
-        seqs.append(Canvas(c.name, jnp.asarray(c.frames), c.gt))
+    seqs = load_canvases(cfg, data_root, progress)
     gts = {c.name: jnp.asarray(c.gt) for c in seqs}
     rs = np.random.RandomState(cfg.seed * 100003 + int(ts.step))   # resumes deterministically
     stop = {"flag": False}
