@@ -113,7 +113,9 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     done = len(list(work.glob("bank_[0-9]*.npz")))
-    info = {"config": json.loads(cfg.to_json()), "behaviour": behaviour or "init"}
+    config = json.loads(cfg.to_json())
+    mode = reinforce.rollout_mode(str(config.pop("rollout_mode", "auto")))   # same decisions either way
+    info = {"config": config, "behaviour": behaviour or "init"}
     meta = work / "bank.json"
     if done and meta.is_file() and json.loads(meta.read_text()) != info:
         raise InputError(f"{work} holds a bank collected with another config or behaviour "
@@ -140,7 +142,7 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7), i)
             ro = reinforce.rollout(params, c.frames, gts[c.name], jnp.asarray(starts),
                                    jnp.asarray(lengths), rng, m, tcfg,
-                                   bucket(int(lengths.max()) - 1), net)
+                                   bucket(int(lengths.max()) - 1), net, mode=mode)
             b = decisions(ro, c.name)
             save_chunk(work / f"bank_{i:05d}.npz", b)
             n_dec += len(b)

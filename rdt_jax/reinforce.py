@@ -75,10 +75,25 @@ def episode_weights(mask: jax.Array, success: jax.Array, beta: float) -> jax.Arr
     return jnp.where(mask, sign * w, 0.0)
 
 
-@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "horizon", "policy_net"))
+ROLLOUT_MODES = ("vmap", "map")
+
+
+def rollout_mode(mode: str = "auto") -> str:
+    """``"auto"``: ``"map"`` on a CPU, where it measured faster (xcorr_nano's rollouts
+    1.75x at equal lengths, more with padding; nanotrack's level), ``"vmap"`` on an
+    accelerator; any other value is checked and returned."""
+    if mode == "auto":
+        return "map" if jax.default_backend() == "cpu" else "vmap"
+    if mode not in ROLLOUT_MODES:
+        raise ValueError(f"unknown rollout mode {mode!r}; choose from auto, {', '.join(ROLLOUT_MODES)}")
+    return mode
+
+
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "horizon", "policy_net", "mode"))
 def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: jax.Array,
             lengths: jax.Array, rng: jax.Array, matcher: Matcher, cfg: TrackerConfig,
-            horizon: int, policy_net: policy.PolicyNet = policy.PolicyNet()) -> Rollout:
+            horizon: int, policy_net: policy.PolicyNet = policy.PolicyNet(),
+            mode: str = "vmap") -> Rollout:
     """Track B episodes of one sequence with actions sampled from pi.
 
     Args:
@@ -87,7 +102,15 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
       starts: ``(B,)`` first frame of each episode (its box is the ground truth there).
       lengths: ``(B,)`` number of frames of each episode (>= 2); decisions = length - 1.
       horizon: padded number of decisions T (static; >= max(lengths) - 1).
+      mode: ``"vmap"``: the B episodes in lockstep, one batched step per frame (every
+        episode runs all T steps; the padded ones are masked). ``"map"``: the episodes one
+        after another (``lax.map``), each skipping its padded steps and the matcher's
+        branches no template takes (``Matcher.evaluate_pool``): fewer operations, no
+        batching, so faster on a CPU and slower on an accelerator. Decisions inside an
+        episode are the same in both modes; the padded ones differ (zeros here, masked).
     """
+    if mode not in ROLLOUT_MODES:
+        raise ValueError(f"unknown rollout mode {mode!r}; choose from {', '.join(ROLLOUT_MODES)}")
     cfg = cfg.replace(variant="rdt", sample=True)
     n_frames = frames.shape[0]
 
@@ -108,11 +131,21 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
                    info.boxes)
             return st, out
 
+        if mode == "map":       # a real branch here (not under vmap): padded steps are skipped
+            out_shape = jax.eval_shape(body, st, jnp.int32(1))[1]
+            pad = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out_shape)
+            pad = pad[:6] + (jnp.full((), jnp.nan), jnp.full(pad[7].shape, jnp.nan)) + pad[8:]
+            run = body
+            body = lambda st, t: jax.lax.cond(t < length, run, lambda s, _: (s, pad), st, t)
         _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
         return outs
 
     keys = jax.random.split(rng, starts.shape[0])
-    maps, valid, acts, mask, extra, boxes, ious, t_ious, t_boxes = jax.vmap(one)(starts, lengths, keys)
+    if mode == "vmap":
+        outs = jax.vmap(one)(starts, lengths, keys)
+    else:
+        outs = jax.lax.map(lambda a: one(*a), (starts, lengths, keys))
+    maps, valid, acts, mask, extra, boxes, ious, t_ious, t_boxes = outs
     succ = jax.vmap(success_of)(ious, mask)
     return Rollout(maps, valid, acts, mask, extra, boxes, ious, succ, t_ious, t_boxes)
 

@@ -209,6 +209,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
         raise ValueError(f"reward must be 'episode' (the paper's) or 'iou', not {reward!r}")
     iou_steps = max(1, int(cfg.get("iou_steps", 1)))
     iou_replay = max(0, int(cfg.get("iou_replay", 0)))
+    mode = reinforce.rollout_mode(str(cfg.get("rollout_mode", "auto")))
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
@@ -217,7 +218,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             t0 = time.time()
             ro = reinforce.rollout(params._replace(policy=ts.params), c.frames,
                                    gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
-                                   rng, m, tcfg, horizon, net)
+                                   rng, m, tcfg, horizon, net, mode=mode)
             if reward == "iou":      # exact per-state objective: several steps on one rollout
                 for k in range(iou_steps):
                     ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,

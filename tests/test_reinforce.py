@@ -88,6 +88,32 @@ def test_rollout_shapes_and_masks():
     assert int(ts.replay.success.size) > 0 and int(ts.replay.failure.size) == 0
 
 
+def test_rollout_modes_agree_inside_episodes():
+    """``mode="map"`` (episodes one by one, padded steps skipped) makes the same decisions
+    as the lockstep ``vmap`` inside each episode, and pads the rest with masked zeros."""
+    seq = synthetic.make_sequence(7, n_frames=40, size=(128, 96), target_size=(24, 24))
+    frames = jnp.asarray(np.stack([seq.frame(i) for i in range(len(seq))]))
+    gt = jnp.asarray(seq.gt, jnp.float32)
+    m = matchers.get("ncc")
+    cfg = TrackerConfig(interval=4)
+    params = tracker.Params({}, policy.init_policy(jax.random.PRNGKey(0)))
+    args = (params, frames, gt, jnp.array([0, 10, 3]), jnp.array([31, 20, 9]), jax.random.PRNGKey(1), m, cfg, 30)
+    a = reinforce.rollout(*args, mode="vmap")
+    b = reinforce.rollout(*args, mode="map")
+    mask = np.asarray(a.mask)
+    np.testing.assert_array_equal(np.asarray(b.mask), mask)
+    assert mask.sum(1).tolist() == [30, 19, 8]
+    np.testing.assert_array_equal(np.asarray(a.actions)[mask], np.asarray(b.actions)[mask])
+    for x, y in [(a.maps, b.maps), (a.boxes, b.boxes), (a.template_boxes, b.template_boxes),
+                 (a.ious, b.ious), (a.extra, b.extra)]:
+        np.testing.assert_allclose(np.asarray(y)[mask], np.asarray(x)[mask], rtol=1e-4, atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(a.success), np.asarray(b.success))
+    assert np.all(np.asarray(b.maps)[~mask] == 0) and np.all(np.isnan(np.asarray(b.ious)[~mask]))
+    assert reinforce.rollout_mode("auto") in reinforce.ROLLOUT_MODES
+    with pytest.raises(ValueError, match="rollout mode"):
+        reinforce.rollout(*args, mode="scan")
+
+
 def test_extended_policy_features_and_net():
     valid = jnp.array([True, True, False, False])
     ages = jnp.array([120, 20, 0, 0])

@@ -319,3 +319,54 @@ def test_template_mix_blends_each_new_pool_entry_with_the_initial_one():
         jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, atol=1e-6), first, f0)
         jax.tree_util.tree_map(lambda n, a, b, w=w: np.testing.assert_allclose(n, w * a + (1 - w) * b, atol=1e-5),
                                new, f0, raw)
+
+
+def _reference_pool(m, params, frame, box, pool, fill, cfg):
+    """``evaluate_pool`` written the direct way: every template embeds its own shifted
+    search crops (what the shared, scale-skipping implementation must reproduce)."""
+    scales = jnp.asarray(cfg.scales, jnp.float32)
+    emb = lambda w: m.embed_search(params, m.crop_search(frame, w, fill))
+    s_embs = jax.vmap(lambda sc: emb(m.search_window(box, sc)))(scales)
+    maps = jax.vmap(lambda t: jax.vmap(lambda s: m.head(params, t, s))(s_embs))(pool)
+    peaks_s = maps.reshape(maps.shape[0], len(cfg.scales), -1).max(-1)
+    unit = int(np.argmin(np.abs(np.asarray(cfg.scales) - 1.0)))
+    pen = jnp.where(jnp.arange(len(cfg.scales)) == unit, 1.0, cfg.scale_penalty)
+    best_scale = scales[jnp.argmax(peaks_s * pen[None], axis=1)]
+    offs = [(0.0, -1.0), (0.0, 1.0), (-1.0, 0.0), (1.0, 0.0)] + ([(0.0, 0.0)] if cfg.shift_include_center else [])
+
+    def one(t, sc):
+        cs = []
+        for o in offs:
+            c = box[:2] + jnp.asarray(o) * cfg.shift * box[2:]
+            w = m.search_window(jnp.concatenate([c, box[2:]]), sc)
+            off, _ = m.peak_offset(m.head(params, t, emb(w)), cfg.subcell)
+            cs.append(w[:2] + off * w[2:])
+        return jnp.stack(cs).mean(0)
+    centres = jnp.stack([one(jax.tree_util.tree_map(lambda a: a[i], pool), best_scale[i])
+                         for i in range(maps.shape[0])])
+    wh = box[2:][None] * (1.0 + cfg.scale_lr * (best_scale[:, None] - 1.0))
+    return np.asarray(jnp.concatenate([centres, wh], 1)), np.asarray(peaks_s[:, unit]), np.asarray(best_scale)
+
+
+@pytest.mark.parametrize("kw", [{}, {"shift_include_center": True, "subcell": True}])
+def test_evaluate_pool_shares_search_crops_exactly(kw):
+    """Templates cut at different sizes pick different scales; the shared search crops
+    (and the skipped scales) give the same boxes and peaks as the direct computation,
+    tracking one frame and batched over frames by ``vmap`` (as in the rollouts)."""
+    m = matchers.get("ncc")
+    cfg = TrackerConfig(variant="ml", scales=(1.1, 1.0, 1 / 1.1, 0.8), **kw)
+    rs = np.random.RandomState(5)
+    f = jnp.asarray((rs.rand(160, 200, 3) * 255).astype(np.float32))
+    fill = f.mean((0, 1))
+    box = jnp.array([100.0, 80.0, 40.0, 30.0])
+    pool = jnp.stack([m.crop_template(f, box * jnp.array([1, 1, s, s]), fill) for s in (1.0, 0.8, 1.25, 1.0)])
+    pool = jax.vmap(lambda t: m.embed_template({}, t))(pool)
+    want_boxes, want_peaks, best = _reference_pool(m, {}, f, box, pool, fill, cfg)
+    assert len(set(best.round(4).tolist())) >= 2          # the templates disagree on the scale
+    out = jax.jit(lambda fr: m.evaluate_pool({}, fr, box, pool, fill, cfg))(f)
+    np.testing.assert_allclose(np.asarray(out.boxes), want_boxes, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(out.peaks), want_peaks, rtol=1e-5, atol=1e-6)
+    batched = jax.jit(jax.vmap(lambda fr: m.evaluate_pool({}, fr, box, pool, fill, cfg)))(jnp.stack([f, f[::-1]]))
+    np.testing.assert_allclose(np.asarray(batched.boxes[0]), want_boxes, rtol=1e-5, atol=1e-4)
+    flipped, _, _ = _reference_pool(m, {}, f[::-1], box, pool, fill, cfg)
+    np.testing.assert_allclose(np.asarray(batched.boxes[1]), flipped, rtol=1e-5, atol=1e-4)

@@ -158,8 +158,9 @@ class Matcher:
         ``pool`` is the stacked template embeddings (leading axis N). For each template:
         the unit-scale map (the policy's input), the scale pyramid ``cfg.scales`` (the
         scale with the highest peak wins), then ``len(offsets)`` shifted crops at that
-        scale whose peak positions are averaged. Everything is vmapped; no Python loops
-        over templates, scales or shifts.
+        scale whose peak positions are averaged. Templates, scales and shifts are vmapped;
+        each search crop is embedded once per frame and shared by the templates (3 + 4
+        embeddings per frame when every template picks the same scale, at most 3 + 12).
         """
         scales = jnp.asarray(cfg.scales, jnp.float32)
         n_s = scales.shape[0]
@@ -177,23 +178,39 @@ class Matcher:
         best = jnp.argmax(peaks_s * pen[None], axis=1)                          # (N,)
         best_scale = scales[best]
 
-        # shifted crops around the previous centre, at each template's best scale
+        # Shifted crops around the previous centre, at each template's best scale. A
+        # shifted window depends on the scale, not on the template, so each (scale, shift)
+        # crop is embedded once and shared by every template whose best scale it is; a
+        # scale no template picked is skipped (``lax.cond``: a real branch when tracking,
+        # both branches under ``vmap``, as in the batched rollouts).
         offs = [(0.0, -1.0), (0.0, 1.0), (-1.0, 0.0), (1.0, 0.0)]
         if cfg.shift_include_center:
             offs.append((0.0, 0.0))
         offs = jnp.asarray(offs, jnp.float32)                                   # (M, 2)
+        centres_m = box[:2][None] + offs * cfg.shift * box[2:][None]            # (M, 2)
 
-        def one_template(t, sc):
-            def one_shift(o):
-                c = box[:2] + o * cfg.shift * box[2:]
-                w = self.search_window(jnp.concatenate([c, box[2:]]), sc)
-                m = self.head(params, t, search_emb(w))
-                off, pk = self.peak_offset(m, cfg.subcell)
-                return w[:2] + off * w[2:], pk
-            centres, pks = jax.vmap(one_shift)(offs)
-            return centres.mean(0), pks.mean()
+        def shift_windows(sc):
+            return jax.vmap(lambda c: self.search_window(jnp.concatenate([c, box[2:]]), sc))(centres_m)
 
-        centres, _ = jax.vmap(one_template)(pool, best_scale)                   # (N, 2)
+        shift_embs = []                                                         # per scale: (M, ...)
+        for k in range(n_s):
+            wins = shift_windows(scales[k])
+            emb_k = jax.eval_shape(jax.vmap(search_emb), wins)
+            shift_embs.append(jax.lax.cond(
+                jnp.any(best == k), lambda w=wins: jax.vmap(search_emb)(w),
+                lambda e=emb_k: jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), e)))
+        shift_embs = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *shift_embs)  # (S, M, ...)
+
+        def one_template(t, k):
+            wins = shift_windows(scales[k])
+            embs = jax.tree_util.tree_map(lambda a: a[k], shift_embs)
+
+            def one_shift(w, e):
+                off, _ = self.peak_offset(self.head(params, t, e), cfg.subcell)
+                return w[:2] + off * w[2:]
+            return jax.vmap(one_shift)(wins, embs).mean(0)
+
+        centres = jax.vmap(one_template)(pool, best)                            # (N, 2)
         new_wh = box[2:][None] * (1.0 + cfg.scale_lr * (best_scale[:, None] - 1.0))
         boxes = jnp.concatenate([centres, new_wh], axis=1)
         unit_maps = maps[:, unit]
