@@ -1,6 +1,7 @@
 """Speed on the same frames, in one process: OpenCV's TrackerNano vs our NanoTrack port.
 
     .venv/bin/python experiments/speed.py [--seq Crossing] [--rounds 3] [--out reports/speed.json]
+        [--also xcorr_nano:ml xcorr_nano:rdt ...]
 
 Runs ``cv2.TrackerNano`` (through ``experiments/peers.py``'s wrapper), our
 ``Tracker(matcher="nanotrack", variant="single")`` and ``variant="ml"`` (the full pool of 4
@@ -11,7 +12,8 @@ held in memory, with ``rdt_jax.evaluation.run_sequence``. The rounds are interle
 every tracker is warmed up (JIT compilation) first. Reported: the median per-frame update
 time of each round, the median over rounds, fps = 1 / that, the ratio ours fps / OpenCV fps,
 and the load average before and after. Nothing is pinned: the numbers are what a loaded
-machine gives.
+machine gives. ``--also MATCHER:VARIANT ...`` adds more of our trackers to the rounds (the
+pool of 4, the shipped weights and policy).
 """
 from __future__ import annotations
 
@@ -54,7 +56,15 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "reports" / "speed.json"))
+    ap.add_argument("--also", nargs="*", default=[], metavar="MATCHER:VARIANT",
+                    help="more of our trackers, e.g. xcorr_nano:ml xcorr_nano:rdt")
     a = ap.parse_args(argv)
+    also = []
+    for spec in a.also:
+        name, _, variant = spec.partition(":")
+        if not name or not variant:
+            ap.error(f"--also takes MATCHER:VARIANT, not {spec!r}")
+        also.append((name, variant))
 
     import jax  # noqa: F401  (after argparse, so --help stays fast)
     from peers import OpenCVTracker
@@ -69,6 +79,8 @@ def main(argv=None) -> int:
         "ours_single": Tracker(matcher="nanotrack", variant="single"),
         "ours_ml_pool4": Tracker(matcher="nanotrack", variant="ml", pool_size=4, interval=50),
     }
+    for name, variant in also:
+        trackers[f"ours_{name}_{variant}"] = Tracker(matcher=name, variant=variant)
     load0 = os.getloadavg()
     print(f"{a.seq}: {len(seq)} frames {seq.frame(0).shape}; cv2 {cv2.__version__} "
           f"threads {cv2.getNumThreads()}; jax {jax.__version__} {jax.devices()[0].platform}; "
