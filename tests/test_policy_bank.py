@@ -102,9 +102,11 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path):
     data = synthetic_sequences(tmp_path / "data")
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["policy_softmax=True"])
     work = tmp_path / "bank"
+    cfg.rollout_mode = "vmap"
     r = policy_bank.collect(cfg, str(work), str(data), 1, progress=False)
     assert r["chunks"] == 1 and (work / "bank_00000.npz").is_file()
     first = (work / "bank_00000.npz").read_bytes()
+    cfg.rollout_mode = "map"                       # same decisions: resumes under the other mode
     r = policy_bank.collect(cfg, str(work), str(data), 2, progress=False)
     assert (work / "bank_00001.npz").is_file() and (work / "bank_00000.npz").read_bytes() == first
     cfg.seed = 5                                   # another config: refused, not mixed in
