@@ -63,14 +63,19 @@ def test_update_sign(success):
     assert int(mem.size) == 1 and int(mem.action[0]) == 2
 
 
-def test_rollout_shapes_and_masks():
-    seq = synthetic.make_sequence(5, n_frames=40, size=(128, 96), target_size=(24, 24))
+def _synthetic_rollout(seed: int, interval: int):
+    """A 40-frame synthetic sequence, ncc and a fresh paper policy: the leading arguments
+    of ``reinforce.rollout`` (params, frames, gt), then the matcher and the config."""
+    seq = synthetic.make_sequence(seed, n_frames=40, size=(128, 96), target_size=(24, 24))
     frames = jnp.asarray(np.stack([seq.frame(i) for i in range(len(seq))]))
     gt = jnp.asarray(seq.gt, jnp.float32)
-    m = matchers.get("ncc")
-    cfg = TrackerConfig(interval=5)
     params = tracker.Params({}, policy.init_policy(jax.random.PRNGKey(0)))
-    ro = reinforce.rollout(params, frames, gt, jnp.array([0, 10]), jnp.array([31, 20]),
+    return (params, frames, gt), matchers.get("ncc"), TrackerConfig(interval=interval)
+
+
+def test_rollout_shapes_and_masks():
+    head, m, cfg = _synthetic_rollout(5, interval=5)
+    ro = reinforce.rollout(*head, jnp.array([0, 10]), jnp.array([31, 20]),
                            jax.random.PRNGKey(1), m, cfg, 30)
     assert ro.maps.shape == (2, 30, 4, 31, 31) and ro.actions.shape == (2, 30)
     assert ro.mask.sum(1).tolist() == [30, 19]
@@ -91,13 +96,8 @@ def test_rollout_shapes_and_masks():
 def test_rollout_modes_agree_inside_episodes():
     """``mode="map"`` (episodes one by one, padded steps skipped) makes the same decisions
     as the lockstep ``vmap`` inside each episode, and pads the rest with masked zeros."""
-    seq = synthetic.make_sequence(7, n_frames=40, size=(128, 96), target_size=(24, 24))
-    frames = jnp.asarray(np.stack([seq.frame(i) for i in range(len(seq))]))
-    gt = jnp.asarray(seq.gt, jnp.float32)
-    m = matchers.get("ncc")
-    cfg = TrackerConfig(interval=4)
-    params = tracker.Params({}, policy.init_policy(jax.random.PRNGKey(0)))
-    args = (params, frames, gt, jnp.array([0, 10, 3]), jnp.array([31, 20, 9]), jax.random.PRNGKey(1), m, cfg, 30)
+    head, m, cfg = _synthetic_rollout(7, interval=4)
+    args = (*head, jnp.array([0, 10, 3]), jnp.array([31, 20, 9]), jax.random.PRNGKey(1), m, cfg, 30)
     a = reinforce.rollout(*args, mode="vmap")
     b = reinforce.rollout(*args, mode="map")
     mask = np.asarray(a.mask)
