@@ -23,6 +23,7 @@ from experiments.configs import splits
 from rdt_jax import benchmark, datasets, metrics
 from rdt_jax.api import Tracker
 from rdt_jax.cli import add_config_args, config_overrides
+from rdt_jax.errors import InputError
 
 
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, weights=None,
@@ -65,8 +66,12 @@ def main():
     res = {}
     for v in a.variants:
         t0 = time.time()
-        res[v] = run_variant(a.matcher, v, paths, benchmark.ResultCache(ROOT / "results" / "cache"), a.force,
-                             a.policy_weights, a.weights, **over)
+        try:
+            res[v] = run_variant(a.matcher, v, paths, benchmark.ResultCache(ROOT / "results" / "cache"),
+                                 a.force, a.policy_weights, a.weights, **over)
+        except (InputError, ValueError) as e:     # a missing weights file, an unknown matcher
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         print(f"{a.matcher:>10} {v:>7}: AUC {res[v]['auc']:.3f}  P@20 {res[v]['precision20']:.3f}  "
               f"fps {res[v]['fps']:.1f}  ({time.time() - t0:.0f} s)", flush=True)
     out = Path(a.out)

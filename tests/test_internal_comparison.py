@@ -1,0 +1,30 @@
+"""experiments/internal_comparison.py: one table per run, one-line errors on bad input."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import synthetic_sequences
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = str(ROOT / "experiments/internal_comparison.py")
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, SCRIPT, *args], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_table_for_the_variants_and_one_line_errors(tmp_path):
+    data = synthetic_sequences(tmp_path / "data", seeds=(1,), n_frames=20)
+    common = ["--matcher", "ncc", "--data", str(data), "--sequences", "syn1", "--out", str(tmp_path / "out")]
+    p = _run(*common, "--variants", "single", "ml", "--tag", "t", "--force")
+    assert p.returncode == 0, p.stderr
+    res = json.loads((tmp_path / "out/internal_ncc_t.json").read_text())["results"]
+    assert set(res) == {"single", "ml"} and all(0.0 <= r["auc"] <= 1.0 for r in res.values())
+    table = (tmp_path / "out/internal_ncc_t.md").read_text().splitlines()
+    assert table[0] == "| variant | AUC | P@20 | fps |" and len(table) == 4
+    p = _run(*common, "--variants", "rdt", "--policy-weights", str(tmp_path / "none.npz"), "--force")
+    assert p.returncode == 2 and p.stderr.startswith("error:") and "none.npz" in p.stderr
+    assert "Traceback" not in p.stderr
+    p = _run("--matcher", "ncc", "--data", str(data), "--sequences", "nope")
+    assert p.returncode == 2 and "missing sequences" in p.stderr and "Traceback" not in p.stderr
