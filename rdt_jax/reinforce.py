@@ -132,9 +132,9 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
             return st, out
 
         if mode == "map":       # a real branch here (not under vmap): padded steps are skipped
-            out_shape = jax.eval_shape(body, st, jnp.int32(1))[1]
-            pad = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out_shape)
-            pad = pad[:6] + (jnp.full((), jnp.nan), jnp.full(pad[7].shape, jnp.nan)) + pad[8:]
+            shapes = jax.eval_shape(body, st, jnp.int32(1))[1]
+            # padded decisions: zeros, masked out (mask False), with NaN IoUs as for no ground truth
+            pad = tuple(jnp.full(a.shape, jnp.nan if i in (6, 7) else 0, a.dtype) for i, a in enumerate(shapes))
             run = body
             body = lambda st, t: jax.lax.cond(t < length, run, lambda s, _: (s, pad), st, t)
         _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))

@@ -159,8 +159,9 @@ class Matcher:
         the unit-scale map (the policy's input), the scale pyramid ``cfg.scales`` (the
         scale with the highest peak wins), then ``len(offsets)`` shifted crops at that
         scale whose peak positions are averaged. Templates, scales and shifts are vmapped;
-        each search crop is embedded once per frame and shared by the templates (3 + 4
-        embeddings per frame when every template picks the same scale, at most 3 + 12).
+        each search crop is embedded once per frame and shared by the templates: S + M
+        embeddings (S scales, M shifts) when every template picks the same scale, at most
+        S + S·M (3 + 12 with the paper's numbers).
         """
         scales = jnp.asarray(cfg.scales, jnp.float32)
         n_s = scales.shape[0]
@@ -188,27 +189,19 @@ class Matcher:
             offs.append((0.0, 0.0))
         offs = jnp.asarray(offs, jnp.float32)                                   # (M, 2)
         centres_m = box[:2][None] + offs * cfg.shift * box[2:][None]            # (M, 2)
-
-        def shift_windows(sc):
-            return jax.vmap(lambda c: self.search_window(jnp.concatenate([c, box[2:]]), sc))(centres_m)
-
-        shift_embs = []                                                         # per scale: (M, ...)
-        for k in range(n_s):
-            wins = shift_windows(scales[k])
-            emb_k = jax.eval_shape(jax.vmap(search_emb), wins)
-            shift_embs.append(jax.lax.cond(
-                jnp.any(best == k), lambda w=wins: jax.vmap(search_emb)(w),
-                lambda e=emb_k: jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), e)))
+        wins = jax.vmap(lambda sc: jax.vmap(
+            lambda c: self.search_window(jnp.concatenate([c, box[2:]]), sc))(centres_m))(scales)  # (S, M, 4)
+        embed_all = jax.vmap(search_emb)
+        zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(embed_all, wins[0]))
+        shift_embs = [jax.lax.cond(jnp.any(best == k), embed_all, lambda _: zeros, wins[k])
+                      for k in range(n_s)]                                      # static loop over scales
         shift_embs = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *shift_embs)  # (S, M, ...)
 
         def one_template(t, k):
-            wins = shift_windows(scales[k])
-            embs = jax.tree_util.tree_map(lambda a: a[k], shift_embs)
-
             def one_shift(w, e):
                 off, _ = self.peak_offset(self.head(params, t, e), cfg.subcell)
                 return w[:2] + off * w[2:]
-            return jax.vmap(one_shift)(wins, embs).mean(0)
+            return jax.vmap(one_shift)(wins[k], jax.tree_util.tree_map(lambda a: a[k], shift_embs)).mean(0)
 
         centres = jax.vmap(one_template)(pool, best)                            # (N, 2)
         new_wh = box[2:][None] * (1.0 + cfg.scale_lr * (best_scale[:, None] - 1.0))
