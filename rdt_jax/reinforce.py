@@ -2,7 +2,9 @@
 
 - ``rollout``: B episodes of one sequence tracked in lockstep: ``lax.scan`` over frames
   of ``tracker.step`` in ``sample`` mode (a ~ pi), ``vmap`` over episodes; episodes of
-  different lengths are padded to a common length and masked.
+  different lengths are padded to a common length and masked. ``mode="map"`` runs the
+  episodes one after another instead, each skipping its padded steps (faster on a CPU;
+  ``rollout_mode``).
 - ``episode_weights``: the discount beta^(L - t) of decision t of an episode of L
   decisions, signed +1 for a successful episode and -1 for a failed one.
 - ``Replay``: two fixed-size ring buffers (successful / failed decisions) as a pytree.
