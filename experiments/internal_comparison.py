@@ -64,11 +64,11 @@ def main():
     paths = sequence_paths(a.data, a.sequences)
     over = config_overrides(a)
     res = {}
+    cache = benchmark.ResultCache(ROOT / "results" / "cache")
     for v in a.variants:
         t0 = time.time()
         try:
-            res[v] = run_variant(a.matcher, v, paths, benchmark.ResultCache(ROOT / "results" / "cache"),
-                                 a.force, a.policy_weights, a.weights, **over)
+            res[v] = run_variant(a.matcher, v, paths, cache, a.force, a.policy_weights, a.weights, **over)
         except (InputError, ValueError) as e:     # a missing weights file, an unknown matcher
             print(f"error: {e}", file=sys.stderr)
             return 2

@@ -114,7 +114,7 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     work.mkdir(parents=True, exist_ok=True)
     done = len(list(work.glob("bank_[0-9]*.npz")))
     config = json.loads(cfg.to_json())
-    mode = reinforce.rollout_mode(str(config.pop("rollout_mode", "auto")))   # same decisions either way
+    mode = str(config.pop("rollout_mode", "auto"))     # not part of the bank: same decisions either way
     info = {"config": config, "behaviour": behaviour or "init"}
     meta = work / "bank.json"
     if done and meta.is_file() and json.loads(meta.read_text()) != info:

@@ -104,15 +104,14 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
       starts: ``(B,)`` first frame of each episode (its box is the ground truth there).
       lengths: ``(B,)`` number of frames of each episode (>= 2); decisions = length - 1.
       horizon: padded number of decisions T (static; >= max(lengths) - 1).
-      mode: ``"vmap"``: the B episodes in lockstep, one batched step per frame (every
+      mode: ``"auto"`` (``rollout_mode``), ``"vmap"``: the B episodes in lockstep, one batched step per frame (every
         episode runs all T steps; the padded ones are masked). ``"map"``: the episodes one
         after another (``lax.map``), each skipping its padded steps and the matcher's
         branches no template takes (``Matcher.evaluate_pool``): fewer operations, no
         batching, so faster on a CPU and slower on an accelerator. Decisions inside an
         episode are the same in both modes; the padded ones differ (zeros here, masked).
     """
-    if mode not in ROLLOUT_MODES:
-        raise ValueError(f"unknown rollout mode {mode!r}; choose from {', '.join(ROLLOUT_MODES)}")
+    mode = rollout_mode(mode)
     cfg = cfg.replace(variant="rdt", sample=True)
     n_frames = frames.shape[0]
 

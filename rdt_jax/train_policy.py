@@ -209,7 +209,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
         raise ValueError(f"reward must be 'episode' (the paper's) or 'iou', not {reward!r}")
     iou_steps = max(1, int(cfg.get("iou_steps", 1)))
     iou_replay = max(0, int(cfg.get("iou_replay", 0)))
-    mode = reinforce.rollout_mode(str(cfg.get("rollout_mode", "auto")))
+    mode = str(cfg.get("rollout_mode", "auto"))
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
