@@ -1,11 +1,16 @@
-"""Average the weights of a training run's snapshots (its tail) into one policy file.
+"""Combine policy files into one: the average of their weights, or an ensemble.
 
     python experiments/average_policy.py --out runs/policy-X/policy_M_avg.npz \
         runs/policy-X/snapshots/policy_M_ep00048.npz ... runs/policy-X/snapshots/policy_M_ep00096.npz
+    python experiments/average_policy.py --ensemble --out runs/policy_M_ens.npz \
+        runs/policy-M-s0/policy_M.npz runs/policy-M-s1/policy_M.npz ...
 
-A uniform average of the parameters (stochastic weight averaging over the snapshots given),
-which damps the snapshot-to-snapshot swing of a short REINFORCE run. All files must hold
-the same network (``weights.average``).
+Without ``--ensemble``: a uniform average of the parameters (stochastic weight averaging
+over the snapshots given), which damps the snapshot-to-snapshot swing of a short
+REINFORCE run (``weights.average``). With it: the policies are kept whole and stacked, and
+the tracker averages their logits (``weights.stack``, ``PolicyNet(members=M)``); for
+independent runs (seeds), whose weights do not average meaningfully. All files must hold
+the same network.
 """
 import argparse
 import sys
@@ -20,13 +25,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("snapshots", nargs="+")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--ensemble", action="store_true",
+                    help="stack the policies into an ensemble instead of averaging their weights")
     a = ap.parse_args()
     try:
-        out = weights.average(a.snapshots, a.out)
+        out = (weights.stack if a.ensemble else weights.average)(a.snapshots, a.out)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {out} (average of {len(a.snapshots)} files)")
+    what = "ensemble" if a.ensemble else "average"
+    print(f"wrote {out} ({what} of {len(a.snapshots)} files)")
     return 0
 
 

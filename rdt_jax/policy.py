@@ -23,6 +23,12 @@ Extension (off by default, ``PolicyNet(peak_gain=g)``): the logit gets ``g · ma
 so an untrained policy ranks templates by their map's peak, as ``ml`` does, and training
 learns where to depart from it. ``PolicyNet(init_gain=g)`` (needs ``n_extra``) does the
 same with ``g ·`` the is-initial flag: an untrained policy is ``single``.
+
+Ensembles (``PolicyNet(members=M)``): the parameters carry a leading axis of M trained
+members (``weights.stack``), and the logit of a template is the mean of the members'
+logits. For softmax members this is pi proportional to the geometric mean of their pi
+(each member's logits may differ by a constant, which the softmax ignores); it damps the
+seed-to-seed swing of short REINFORCE runs. Built from trained policies, not trained.
 """
 from __future__ import annotations
 
@@ -42,6 +48,7 @@ class PolicyNet(nn.Module):
     softmax: bool = False
     peak_gain: float = 0.0
     init_gain: float = 0.0
+    members: int = 0        # > 0: an ensemble; params are stacked (see ``logits``)
 
     @nn.compact
     def __call__(self, m: jax.Array, train: bool = False, extra: jax.Array | None = None) -> jax.Array:
@@ -119,12 +126,20 @@ def net_features(net: PolicyNet, base: jax.Array, maps: jax.Array, boxes: jax.Ar
 
 
 def init_policy(rng: jax.Array, net: PolicyNet = PolicyNet()):
+    """Fresh parameters; for an ensemble (``net.members = M``) M members stacked on a
+    leading axis."""
+    if net.members:
+        keys = jax.random.split(rng, net.members)
+        return jax.vmap(lambda k: net.init(k, jnp.zeros((31, 31)))["params"])(keys)
     return net.init(rng, jnp.zeros((31, 31)))["params"]
 
 
 def logits(params, maps: jax.Array, net: PolicyNet = PolicyNet(), train: bool = False,
            rng: jax.Array | None = None, extra: jax.Array | None = None) -> jax.Array:
-    """Logits ``(N,)`` of a pool's maps ``(N, 31, 31)`` (``extra``: ``(N, F)``)."""
+    """Logits ``(N,)`` of a pool's maps ``(N, 31, 31)`` (``extra``: ``(N, F)``); for an
+    ensemble the mean of its members' logits (members share ``rng``'s dropout draw)."""
+    if net.members:
+        return jax.vmap(lambda p: logits(p, maps, net.clone(members=0), train, rng, extra))(params).mean(0)
     if extra is None:
         extra = jnp.zeros((maps.shape[0], max(net.n_extra, 1)))
     if train and rng is not None:

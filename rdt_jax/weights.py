@@ -101,6 +101,42 @@ def check_like(path, reference, loaded, what: str) -> None:
             raise InputError(f"weights file {path}: {k} contains NaN or inf")
 
 
+def _load_alike(paths, what: str):
+    """Load weights files that hold one network: ``(paths, loaded, flat trees)``, or an
+    ``InputError`` naming the first file that differs."""
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise InputError(f"{what} needs at least one weights file")
+    loaded = [load(p) for p in paths]
+    keys = ("matcher", "matcher_kwargs", "kind", "policy_kwargs")
+    m0 = loaded[0][0]
+    trees = []
+    for p, (m, mp, pp) in zip(paths, loaded):
+        diff = [k for k in keys if m.get(k) != m0.get(k)]
+        if diff:
+            raise InputError(f"weights file {p} differs from {paths[0]} in {', '.join(diff)}; "
+                             "only files of one network can be combined")
+        flat = {**(_flatten(mp, "matcher") if mp is not None else {}),
+                **(_flatten(pp, "policy") if pp is not None else {})}
+        if trees:
+            ref = trees[0]
+            if set(flat) != set(ref) or any(flat[k].shape != ref[k].shape for k in ref):
+                raise InputError(f"weights file {p} has different parameters from {paths[0]}")
+        trees.append(flat)
+    return paths, loaded, trees
+
+
+def _save_combined(out, paths, loaded, flat, source_key, **meta) -> Path:
+    tree = _unflatten(flat)
+    m0 = loaded[0][0]
+    last = dict(loaded[-1][0])
+    for k in ("format", "matcher", "matcher_kwargs"):
+        last.pop(k, None)
+    last.update({source_key: [p.name for p in paths]}, **meta)
+    return save(out, m0["matcher"], m0.get("matcher_kwargs", {}), tree.get("matcher"),
+                tree.get("policy"), **last)
+
+
 def average(paths, out, **meta) -> Path:
     """Write the uniform average of several weights files' parameters to ``out``.
 
@@ -110,35 +146,33 @@ def average(paths, out, **meta) -> Path:
     The output keeps the last file's record, adds ``averaged_from`` (the file names) and
     ``meta``, and is stored in float32.
     """
-    paths = [Path(p) for p in paths]
-    if not paths:
-        raise InputError("average needs at least one weights file")
-    loaded = [load(p) for p in paths]
-    keys = ("matcher", "matcher_kwargs", "kind", "policy_kwargs")
-    m0 = loaded[0][0]
-    trees = []
-    for p, (m, mp, pp) in zip(paths, loaded):
-        diff = [k for k in keys if m.get(k) != m0.get(k)]
-        if diff:
-            raise InputError(f"weights file {p} differs from {paths[0]} in {', '.join(diff)}; "
-                             "only files of one network can be averaged")
-        flat = {**(_flatten(mp, "matcher") if mp is not None else {}),
-                **(_flatten(pp, "policy") if pp is not None else {})}
-        if trees:
-            ref = trees[0]
-            if set(flat) != set(ref) or any(flat[k].shape != ref[k].shape for k in ref):
-                raise InputError(f"weights file {p} has different parameters from {paths[0]}")
-        trees.append(flat)
+    paths, loaded, trees = _load_alike(paths, "average")
+
     def mean_of(k):     # floats are averaged; anything else (counters) is the last file's
         if trees[0][k].dtype.kind != "f":
             return trees[-1][k]
         return np.mean([t[k] for t in trees], axis=0).astype(np.float32)
 
-    mean = {k: mean_of(k) for k in trees[0]}
-    tree = _unflatten(mean)
-    last = dict(loaded[-1][0])
-    for k in ("format", "matcher", "matcher_kwargs"):
-        last.pop(k, None)
-    last.update(averaged_from=[p.name for p in paths], **meta)
-    return save(out, m0["matcher"], m0.get("matcher_kwargs", {}), tree.get("matcher"),
-                tree.get("policy"), **last)
+    return _save_combined(out, paths, loaded, {k: mean_of(k) for k in trees[0]},
+                          "averaged_from", **meta)
+
+
+def stack(paths, out, **meta) -> Path:
+    """Write an ensemble of several policy files to ``out``: their policy parameters
+    stacked on a new leading axis, and ``policy_kwargs["members"]`` set to their number,
+    so ``PolicyNet(**policy_kwargs)`` averages the members' logits (``policy.logits``).
+
+    The files must hold one policy network each (the same ``policy_kwargs``, leaves and
+    shapes, no ensemble already); matcher parameters, if any, are the first file's. The
+    output records ``ensemble_of`` (the file names) and ``meta``.
+    """
+    paths, loaded, trees = _load_alike(paths, "stack")
+    if loaded[0][2] is None:
+        raise InputError(f"weights file {paths[0]} holds no policy parameters")
+    if loaded[0][0].get("policy_kwargs", {}).get("members"):
+        raise InputError(f"weights file {paths[0]} is already an ensemble")
+    flat = {k: (np.stack([t[k] for t in trees]).astype(np.float32) if k.startswith("policy/")
+                else trees[0][k]) for k in trees[0]}
+    kwargs = dict(loaded[0][0].get("policy_kwargs", {}), members=len(paths))
+    loaded = [(dict(m, policy_kwargs=kwargs),) + tuple(rest) for m, *rest in loaded]
+    return _save_combined(out, paths, loaded, flat, "ensemble_of", **meta)

@@ -323,3 +323,42 @@ def test_rollout_records_every_templates_iou():
     b = np.asarray(ro.boxes)
     np.testing.assert_allclose(got[..., 2:], b[..., 2:], rtol=1e-4, atol=1e-3)
     np.testing.assert_allclose(got[..., :2], b[..., :2] + b[..., 2:] / 2, rtol=1e-4, atol=1e-3)
+
+
+def test_ensemble_logits_are_the_mean_of_its_members_and_load_through_the_tracker(tmp_path):
+    """``PolicyNet(members=M)``: stacked parameters, logit = mean of the members' logits
+    (so argmax follows the members' consensus, not any one member); ``weights.stack``
+    writes such a file from single-policy files, and ``Tracker`` runs it."""
+    from rdt_jax import Tracker, weights
+    from rdt_jax.errors import InputError
+    net = policy.PolicyNet(n_extra=3, softmax=True)
+    members = [policy.init_policy(jax.random.PRNGKey(k), net) for k in range(3)]
+    maps = jax.random.uniform(jax.random.PRNGKey(7), (4, 31, 31))
+    extra = jax.random.uniform(jax.random.PRNGKey(8), (4, 3))
+    each = np.stack([np.asarray(policy.logits(p, maps, net, extra=extra)) for p in members])
+    assert each.std(0).max() > 1e-3                    # the members disagree
+    files = []
+    for k, p in enumerate(members):
+        files.append(weights.save(tmp_path / f"s{k}.npz", "ncc", {}, None, policy_params=jax.device_get(p),
+                                  kind="policy", policy_kwargs={"n_extra": 3, "softmax": True}))
+    out = weights.stack(files, tmp_path / "ens.npz")
+    meta, _, stacked = weights.load(out)
+    assert meta["policy_kwargs"] == {"n_extra": 3, "softmax": True, "members": 3}
+    assert meta["ensemble_of"] == ["s0.npz", "s1.npz", "s2.npz"]
+    ens = policy.PolicyNet(**meta["policy_kwargs"])
+    lg = policy.logits(jax.tree_util.tree_map(jnp.asarray, stacked), maps, ens, extra=extra)
+    assert lg.shape == (4,)
+    np.testing.assert_allclose(np.asarray(lg), each.mean(0), rtol=1e-5, atol=1e-6)
+    # the shapes a fresh ensemble has are the stacked ones (what Tracker checks a file against)
+    fresh = policy.init_policy(jax.random.PRNGKey(0), ens)
+    assert fresh["Dense_0"]["kernel"].shape == (3,) + members[0]["Dense_0"]["kernel"].shape
+    seq = synthetic.make_sequence(3, n_frames=8, size=(160, 120), target_size=(24, 24))
+    t = Tracker(matcher="ncc", variant="rdt", pool_size=4, interval=3, policy_weights=str(out))
+    boxes = t.track([seq.frame(i) for i in range(8)], seq.gt[0])
+    assert boxes.shape == (8, 4) and np.all(np.isfinite(boxes))
+    assert t.policy_net.members == 3
+    with pytest.raises(InputError, match="already an ensemble"):
+        weights.stack([out, out], tmp_path / "x.npz")
+    with pytest.raises(InputError, match="no policy"):
+        weights.stack([weights.save(tmp_path / "m.npz", "ncc", {}, {"a": np.zeros(2, np.float32)})],
+                      tmp_path / "x.npz")
