@@ -51,6 +51,9 @@ class Rollout(NamedTuple):
     template_boxes: Any = None  # (B, T, N, 4) each template's box (cx, cy, w, h)
 
 
+_NAN_WHEN_PADDED = ("ious", "template_ious")   # Rollout fields that are NaN off the episode
+
+
 def success_of(ious: jax.Array, mask: jax.Array, last_n: int = LAST_N,
                threshold: float = SUCCESS_IOU) -> jax.Array:
     """Success of one episode: mean IoU of its last ``last_n`` decisions >= ``threshold``.
@@ -127,15 +130,16 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
             g_c = tracker.xywh_to_cxcywh(jnp.nan_to_num(g))
             iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), g_c)
             t_iou = tracker.box_iou(info.boxes, g_c[None])           # every template's box
-            out = (info.maps, info.valid, info.chosen, t < length, info.extra, box,
-                   jnp.where(g_ok, iou, jnp.nan), jnp.where(g_ok & info.valid, t_iou, jnp.nan),
-                   info.boxes)
+            out = Rollout(info.maps, info.valid, info.chosen, t < length, info.extra, box,
+                          jnp.where(g_ok, iou, jnp.nan), None,          # success: per episode, below
+                          jnp.where(g_ok & info.valid, t_iou, jnp.nan), info.boxes)
             return st, out
 
         if mode == "map":       # a real branch here (not under vmap): padded steps are skipped
             shapes = jax.eval_shape(body, st, jnp.int32(1))[1]
             # padded decisions: zeros, masked out (mask False), with NaN IoUs as for no ground truth
-            pad = tuple(jnp.full(a.shape, jnp.nan if i in (6, 7) else 0, a.dtype) for i, a in enumerate(shapes))
+            pad = shapes._replace(**{f: jnp.full(a.shape, jnp.nan if f in _NAN_WHEN_PADDED else 0, a.dtype)
+                                     for f, a in shapes._asdict().items() if a is not None})
             run = body
             body = lambda st, t: jax.lax.cond(t < length, run, lambda s, _: (s, pad), st, t)
         _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
@@ -146,9 +150,7 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
         outs = jax.vmap(one)(starts, lengths, keys)
     else:
         outs = jax.lax.map(lambda a: one(*a), (starts, lengths, keys))
-    maps, valid, acts, mask, extra, boxes, ious, t_ious, t_boxes = outs
-    succ = jax.vmap(success_of)(ious, mask)
-    return Rollout(maps, valid, acts, mask, extra, boxes, ious, succ, t_ious, t_boxes)
+    return outs._replace(success=jax.vmap(success_of)(outs.ious, outs.mask))
 
 
 # ----- replay memories ------------------------------------------------------------------
