@@ -11,12 +11,11 @@ frames (IoU with the ground truth): on every frame it was in the pool, and on th
 where ``ml`` picked it. Prints the summary the README quotes.
 """
 import argparse
-import json
 import sys
 import warnings
 from pathlib import Path
 
-from common import ROOT, sequence_paths  # noqa: F401
+from common import ROOT, sequence_paths, write_json  # noqa: F401
 
 import numpy as np
 
@@ -104,8 +103,7 @@ def main():
         rows += log_sequence(t, seq)
         print(f"{seq.name}: {sum(r['sequence'] == seq.name for r in rows)} templates", flush=True)
     out = Path(a.out or ROOT / "reports" / f"admissions_{a.matcher}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(rows, indent=1))
+    write_json(out, rows, indent=1)
     print("\n".join(summary(rows)))
     print(f"wrote {out}")
     return 0

@@ -11,12 +11,11 @@ those frames the script reports how often each rule takes the best template and 
 IoU it gives up against the best (regret). Writes ``OUT/choices_<matcher>.json``.
 """
 import argparse
-import json
 import sys
 import warnings
 from pathlib import Path
 
-from common import ROOT, sequence_paths  # noqa: F401
+from common import ROOT, sequence_paths, write_json  # noqa: F401
 
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -86,9 +85,7 @@ def main():
               f"rdt {r['rdt_best']:.1%}, ml {r['ml_best']:.1%}, single {r['single_best']:.1%}; "
               f"IoU regret rdt {r['rdt_regret']:.3f}, ml {r['ml_regret']:.3f}, "
               f"single {r['single_regret']:.3f}", flush=True)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"choices_{a.matcher}.json").write_text(json.dumps(res, indent=2))
+    write_json(Path(a.out) / f"choices_{a.matcher}.json", res)
     return 0
 
 

@@ -26,6 +26,15 @@ def one_line_errors(fn):
     return run
 
 
+def write_json(path, obj, indent: int = 2) -> Path:
+    """Write ``obj`` as JSON to ``path``, creating its folder; returns the path."""
+    import json
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=indent))
+    return path
+
+
 def sequence_paths(data, names) -> list:
     """``data / name`` for each sequence name; prints one error line and exits 2 when any
     folder is missing."""

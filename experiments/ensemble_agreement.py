@@ -13,12 +13,11 @@ and the fraction of frames where a majority of the members leaves it. Writes
 """
 import argparse
 import itertools
-import json
 import sys
 import warnings
 from pathlib import Path
 
-from common import ROOT, one_line_errors, sequence_paths  # noqa: F401
+from common import ROOT, one_line_errors, sequence_paths, write_json  # noqa: F401
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -101,9 +100,7 @@ def main():
     for name, s in per_seq.items():
         print(f"  {name}: {s['frames']} frames, leave " + ", ".join(f"{r:.0%}" for r in s["leave_rate"])
               + f", majority {s['majority_leave_rate']:.0%}")
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"agreement_{a.matcher}.json").write_text(json.dumps(res, indent=2))
+    write_json(Path(a.out) / f"agreement_{a.matcher}.json", res)
     return 0
 
 

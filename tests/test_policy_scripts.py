@@ -1,0 +1,94 @@
+"""Policy experiment scripts: ensemble_agreement.py (hand-computed agreement statistics, a
+run on a synthetic sequence, one-line errors), average_policy.py (--ensemble) and
+choice_accuracy.py (a run on a synthetic sequence)."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from conftest import synthetic_sequences
+from rdt_jax import policy, weights
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = str(ROOT / "experiments/ensemble_agreement.py")
+sys.path.insert(0, str(ROOT / "experiments"))
+import ensemble_agreement  # noqa: E402
+
+
+def test_leave_statistics_by_hand():
+    leave = np.array([[1, 1, 0, 0, 0],
+                      [1, 0, 1, 0, 0],
+                      [0, 0, 0, 0, 0]], bool)
+    s = ensemble_agreement.leave_statistics(leave)
+    assert s["frames"] == 5
+    np.testing.assert_allclose(s["leave_rate"], [0.4, 0.4, 0.0])
+    assert s["jaccard"]["0-1"] == 1 / 3                  # together at 1 frame of 3 where either leaves
+    assert s["jaccard"]["0-2"] == 0.0 and s["jaccard"]["1-2"] == 0.0
+    assert s["majority_leave_rate"] == 0.2              # frame 0 only: 2 of 3 leave
+    assert np.isnan(ensemble_agreement.leave_statistics(np.zeros((2, 3), bool))["jaccard"]["0-1"])
+
+
+def test_run_on_a_synthetic_sequence_and_errors(tmp_path):
+    data = synthetic_sequences(tmp_path / "data", seeds=(1,), n_frames=12)
+    files = []
+    for k in range(2):
+        net = policy.PolicyNet(n_extra=3, softmax=True)
+        p = jax.device_get(policy.init_policy(jax.random.PRNGKey(k), net))
+        files.append(str(weights.save(tmp_path / f"m{k}.npz", "ncc", {}, None, policy_params=p, kind="policy",
+                                      policy_kwargs={"n_extra": 3, "softmax": True})))
+    common = [sys.executable, SCRIPT, "--matcher", "ncc", "--data", str(data), "--sequences", "syn1",
+              "--out", str(tmp_path / "out"), "--interval", "3"]
+    p = subprocess.run(common + files, capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    res = json.loads((tmp_path / "out/agreement_ncc.json").read_text())
+    assert res["members"] == ["m0.npz", "m1.npz"] and set(res["all"]["jaccard"]) == {"0-1"}
+    assert len(res["all"]["leave_rate"]) == 2 and all(0.0 <= r <= 1.0 for r in res["all"]["leave_rate"])
+    p = subprocess.run(common + [files[0], str(tmp_path / "none.npz")], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and p.stderr.startswith("error:") and "none.npz" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def _policy_files(tmp_path, n):
+    files = []
+    for k in range(n):
+        net = policy.PolicyNet(n_extra=3, softmax=True)
+        p = jax.device_get(policy.init_policy(jax.random.PRNGKey(k), net))
+        files.append(str(weights.save(tmp_path / f"p{k}.npz", "ncc", {}, None, policy_params=p, kind="policy",
+                                      policy_kwargs={"n_extra": 3, "softmax": True})))
+    return files
+
+
+def test_average_policy_script_averages_or_stacks(tmp_path):
+    files = _policy_files(tmp_path, 2)
+    script = str(ROOT / "experiments/average_policy.py")
+    p = subprocess.run([sys.executable, script, "--ensemble", "--out", str(tmp_path / "e.npz"), *files],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0 and "ensemble of 2" in p.stdout, p.stderr
+    meta, _, pp = weights.load(tmp_path / "e.npz")
+    assert meta["policy_kwargs"]["members"] == 2 and pp["Dense_0"]["kernel"].shape[0] == 2
+    p = subprocess.run([sys.executable, script, "--out", str(tmp_path / "a.npz"), *files],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0 and "average of 2" in p.stdout, p.stderr
+    _, _, pa = weights.load(tmp_path / "a.npz")
+    np.testing.assert_allclose(pa["Dense_0"]["kernel"], pp["Dense_0"]["kernel"].mean(0), rtol=1e-6)
+    p = subprocess.run([sys.executable, script, "--out", str(tmp_path / "x.npz"), str(tmp_path / "none.npz")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
+
+
+def test_choice_accuracy_script_judges_rules_on_one_trajectory(tmp_path):
+    data = synthetic_sequences(tmp_path / "data", seeds=(2,), n_frames=70)   # the pool fills at K = 50
+    files = _policy_files(tmp_path, 1)
+    p = subprocess.run([sys.executable, str(ROOT / "experiments/choice_accuracy.py"), "--matcher", "ncc",
+                        "--policy-weights", files[0], "--data", str(data), "--sequences", "syn2",
+                        "--margin", "0.0", "--out", str(tmp_path / "out")], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    r = json.loads((tmp_path / "out/choices_ncc.json").read_text())[files[0]]
+    assert r["decisive_frames"] > 0                      # frames 51-69 hold two templates
+    for k in ("rdt", "ml", "single"):
+        assert 0.0 <= r[f"{k}_best"] <= 1.0 and r[f"{k}_regret"] >= 0.0
+    # a regret of 0 is taking the best template: the two must agree
+    assert (r["single_regret"] == 0.0) == (r["single_best"] == 1.0)
