@@ -51,7 +51,8 @@ def leave_statistics(leave: np.ndarray) -> dict:
     for i, j in itertools.combinations(range(m), 2):
         union = np.logical_or(leave[i], leave[j]).sum()
         jac[f"{i}-{j}"] = float(np.logical_and(leave[i], leave[j]).sum() / union) if union else float("nan")
-    return {"frames": int(leave.shape[1]), "leave_rate": leave.mean(1).tolist(), "jaccard": jac,
+    rate = leave.mean(1).tolist() if leave.shape[1] else [float("nan")] * m
+    return {"frames": int(leave.shape[1]), "leave_rate": rate, "jaccard": jac,
             "majority_leave_rate": float((leave.sum(0) * 2 > m).mean()) if leave.size else float("nan")}
 
 

@@ -27,8 +27,9 @@ same with ``g ·`` the is-initial flag: an untrained policy is ``single``.
 Ensembles (``PolicyNet(members=M)``): the parameters carry a leading axis of M trained
 members (``weights.stack``), and the logit of a template is the mean of the members'
 logits. For softmax members this is pi proportional to the geometric mean of their pi
-(each member's logits may differ by a constant, which the softmax ignores); it damps the
-seed-to-seed swing of short REINFORCE runs. Built from trained policies, not trained.
+(each member's logits may differ by a constant, which the softmax ignores). Built from
+trained policies (seeds), not trained as one; meant to damp the seed-to-seed swing of short
+REINFORCE runs, it takes the templates most members agree on (README, "Five seeds").
 """
 from __future__ import annotations
 

@@ -174,5 +174,4 @@ def stack(paths, out, **meta) -> Path:
     flat = {k: (np.stack([t[k] for t in trees]).astype(np.float32) if k.startswith("policy/")
                 else trees[0][k]) for k in trees[0]}
     kwargs = dict(loaded[0][0].get("policy_kwargs", {}), members=len(paths))
-    loaded = [(dict(m, policy_kwargs=kwargs),) + tuple(rest) for m, *rest in loaded]
-    return _save_combined(out, paths, loaded, flat, "ensemble_of", **meta)
+    return _save_combined(out, paths, loaded, flat, "ensemble_of", **{**meta, "policy_kwargs": kwargs})

@@ -29,6 +29,8 @@ def test_leave_statistics_by_hand():
     assert s["jaccard"]["0-2"] == 0.0 and s["jaccard"]["1-2"] == 0.0
     assert s["majority_leave_rate"] == 0.2              # frame 0 only: 2 of 3 leave
     assert np.isnan(ensemble_agreement.leave_statistics(np.zeros((2, 3), bool))["jaccard"]["0-1"])
+    empty = ensemble_agreement.leave_statistics(np.zeros((2, 0), bool))      # no frame with 2+ templates
+    assert empty["frames"] == 0 and np.all(np.isnan(empty["leave_rate"])) and np.isnan(empty["majority_leave_rate"])
 
 
 def test_run_on_a_synthetic_sequence_and_errors(tmp_path):
