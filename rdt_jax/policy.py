@@ -29,7 +29,7 @@ members (``weights.stack``), and the logit of a template is the mean of the memb
 logits. For softmax members this is pi proportional to the geometric mean of their pi
 (each member's logits may differ by a constant, which the softmax ignores). Built from
 trained policies (seeds), not trained as one; meant to damp the seed-to-seed swing of short
-REINFORCE runs, it takes the templates most members agree on (README, "Five seeds").
+REINFORCE runs, it takes the templates most members agree on (README, "Seeds, and their ensemble").
 """
 from __future__ import annotations
 
