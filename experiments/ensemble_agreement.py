@@ -39,6 +39,7 @@ def load_member(path, n_extra):
     if net.members or net.n_extra != n_extra:
         raise InputError(f"{path}: a member must be one policy reading {n_extra} extra inputs "
                          f"(it has members={net.members}, n_extra={net.n_extra})")
+    weights.check_like(path, policy.init_policy(jax.random.PRNGKey(0), net), p, "policy")
     return net, jax.tree_util.tree_map(jnp.asarray, p)
 
 

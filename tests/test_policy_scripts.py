@@ -33,14 +33,20 @@ def test_leave_statistics_by_hand():
     assert empty["frames"] == 0 and np.all(np.isnan(empty["leave_rate"])) and np.isnan(empty["majority_leave_rate"])
 
 
-def test_run_on_a_synthetic_sequence_and_errors(tmp_path):
-    data = synthetic_sequences(tmp_path / "data", seeds=(1,), n_frames=12)
+def _policy_files(tmp_path, n, prefix="p"):
+    """``n`` freshly initialised extended softmax policies for ``ncc``, saved as PREFIXk.npz."""
     files = []
-    for k in range(2):
+    for k in range(n):
         net = policy.PolicyNet(n_extra=3, softmax=True)
         p = jax.device_get(policy.init_policy(jax.random.PRNGKey(k), net))
-        files.append(str(weights.save(tmp_path / f"m{k}.npz", "ncc", {}, None, policy_params=p, kind="policy",
+        files.append(str(weights.save(tmp_path / f"{prefix}{k}.npz", "ncc", {}, None, policy_params=p, kind="policy",
                                       policy_kwargs={"n_extra": 3, "softmax": True})))
+    return files
+
+
+def test_run_on_a_synthetic_sequence_and_errors(tmp_path):
+    data = synthetic_sequences(tmp_path / "data", seeds=(1,), n_frames=12)
+    files = _policy_files(tmp_path, 2, prefix="m")
     common = [sys.executable, SCRIPT, "--matcher", "ncc", "--data", str(data), "--sequences", "syn1",
               "--out", str(tmp_path / "out"), "--interval", "3"]
     p = subprocess.run(common + files, capture_output=True, text=True, cwd=ROOT)
@@ -51,16 +57,6 @@ def test_run_on_a_synthetic_sequence_and_errors(tmp_path):
     p = subprocess.run(common + [files[0], str(tmp_path / "none.npz")], capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and p.stderr.startswith("error:") and "none.npz" in p.stderr
     assert "Traceback" not in p.stderr
-
-
-def _policy_files(tmp_path, n):
-    files = []
-    for k in range(n):
-        net = policy.PolicyNet(n_extra=3, softmax=True)
-        p = jax.device_get(policy.init_policy(jax.random.PRNGKey(k), net))
-        files.append(str(weights.save(tmp_path / f"p{k}.npz", "ncc", {}, None, policy_params=p, kind="policy",
-                                      policy_kwargs={"n_extra": 3, "softmax": True})))
-    return files
 
 
 def test_average_policy_script_averages_or_stacks(tmp_path):
