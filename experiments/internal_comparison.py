@@ -53,7 +53,8 @@ def main():
     ap.add_argument("--matcher", required=True)
     ap.add_argument("--variants", nargs="+", default=["rdt", "ml", "rand", "single", "oracle"])
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
-    ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION))
+    ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION),
+                    help="names, or TRAIN / VALIDATION / ALL (experiments/configs/splits.py)")
     ap.add_argument("--policy-weights", default=None)
     ap.add_argument("--weights", default=None, help="matcher weights file (default: the shipped one)")
     add_config_args(ap)
@@ -61,6 +62,7 @@ def main():
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args()
+    a.sequences = splits.resolve(a.sequences)
     paths = sequence_paths(a.data, a.sequences)
     over = config_overrides(a)
     res = {}

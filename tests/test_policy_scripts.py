@@ -1,6 +1,7 @@
 """Policy experiment scripts: ensemble_agreement.py (hand-computed agreement statistics, a
 run on a synthetic sequence, one-line errors), average_policy.py (--ensemble) and
-choice_accuracy.py (a run on a synthetic sequence)."""
+choice_accuracy.py (a run on a synthetic sequence) and seed_selection.py (hand-computed
+ranks, the pick by training AUC, one-line errors)."""
 import json
 import subprocess
 import sys
@@ -90,3 +91,33 @@ def test_choice_accuracy_script_judges_rules_on_one_trajectory(tmp_path):
         assert 0.0 <= r[f"{k}_best"] <= 1.0 and r[f"{k}_regret"] >= 0.0
     # a regret of 0 is taking the best template: the two must agree
     assert (r["single_regret"] == 0.0) == (r["single_best"] == 1.0)
+
+
+def test_seed_selection_ranks_and_picks_by_training_auc(tmp_path):
+    import seed_selection
+    np.testing.assert_allclose(seed_selection.ranks([0.3, 0.1, 0.3, 0.2]), [3.5, 1, 3.5, 2])
+    assert seed_selection.spearman([1, 2, 3], [10, 20, 30]) == 1.0
+    assert seed_selection.spearman([1, 2, 3], [3, 2, 1]) == -1.0
+    # hand-computed: ranks (1,2,3,4) against (2,1,4,3): d^2 = 4, rho = 1 - 6*4/(4*15) = 0.6
+    np.testing.assert_allclose(seed_selection.spearman([1, 2, 3, 4], [0.2, 0.1, 0.4, 0.3]), 0.6)
+    assert np.isnan(seed_selection.spearman([1, 1], [1, 2]))
+
+    def rep(name, auc):
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({"results": {"rdt": {"auc": auc}}}))
+        return str(path)
+
+    cands = [f"s{k}={rep(f't{k}', t)}:{rep(f'v{k}', v)}" for k, (t, v) in
+             enumerate([(0.50, 0.60), (0.55, 0.58), (0.52, 0.66)])]
+    out = tmp_path / "sel.json"
+    p = subprocess.run([sys.executable, str(ROOT / "experiments/seed_selection.py"), *cands, "--out", str(out)],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(out.read_text())
+    assert res["pick"] == "s1" and res["pick_val"] == 0.58          # highest training AUC, not validation
+    np.testing.assert_allclose(res["mean_val"], (0.60 + 0.58 + 0.66) / 3)
+    np.testing.assert_allclose(res["spearman"], -0.5)                # ranks (1,3,2) vs (2,1,3)
+    for bad in (["s0=only_one.json"], [f"s0={rep('t9', 0.5)}:{tmp_path / 'none.json'}"]):
+        p = subprocess.run([sys.executable, str(ROOT / "experiments/seed_selection.py"), *bad],
+                           capture_output=True, text=True, cwd=ROOT)
+        assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
