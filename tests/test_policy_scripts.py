@@ -1,5 +1,5 @@
 """Policy experiment scripts: ensemble_agreement.py (hand-computed agreement statistics, a
-run on a synthetic sequence, one-line errors), average_policy.py (--ensemble) and
+run on a synthetic sequence, one-line errors), average_policy.py (--ensemble),
 choice_accuracy.py (a run on a synthetic sequence) and seed_selection.py (hand-computed
 ranks, the pick by training AUC, one-line errors)."""
 import json
