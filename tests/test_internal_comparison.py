@@ -28,3 +28,6 @@ def test_table_for_the_variants_and_one_line_errors(tmp_path):
     assert "Traceback" not in p.stderr
     p = _run("--matcher", "ncc", "--data", str(data), "--sequences", "nope")
     assert p.returncode == 2 and "missing sequences" in p.stderr and "Traceback" not in p.stderr
+    p = _run("--matcher", "ncc", "--data", str(tmp_path / "empty"), "--sequences", "TRAIN")
+    assert p.returncode == 2 and "missing sequences" in p.stderr      # the split's names, resolved
+    assert "Bird1" in p.stderr and "Couple" not in p.stderr and "TRAIN" not in p.stderr
