@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="write the result as JSON here")
     a = ap.parse_args(argv)
     res = select([parse_candidate(c) for c in a.candidates], a.variant)
-    print(f"| candidate | training AUC | validation AUC |\n|---|---|---|")
+    print("| candidate | training AUC | validation AUC |\n|---|---|---|")
     for r in res["rows"]:
         print(f"| {r['label']} | {r['train']:.3f} | {r['val']:.3f} |")
     print(f"Spearman rank correlation (training vs validation): {res['spearman']:.2f}")
