@@ -8,7 +8,7 @@ prints both AUCs per candidate, the rank correlation between them, the pick and 
 validation AUC, beside the mean over candidates:
 
     python experiments/seed_selection.py --variant rdt \\
-        s0=reports/internal_xcorr_nano_train_seed0.json:reports/internal_xcorr_nano_s0_ep80.json ...
+        seed2=reports/internal_xcorr_nano_train_seed2.json:reports/internal_xcorr_nano_s2_ep80.json ...
 """
 from __future__ import annotations
 
@@ -19,19 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from common import one_line_errors, write_json  # noqa: E402
+from common import one_line_errors, write_json
 
 
 def ranks(x) -> np.ndarray:
-    """Ranks 1..n of ``x``, ties given their mean rank."""
-    x = np.asarray(x, np.float64)
-    order = np.argsort(x, kind="stable")
-    r = np.empty(len(x))
-    r[order] = np.arange(1, len(x) + 1)
-    for v in np.unique(x):
-        tie = x == v
-        r[tie] = r[tie].mean()
-    return r
+    """Ranks 1..n of ``x``, ties given their mean rank (SciPy, which JAX requires)."""
+    from scipy.stats import rankdata
+    return rankdata(np.asarray(x, np.float64))
 
 
 def spearman(a, b) -> float:
