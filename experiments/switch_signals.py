@@ -1,0 +1,176 @@
+"""Does any per-frame signal say when to leave the initial template?
+
+    python experiments/switch_signals.py [--matcher xcorr_nano] [--sequences TRAIN]
+        [--out reports/switch_signals_<matcher>.json]
+
+Tracks each sequence with ``ml`` (the paper's pool: a template admitted every K frames)
+and logs, every frame, each pool template's map peak and box and the box's IoU with the
+ground truth. On those states it scores fixed switching rules by the IoU of the box each
+picks, frame by frame (a greedy proxy: the trajectory is ``ml``'s, so a switch does not
+change later frames):
+
+- ``single``, ``ml`` (highest peak), ``oracle`` (best IoU; reads the ground truth);
+- ``drop D``: the initial template unless its peak has fallen more than ``D`` below its
+  peak on its first frame, then ``ml``'s pick (``dmax D``: below its running maximum);
+- ``medoid``: the template whose box overlaps the other templates' boxes most;
+- ``outvoted T``: with three or more templates, the initial template unless its box has
+  IoU < ``T`` with every other template's box while two of those agree (IoU >= ``T``);
+  then the others' medoid.
+
+Rules are compared with ``single`` per sequence (wins / losses by more than 0.01). Meant
+for the training sequences, so that no rule is chosen on validation.
+"""
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from common import ROOT, sequence_paths, write_json  # noqa: F401
+
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from experiments.configs import splits  # noqa: E402
+from rdt_jax import datasets, metrics, tracker  # noqa: E402
+from rdt_jax.api import Tracker  # noqa: E402
+
+DROPS = (0.05, 0.1, 0.2, 0.5)
+TAUS = (0.3, 0.5, 0.7)
+
+
+def log_trajectory(t: Tracker, seq) -> dict:
+    """Per frame after the first: ``peaks``, ``valid`` ``(T, N)``, ``ages`` ``(T, N)`` (after
+    the frame's step: 1 on a template's first frame in use), ``boxes`` ``(T, N, 4)`` (x, y,
+    w, h) and ``ious`` ``(T, N)`` with the ground truth (NaN where it is missing)."""
+    frames = iter(seq)
+    t.init(next(frames), seq.gt[0])
+    rows = {k: [] for k in ("peaks", "valid", "ages", "boxes", "ious")}
+    for i, frame in enumerate(frames, start=1):
+        t.update(frame)
+        info = t.info
+        bx = np.asarray(tracker.cxcywh_to_xywh(info.boxes), np.float64)
+        iou = metrics.iou(bx, np.repeat(np.asarray(seq.gt[i], np.float64)[None], len(bx), 0))
+        for k, v in (("peaks", info.peaks), ("valid", info.valid), ("ages", t.state.ages),
+                     ("boxes", bx), ("ious", iou)):
+            rows[k].append(np.asarray(v))
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+def peak_drops(peaks: np.ndarray, valid: np.ndarray, ages: np.ndarray):
+    """``(T, N)`` each template's peak minus its peak on its first frame in use (age 1),
+    and minus its running maximum since then (both <= 0 for a falling peak; NaN before a
+    slot's first use)."""
+    T, N = peaks.shape
+    first, top = np.full(N, np.nan), np.full(N, np.nan)
+    d_first, d_max = np.full((T, N), np.nan), np.full((T, N), np.nan)
+    for t in range(T):
+        for s in range(N):
+            if not valid[t, s]:
+                continue
+            if ages[t, s] == 1:
+                first[s] = top[s] = peaks[t, s]
+            top[s] = max(top[s], peaks[t, s])     # stays NaN before the first use
+            d_first[t, s] = peaks[t, s] - first[s]
+            d_max[t, s] = peaks[t, s] - top[s]
+    return d_first, d_max
+
+
+def pairwise_iou(boxes: np.ndarray) -> np.ndarray:
+    """``(N, N)`` IoU of ``(N, 4)`` x, y, w, h boxes (diagonal included)."""
+    b = np.asarray(boxes, np.float64)
+    x1, y1, x2, y2 = b[:, 0], b[:, 1], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]
+    iw = np.clip(np.minimum(x2[:, None], x2[None]) - np.maximum(x1[:, None], x1[None]), 0, None)
+    ih = np.clip(np.minimum(y2[:, None], y2[None]) - np.maximum(y1[:, None], y1[None]), 0, None)
+    inter = iw * ih
+    area = b[:, 2] * b[:, 3]
+    return inter / np.maximum(area[:, None] + area[None] - inter, 1e-12)
+
+
+def _medoid(m: np.ndarray) -> int:
+    """Index of the row with the largest overlap with the others (ties: the first)."""
+    m = m.copy()
+    np.fill_diagonal(m, 0.0)
+    return int(np.argmax(m.sum(1)))
+
+
+def choices(log: dict) -> dict:
+    """Template index each rule takes on every frame: ``{rule: (T,) int}``."""
+    peaks, valid, ious, boxes = log["peaks"], log["valid"], log["ious"], log["boxes"]
+    T = len(peaks)
+    d_first, d_max = peak_drops(peaks, valid, log["ages"])
+    ml = np.where(valid, peaks, -np.inf).argmax(1)
+    out = {"single": np.zeros(T, int), "ml": ml,
+           "oracle": np.where(valid, np.nan_to_num(ious, nan=-1.0), -2.0).argmax(1)}
+    for d in DROPS:
+        out[f"drop {d}"] = np.where(d_first[:, 0] < -d, ml, 0)
+        out[f"dmax {d}"] = np.where(d_max[:, 0] < -d, ml, 0)
+    med = np.zeros(T, int)
+    voted = {tau: np.zeros(T, int) for tau in TAUS}
+    for t in range(T):
+        idx = np.flatnonzero(valid[t])
+        if len(idx) < 2 or idx[0] != 0:
+            continue
+        m = pairwise_iou(boxes[t, idx])
+        med[t] = idx[_medoid(m)]
+        if len(idx) < 3:
+            continue
+        others = m[1:, 1:].copy()
+        np.fill_diagonal(others, 0.0)
+        for tau in TAUS:
+            if m[0, 1:].max() < tau and others.max() >= tau:
+                voted[tau][t] = idx[1 + _medoid(m[1:, 1:])]
+    out["medoid"] = med
+    out.update({f"outvoted {tau}": v for tau, v in voted.items()})
+    return out
+
+
+def score(logs: dict) -> dict:
+    """Per rule: the mean over sequences of the per-frame IoU the rule's picks give, the
+    sequences where it beats / loses to ``single`` by more than 0.01, and the share of
+    frames with two or more templates where it leaves the initial template."""
+    per = {}
+    for name, log in logs.items():
+        iou = np.nan_to_num(log["ious"], nan=0.0)
+        multi = log["valid"].sum(1) > 1
+        for rule, c in choices(log).items():
+            per.setdefault(rule, {})[name] = (float(iou[np.arange(len(c)), c].mean()),
+                                              float((c != 0)[multi].mean()) if multi.any() else 0.0)
+    base = np.array([v[0] for v in per["single"].values()])
+    res = {}
+    for rule, seqs in per.items():
+        x = np.array([v[0] for v in seqs.values()])
+        res[rule] = {"iou": float(x.mean()), "wins": int((x - base > 0.01).sum()),
+                     "losses": int((x - base < -0.01).sum()),
+                     "switch": float(np.mean([v[1] for v in seqs.values()])),
+                     "per_sequence": {k: v[0] for k, v in seqs.items()}}
+    return res
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--matcher", default="xcorr_nano")
+    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    paths = sequence_paths(a.data, splits.resolve(a.sequences))
+    t = Tracker.from_pretrained(matcher=a.matcher, variant="ml")
+    logs = {}
+    for p in tqdm(paths, desc=f"{a.matcher} ml"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            seq = datasets.load_sequence(p)
+        logs[seq.name] = log_trajectory(t, seq)
+    res = score(logs)
+    print(f"{'rule':14s}  IoU     wins/losses vs single  leaves the initial template")
+    for rule, r in res.items():
+        print(f"{rule:14s}  {r['iou']:.4f}  {r['wins']:2d}/{r['losses']:2d}"
+              f"                  {100 * r['switch']:5.1f} %")
+    out = Path(a.out or ROOT / "reports" / f"switch_signals_{a.matcher}.json")
+    write_json(out, {"matcher": a.matcher, "sequences": list(logs), "rules": res}, indent=1)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
