@@ -10,17 +10,14 @@ the rest of the sequence, how its box compares with the initial template's box i
 frames (IoU with the ground truth): on every frame it was in the pool, and on the frames
 where ``ml`` picked it. Prints the summary the README quotes.
 """
-import argparse
 import sys
-import warnings
 from pathlib import Path
 
-from common import ROOT, sequence_paths, write_json  # noqa: F401
+from common import ROOT, load_quietly, split_args, write_json  # noqa: F401
 
 import numpy as np
 
-from experiments.configs import splits
-from rdt_jax import datasets, metrics, tracker
+from rdt_jax import metrics, tracker
 from rdt_jax.api import Tracker
 
 
@@ -87,19 +84,11 @@ def summary(rows) -> list:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--matcher", default="xcorr_nano")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
-    ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
-    ap.add_argument("--out", default=None)
-    a = ap.parse_args()
-    paths = sequence_paths(a.data, splits.resolve(a.sequences))
+    a, paths = split_args(__doc__)
     t = Tracker.from_pretrained(matcher=a.matcher, variant="ml")
     rows = []
     for p in paths:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            seq = datasets.load_sequence(p)
+        seq = load_quietly(p)
         rows += log_sequence(t, seq)
         print(f"{seq.name}: {sum(r['sequence'] == seq.name for r in rows)} templates", flush=True)
     out = Path(a.out or ROOT / "reports" / f"admissions_{a.matcher}.json")

@@ -46,6 +46,30 @@ def sequence_paths(data, names) -> list:
     return paths
 
 
+def split_args(doc: str, argv=None):
+    """The command line of a script that tracks one matcher over a split: ``--matcher``
+    (default ``xcorr_nano``), ``--data``, ``--sequences`` (names, or ``TRAIN`` (default),
+    ``VALIDATION``, ``ALL``) and ``--out``. Returns ``(args, sequence folders)``."""
+    import argparse
+    from experiments.configs import splits
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--matcher", default="xcorr_nano")
+    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    return a, sequence_paths(a.data, splits.resolve(a.sequences))
+
+
+def load_quietly(path):
+    """``datasets.load_sequence`` with the loaders' warnings (odd ground-truth lines) muted."""
+    import warnings
+    from rdt_jax import datasets
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return datasets.load_sequence(path)
+
+
 def load_config(path: str, overrides):
     spec = importlib.util.spec_from_file_location("exp_config", path)
     mod = importlib.util.module_from_spec(spec)

@@ -20,18 +20,15 @@ change later frames):
 Rules are compared with ``single`` per sequence (wins / losses by more than 0.01). Meant
 for the training sequences, so that no rule is chosen on validation.
 """
-import argparse
 import sys
-import warnings
 from pathlib import Path
 
-from common import ROOT, sequence_paths, write_json  # noqa: F401
+from common import ROOT, load_quietly, split_args, write_json  # noqa: F401
 
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from experiments.configs import splits  # noqa: E402
-from rdt_jax import datasets, metrics, tracker  # noqa: E402
+from rdt_jax import metrics, tracker  # noqa: E402
 from rdt_jax.api import Tracker  # noqa: E402
 
 DROPS = (0.05, 0.1, 0.2, 0.5)
@@ -147,19 +144,11 @@ def score(logs: dict) -> dict:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--matcher", default="xcorr_nano")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
-    ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
-    ap.add_argument("--out", default=None)
-    a = ap.parse_args()
-    paths = sequence_paths(a.data, splits.resolve(a.sequences))
+    a, paths = split_args(__doc__)
     t = Tracker.from_pretrained(matcher=a.matcher, variant="ml")
     logs = {}
     for p in tqdm(paths, desc=f"{a.matcher} ml"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            seq = datasets.load_sequence(p)
+        seq = load_quietly(p)
         logs[seq.name] = log_trajectory(t, seq)
     res = score(logs)
     print(f"{'rule':14s}  IoU     wins/losses vs single  leaves the initial template")
