@@ -13,7 +13,7 @@ where ``ml`` picked it. Prints the summary the README quotes.
 import sys
 from pathlib import Path
 
-from common import ROOT, load_quietly, split_args, write_json  # noqa: F401
+from common import ROOT, load_quietly, split_args, write_json
 
 import numpy as np
 

@@ -23,13 +23,13 @@ for the training sequences, so that no rule is chosen on validation.
 import sys
 from pathlib import Path
 
-from common import ROOT, load_quietly, split_args, write_json  # noqa: F401
+from common import ROOT, load_quietly, split_args, write_json
 
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import numpy as np
+from tqdm import tqdm
 
-from rdt_jax import metrics, tracker  # noqa: E402
-from rdt_jax.api import Tracker  # noqa: E402
+from rdt_jax import metrics, tracker
+from rdt_jax.api import Tracker
 
 DROPS = (0.05, 0.1, 0.2, 0.5)
 TAUS = (0.3, 0.5, 0.7)
@@ -55,7 +55,7 @@ def log_trajectory(t: Tracker, seq) -> dict:
 
 def peak_drops(peaks: np.ndarray, valid: np.ndarray, ages: np.ndarray):
     """``(T, N)`` each template's peak minus its peak on its first frame in use (age 1),
-    and minus its running maximum since then (both <= 0 for a falling peak; NaN before a
+    and minus its running maximum since then (negative when the peak falls; NaN before a
     slot's first use)."""
     T, N = peaks.shape
     first, top = np.full(N, np.nan), np.full(N, np.nan)
