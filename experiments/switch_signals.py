@@ -12,6 +12,9 @@ change later frames):
 - ``single``, ``ml`` (highest peak), ``oracle`` (best IoU; reads the ground truth);
 - ``drop D``: the initial template unless its peak has fallen more than ``D`` below its
   peak on its first frame, then ``ml``'s pick (``dmax D``: below its running maximum);
+- ``jump J``: the initial template unless its box's centre lies more than ``J`` box sizes
+  (sqrt(w h)) from the tracker's box of the frame before while another template's lies
+  within ``J / 2``; then the template whose box moved least;
 - ``medoid``: the template whose box overlaps the other templates' boxes most;
 - ``outvoted T``: with three or more templates, the initial template unless its box has
   IoU < ``T`` with every other template's box while two of those agree (IoU >= ``T``);
@@ -33,17 +36,20 @@ from rdt_jax.api import Tracker
 
 DROPS = (0.05, 0.1, 0.2, 0.5)
 TAUS = (0.3, 0.5, 0.7)
+JUMPS = (0.1, 0.3, 0.5)
 
 
 def log_trajectory(t: Tracker, seq) -> dict:
     """Per frame after the first: ``peaks``, ``valid`` ``(T, N)``, ``ages`` ``(T, N)`` (after
     the frame's step: 1 on a template's first frame in use), ``boxes`` ``(T, N, 4)`` (x, y,
-    w, h) and ``ious`` ``(T, N)`` with the ground truth (NaN where it is missing)."""
+    w, h), ``ious`` ``(T, N)`` with the ground truth (NaN where it is missing), and
+    ``track`` ``(T + 1, 4)``: the tracker's box, the initial box first."""
     frames = iter(seq)
     t.init(next(frames), seq.gt[0])
-    rows = {k: [] for k in ("peaks", "valid", "ages", "boxes", "ious")}
+    rows = {k: [] for k in ("peaks", "valid", "ages", "boxes", "ious", "track")}
+    rows["track"].append(np.asarray(seq.gt[0], np.float64))
     for i, frame in enumerate(frames, start=1):
-        t.update(frame)
+        rows["track"].append(np.asarray(t.update(frame), np.float64))
         info = t.info
         bx = np.asarray(tracker.cxcywh_to_xywh(info.boxes), np.float64)
         iou = metrics.iou(bx, np.repeat(np.asarray(seq.gt[i], np.float64)[None], len(bx), 0))
@@ -83,6 +89,18 @@ def pairwise_iou(boxes: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area[:, None] + area[None] - inter, 1e-12)
 
 
+def jumps(boxes: np.ndarray, track: np.ndarray) -> np.ndarray:
+    """``(T, N)`` distance of each template's box centre (``boxes`` ``(T, N, 4)``) from the
+    centre of the tracker's box of the frame before (``track`` ``(T + 1, 4)``), in units of
+    the template box's size sqrt(w h); all boxes x, y, w, h."""
+    b = np.asarray(boxes, np.float64)
+    prev = np.asarray(track, np.float64)[:-1, None]
+    centre = b[..., :2] + b[..., 2:] / 2
+    prev_centre = prev[..., :2] + prev[..., 2:] / 2
+    size = np.sqrt(np.maximum(b[..., 2] * b[..., 3], 1e-12))
+    return np.linalg.norm(centre - prev_centre, axis=-1) / size
+
+
 def _medoid(m: np.ndarray) -> int:
     """Index of the row with the largest overlap with the others (ties: the first)."""
     m = m.copy()
@@ -101,6 +119,12 @@ def choices(log: dict) -> dict:
     for d in DROPS:
         out[f"drop {d}"] = np.where(d_first[:, 0] < -d, ml, 0)
         out[f"dmax {d}"] = np.where(d_max[:, 0] < -d, ml, 0)
+    if "track" in log:
+        jump = np.where(valid, jumps(boxes, log["track"]), np.inf)
+        others = jump.copy()
+        others[:, 0] = np.inf
+        for j in JUMPS:
+            out[f"jump {j}"] = np.where((jump[:, 0] > j) & (others.min(1) < j / 2), others.argmin(1), 0)
     med = np.zeros(T, int)
     voted = {tau: np.zeros(T, int) for tau in TAUS}
     for t in range(T):

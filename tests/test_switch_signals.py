@@ -65,11 +65,22 @@ def test_drop_rule_switches_to_ml_after_the_initial_peak_falls():
     assert list(c["ml"]) == [0, 0, 1]
 
 
+def test_jump_rule_leaves_an_initial_template_whose_box_jumps():
+    still, moved = [0, 0, 10, 10], [8, 0, 10, 10]
+    log = _log([[0.9, 0.5], [0.9, 0.5]], [[moved, still], [still, moved]], [[0.1, 0.7], [0.7, 0.1]])
+    log["track"] = np.array([still, still, still], float)
+    np.testing.assert_allclose(ss.jumps(log["boxes"], log["track"]), [[0.8, 0.0], [0.0, 0.8]])
+    c = ss.choices(log)
+    assert list(c["jump 0.5"]) == [1, 0]        # frame 0: slot 0 jumped 0.8 sizes, slot 1 stayed
+    assert "jump 0.5" not in ss.choices({k: v for k, v in log.items() if k != "track"})
+
+
 def test_log_trajectory_shapes_on_a_synthetic_sequence():
     seq = synthetic.make_sequence(3, n_frames=25)
     log = ss.log_trajectory(Tracker(matcher="ncc", variant="ml", interval=10), seq)
     T, N = log["peaks"].shape
-    assert T == 24 and N == 4 and log["boxes"].shape == (T, N, 4)
+    assert T == 24 and N == 4 and log["boxes"].shape == (T, N, 4) and log["track"].shape == (T + 1, 4)
+    np.testing.assert_allclose(log["track"][0], seq.gt[0])
     assert log["valid"][:10, 1:].sum() == 0 and log["valid"][10:, 1].all()   # admitted at frame 10
     assert np.all((log["ious"][log["valid"]] >= 0) & (log["ious"][log["valid"]] <= 1))
-    assert set(ss.score({"x": log})) >= {"single", "ml", "oracle", "medoid", "outvoted 0.5", "drop 0.1"}
+    assert set(ss.score({"x": log})) >= {"single", "ml", "oracle", "medoid", "outvoted 0.5", "drop 0.1", "jump 0.3"}
