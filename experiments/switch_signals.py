@@ -79,14 +79,10 @@ def peak_drops(peaks: np.ndarray, valid: np.ndarray, ages: np.ndarray):
 
 
 def pairwise_iou(boxes: np.ndarray) -> np.ndarray:
-    """``(N, N)`` IoU of ``(N, 4)`` x, y, w, h boxes (diagonal included)."""
+    """``(N, N)`` IoU (``metrics.iou``) of every pair of ``(N, 4)`` x, y, w, h boxes."""
     b = np.asarray(boxes, np.float64)
-    x1, y1, x2, y2 = b[:, 0], b[:, 1], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]
-    iw = np.clip(np.minimum(x2[:, None], x2[None]) - np.maximum(x1[:, None], x1[None]), 0, None)
-    ih = np.clip(np.minimum(y2[:, None], y2[None]) - np.maximum(y1[:, None], y1[None]), 0, None)
-    inter = iw * ih
-    area = b[:, 2] * b[:, 3]
-    return inter / np.maximum(area[:, None] + area[None] - inter, 1e-12)
+    i, j = np.meshgrid(np.arange(len(b)), np.arange(len(b)), indexing="ij")
+    return metrics.iou(b[i.ravel()], b[j.ravel()]).reshape(len(b), len(b))
 
 
 def jumps(boxes: np.ndarray, track: np.ndarray) -> np.ndarray:
@@ -139,7 +135,7 @@ def choices(log: dict) -> dict:
         np.fill_diagonal(others, 0.0)
         for tau in TAUS:
             if m[0, 1:].max() < tau and others.max() >= tau:
-                voted[tau][t] = idx[1 + _medoid(m[1:, 1:])]
+                voted[tau][t] = idx[1 + int(np.argmax(others.sum(1)))]   # the others' medoid
     out["medoid"] = med
     out.update({f"outvoted {tau}": v for tau, v in voted.items()})
     return out
