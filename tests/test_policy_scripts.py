@@ -1,7 +1,8 @@
 """Policy experiment scripts: ensemble_agreement.py (hand-computed agreement statistics, a
 run on a synthetic sequence, one-line errors), average_policy.py (--ensemble),
 choice_accuracy.py (a run on a synthetic sequence) and seed_selection.py (hand-computed
-ranks, the pick by training AUC, one-line errors)."""
+ranks, the pick by training AUC, one-line errors), and paired_compare.py (a paired
+comparison by hand, both result-file kinds, one-line errors)."""
 import json
 import subprocess
 import sys
@@ -121,3 +122,34 @@ def test_seed_selection_ranks_and_picks_by_training_auc(tmp_path):
         p = subprocess.run([sys.executable, str(ROOT / "experiments/seed_selection.py"), *bad],
                            capture_output=True, text=True, cwd=ROOT)
         assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
+
+
+def test_paired_compare_by_hand_and_errors(tmp_path):
+    import paired_compare
+    a, b = {"x": 0.5, "y": 0.7}, {"x": 0.4, "y": 0.7}
+    r = paired_compare.paired(a, b, boot=4000, seed=0)
+    assert np.isclose(r["a"], 0.6) and np.isclose(r["b"], 0.55) and np.isclose(r["diff"], 0.05)
+    assert r["wins"] == ["x"] and r["losses"] == [] and r["sequences"] == 2
+    assert 0.0 <= r["ci95"][0] <= r["ci95"][1] <= 0.1 + 1e-12
+    assert abs(r["p_ahead"] - 0.75) < 0.03          # A - B > 0 unless both draws are y
+    back = paired_compare.paired(b, a, boot=4000, seed=0)
+    assert np.isclose(back["diff"], -0.05) and back["losses"] == ["x"] and back["p_ahead"] == 0.0
+    # both file kinds: an rdt eval summary and an internal_comparison report with its variant
+    summ = tmp_path / "summary_tre.json"
+    summ.write_text(json.dumps({"auc": 0.6, "sequences": {"x": {"auc": 0.5, "frames": 10},
+                                                          "y": {"auc": 0.7, "frames": 90}}}))
+    rep = tmp_path / "internal.json"
+    rep.write_text(json.dumps({"results": {"ml": {"auc": 0.55, "per_sequence": {"x": 0.4, "y": 0.7}}}}))
+    out = tmp_path / "cmp.json"
+    script = str(ROOT / "experiments/paired_compare.py")
+    p = subprocess.run([sys.executable, script, str(summ), f"{rep}:ml", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "A - B +0.050" in p.stdout and "note:" not in p.stderr
+    assert json.loads(out.read_text())["wins"] == ["x"]
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"auc": 0.5, "sequences": {"x": {"auc": 0.5}}}))
+    for bad in ([str(tmp_path / "missing.json"), str(summ)], [str(summ), str(rep)],
+                [str(summ), str(other)]):
+        p = subprocess.run([sys.executable, script, *bad], capture_output=True, text=True)
+        assert p.returncode == 2 and p.stderr.count("\n") == 1 and "error:" in p.stderr, p.stderr
