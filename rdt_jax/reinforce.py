@@ -98,7 +98,7 @@ def rollout_mode(mode: str = "auto") -> str:
 def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: jax.Array,
             lengths: jax.Array, rng: jax.Array, matcher: Matcher, cfg: TrackerConfig,
             horizon: int, policy_net: policy.PolicyNet = policy.PolicyNet(),
-            mode: str = "vmap") -> Rollout:
+            mode: str = "vmap", template_starts: jax.Array | None = None) -> Rollout:
     """Track B episodes of one sequence with actions sampled from pi.
 
     Args:
@@ -113,14 +113,21 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
         branches no template takes (``Matcher.evaluate_pool``): fewer operations, no
         batching, so faster on a CPU and slower on an accelerator. Decisions inside an
         episode are the same in both modes; the padded ones differ (zeros here, masked).
+      template_starts: ``(B,)`` optional frame each episode's initial template is cut from
+        (at its ground truth; default ``starts``). An earlier frame than the start gives an
+        episode whose initial template is as old as it would be deep into a long sequence.
     """
     mode = rollout_mode(mode)
     cfg = cfg.replace(variant="rdt", sample=True)
     n_frames = frames.shape[0]
 
-    def one(start, length, key):
+    tpl_starts = starts if template_starts is None else template_starts
+
+    def one(start, length, key, tpl):
         k0, k1 = jax.random.split(key)
         st = tracker.init_state(params, frames[start], gt[start], k0, matcher, cfg)
+        if template_starts is not None:     # the pool from frame tpl, the box from frame start
+            st = tracker.init_state(params, frames[tpl], gt[tpl], k0, matcher, cfg).replace(box=st.box)
 
         def body(st, t):
             idx = jnp.minimum(start + t, n_frames - 1)
@@ -147,9 +154,9 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
 
     keys = jax.random.split(rng, starts.shape[0])
     if mode == "vmap":
-        outs = jax.vmap(one)(starts, lengths, keys)
+        outs = jax.vmap(one)(starts, lengths, keys, tpl_starts)
     else:
-        outs = jax.lax.map(lambda a: one(*a), (starts, lengths, keys))
+        outs = jax.lax.map(lambda a: one(*a), (starts, lengths, keys, tpl_starts))
     return outs._replace(success=jax.vmap(success_of)(outs.ious, outs.mask))
 
 

@@ -85,6 +85,20 @@ def sample_batch(rs: np.random.RandomState, seqs: List[Canvas], batch: int, min_
     return c, starts.astype(np.int32), lengths.astype(np.int32)
 
 
+def template_starts(rs: np.random.RandomState, c: Canvas, starts: np.ndarray, stale: int) -> np.ndarray:
+    """For each episode start, the frame its initial template is cut from: a frame with
+    valid ground truth drawn uniformly from the ``stale`` frames before the start (the start
+    itself when none is valid), so that the initial template is as stale as it is deep
+    into a long sequence (``stale_initial``; the training episodes are 30-300 frames)."""
+    ok = np.where(np.all(np.isfinite(c.gt), 1) & (np.nan_to_num(c.gt[:, 2]) > 1)
+                  & (np.nan_to_num(c.gt[:, 3]) > 1))[0]
+    out = np.empty_like(starts)
+    for i, s in enumerate(starts):
+        cand = ok[(ok <= s) & (ok >= s - stale)]
+        out[i] = cand[rs.randint(len(cand))] if len(cand) else s
+    return out.astype(np.int32)
+
+
 def matcher_params(m, weights_path: Optional[str] = None):
     if weights_path:
         return weights.load(weights_path)[1]
@@ -210,15 +224,17 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     iou_steps = max(1, int(cfg.get("iou_steps", 1)))
     iou_replay = max(0, int(cfg.get("iou_replay", 0)))
     mode = str(cfg.get("rollout_mode", "auto"))
+    stale = max(0, int(cfg.get("stale_initial", 0)))
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
+            tpl = jnp.asarray(template_starts(rs, c, starts, stale)) if stale > 0 else None
             horizon = bucket(int(lengths.max()) - 1)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
             t0 = time.time()
             ro = reinforce.rollout(params._replace(policy=ts.params), c.frames,
                                    gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
-                                   rng, m, tcfg, horizon, net, mode=mode)
+                                   rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl)
             if reward == "iou":      # exact per-state objective: several steps on one rollout
                 for k in range(iou_steps):
                     ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,

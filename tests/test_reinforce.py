@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rdt_jax import matchers, policy, reinforce, synthetic, tracker
+from rdt_jax import crops, matchers, policy, reinforce, synthetic, tracker
 from rdt_jax.config import TrackerConfig
 
 
@@ -362,3 +362,46 @@ def test_ensemble_logits_are_the_mean_of_its_members_and_load_through_the_tracke
     with pytest.raises(InputError, match="no policy"):
         weights.stack([weights.save(tmp_path / "m.npz", "ncc", {}, {"a": np.zeros(2, np.float32)})],
                       tmp_path / "x.npz")
+
+
+def test_rollout_template_starts_cut_the_initial_template_elsewhere():
+    """``template_starts``: the initial template comes from another frame, the first box
+    from the episode's start. The start itself reproduces the default rollout exactly; an
+    earlier frame changes the maps; and the first box is the start's ground truth."""
+    head, m, cfg = _synthetic_rollout(5, interval=5)
+    params, frames, gt = head
+    starts, lengths = jnp.array([20, 30]), jnp.array([8, 8])
+    args = (jax.random.PRNGKey(1), m, cfg, 7)
+    base = reinforce.rollout(params, frames, gt, starts, lengths, *args)
+    same = reinforce.rollout(params, frames, gt, starts, lengths, *args, template_starts=starts)
+    for x, y in [(base.maps, same.maps), (base.boxes, same.boxes)]:
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    old = reinforce.rollout(params, frames, gt, starts, lengths, *args,
+                            template_starts=jnp.array([0, 30]))
+    m0, m1 = np.asarray(old.maps[0, 0, 0]), np.asarray(base.maps[0, 0, 0])
+    assert np.abs(m0 - m1).max() > 1e-3                     # episode 0: another template
+    np.testing.assert_array_equal(np.asarray(old.maps[1]), np.asarray(base.maps[1]))
+    # the pool is the one init_state cuts at frame 0; the search starts at frame 20's box
+    st = tracker.init_state(params, frames[0], gt[0], jax.random.PRNGKey(0), m, cfg)
+    st20 = tracker.init_state(params, frames[20], gt[20], jax.random.PRNGKey(0), m, cfg)
+    out = m.evaluate_pool(params.matcher, tracker.to_float_frame(frames[21]), st20.box, st.pool,
+                          crops.mean_colour(tracker.to_float_frame(frames[21])), cfg)
+    np.testing.assert_allclose(m0, np.asarray(out.maps[0]), rtol=1e-4, atol=1e-4)
+
+
+def test_template_starts_sampling():
+    from rdt_jax.train_policy import Canvas, template_starts
+    gt = np.tile(np.array([[5.0, 5, 10, 10]], np.float32), (50, 1))
+    gt[10:20] = np.nan                                          # no usable box on 10..19
+    c = Canvas("s", None, gt)
+    rs = np.random.RandomState(0)
+    starts = np.array([25, 25, 25, 40, 20, 5] * 50, np.int32)
+    t = template_starts(rs, c, starts, 12)
+    assert t.dtype == np.int32 and t.shape == starts.shape
+    assert np.all(t <= starts) and np.all(t >= starts - 12)
+    assert not np.any((t >= 10) & (t < 20))                     # always on a usable box
+    assert set(t[starts == 25]) == set(range(20, 26))           # 13..19 unusable
+    assert set(t[starts == 20]) == {8, 9, 20}                   # 10..19 skipped
+    assert set(t[starts == 5]) == set(range(0, 6))
+    assert len(set(t[starts == 40])) > 5
+    assert np.all(template_starts(rs, c, np.array([15], np.int32), 3) == 15)  # none usable: the start
