@@ -65,6 +65,10 @@ def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+def _fmt_box(b) -> str:
+    return "(" + ", ".join(f"{float(v):g}" for v in b) + ")"
+
+
 def check_box(box, image_hw) -> np.ndarray:
     """Validate an ``(x, y, w, h)`` box: 4 finite numbers, positive size, overlapping the image."""
     try:
@@ -74,17 +78,17 @@ def check_box(box, image_hw) -> np.ndarray:
     if b.shape != (4,):
         raise InputError(f"box must be 4 numbers (x, y, w, h), got {len(b)} values")
     if not np.all(np.isfinite(b)):
-        raise InputError(f"box has NaN or infinite values: {tuple(b)}")
+        raise InputError(f"box has NaN or infinite values: {_fmt_box(b)}")
     x, y, w, h = b
     if w <= 0 or h <= 0:
         raise InputError(f"box must have positive width and height, got w={w:g}, h={h:g}")
     hh, ww = image_hw
     if x >= ww or y >= hh or x + w <= 0 or y + h <= 0:
-        raise InputError(f"box {tuple(np.round(b, 2))} lies outside the {ww}x{hh} image")
+        raise InputError(f"box {_fmt_box(b)} lies outside the {ww}x{hh} image")
     with np.errstate(over="ignore"):
         b32 = b.astype(np.float32)
     if not np.all(np.isfinite(b32)):
-        raise InputError(f"box values are too large: {tuple(b)}")
+        raise InputError(f"box values are too large: {_fmt_box(b)}")
     return b32
 
 

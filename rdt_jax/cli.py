@@ -22,6 +22,15 @@ class CLIError(Exception):
     pass
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one ``rdt: error:`` line and exit code 2
+    (argparse prints the whole usage block), as every other error of the command."""
+
+    def error(self, message):
+        sys.stderr.write(f"rdt: error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
 def _parse_box(text: str):
     try:
         vals = [float(v) for v in text.replace(" ", "").split(",")]
@@ -66,7 +75,8 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-weights", default=None,
                    help="policy weights (.npz); default: the shipped policy of the matcher")
     add_config_args(p)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="PRNG seed: random init of unshipped networks, the template draws of rand (default 0)")
 
 
 def _make_tracker(args):
@@ -102,13 +112,19 @@ def cmd_track(args) -> int:
             raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
     if init is None:
         init = evaluation.first_valid_box(seq)
+    from rdt_jax.api import check_box
+    check_box(init, seq.size[::-1])          # before any work: a bad box is the only line
     out = Path(args.output)
-    if out.is_dir():
-        raise CLIError(f"--output {out} is a folder; give a file name")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise CLIError(f"cannot create the folder of --output {out}: {e}") from None
+    for flag, path in (("--output", out), ("--save-video", args.save_video)):
+        if path is None:
+            continue
+        path = Path(path)
+        if path.is_dir():
+            raise CLIError(f"{flag} {path} is a folder; give a file name")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise CLIError(f"cannot create the folder of {flag} {path}: {e}") from None
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
@@ -232,7 +248,7 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="rdt", description="RDT visual tracker (JAX)")
+    ap = _Parser(prog="rdt", description="RDT visual tracker (JAX)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("track", help="track one sequence, video file or image folder")
     t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")

@@ -94,14 +94,19 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["eval", "/no/such", "--output-dir", "o"], "no such"),
     (["eval", "{seq}", "--output-dir", "o", "--protocol", "xyz", "--matcher", "ncc"], "unknown protocol"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ycnn", "--weights", "/no/w.npz"], "not found"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "/proc/no/v.mp4"], "--save-video"),
+    (["track", "{seq}"], "required: --output"),                       # usage errors: one line too
+    (["track", "{seq}", "--output", "x.txt", "--scale-from", "bogus"], "invalid choice"),
+    (["track", "{seq}", "--output", "x.txt", "--scale-lr", "abc"], "invalid float"),
+    (["bogus"], "invalid choice"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
     args = [a.replace("{seq}", str(seqdir / "syn1")) for a in args]
     r = run(*args, cwd=tmp_path)
     assert r.returncode == 2, (r.stdout, r.stderr)
-    lines = [l for l in r.stderr.strip().splitlines() if l.startswith("rdt: error")]
-    assert len(lines) == 1 and needle in lines[0], r.stderr
-    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()     # the error is the only line: no usage block,
+    assert len(lines) == 1 and lines[0].startswith("rdt: error: "), r.stderr   # no info line
+    assert needle in lines[0], r.stderr
 
 
 def test_empty_folder_is_a_clear_error(tmp_path):
