@@ -70,14 +70,19 @@ def bucket(n: int, sizes=(50, 100, 200, 300)) -> int:
     return int(np.ceil(n / 100) * 100)
 
 
+def usable_frames(gt: np.ndarray) -> np.ndarray:
+    """Indices of the frames whose ground truth is finite and larger than 1 px each way."""
+    return np.where(np.all(np.isfinite(gt), 1) & (np.nan_to_num(gt[:, 2]) > 1)
+                    & (np.nan_to_num(gt[:, 3]) > 1))[0]
+
+
 def sample_batch(rs: np.random.RandomState, seqs: List[Canvas], batch: int, min_len: int,
                  max_len: int):
     """B episodes from one random sequence: starts on valid ground truth, lengths
     uniform in [min_len, max_len] (cut at the sequence's end)."""
     c = seqs[rs.randint(len(seqs))]
     F = len(c.frames)
-    ok = np.where(np.all(np.isfinite(c.gt), 1) & (np.nan_to_num(c.gt[:, 2]) > 1)
-                  & (np.nan_to_num(c.gt[:, 3]) > 1))[0]
+    ok = usable_frames(c.gt)
     ok = ok[ok < F - min_len] if np.any(ok < F - min_len) else ok[:1]
     starts = rs.choice(ok, batch)
     lengths = np.minimum(rs.randint(min_len, max_len + 1, batch), F - starts)
@@ -90,8 +95,7 @@ def template_starts(rs: np.random.RandomState, c: Canvas, starts: np.ndarray, st
     valid ground truth drawn uniformly from the ``stale`` frames before the start (the start
     itself when none is valid), so that the initial template is as stale as it is deep
     into a long sequence (``stale_initial``; the training episodes are 30-300 frames)."""
-    ok = np.where(np.all(np.isfinite(c.gt), 1) & (np.nan_to_num(c.gt[:, 2]) > 1)
-                  & (np.nan_to_num(c.gt[:, 3]) > 1))[0]
+    ok = usable_frames(c.gt)
     out = np.empty_like(starts)
     for i, s in enumerate(starts):
         cand = ok[(ok <= s) & (ok >= s - stale)]
