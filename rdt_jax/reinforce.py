@@ -125,9 +125,10 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
 
     def one(start, length, key, tpl):
         k0, k1 = jax.random.split(key)
-        st = tracker.init_state(params, frames[start], gt[start], k0, matcher, cfg)
-        if template_starts is not None:     # the pool from frame tpl, the box from frame start
-            st = tracker.init_state(params, frames[tpl], gt[tpl], k0, matcher, cfg).replace(box=st.box)
+        st = tracker.init_state(params, frames[tpl], gt[tpl], k0, matcher, cfg)
+        if template_starts is not None:     # the pool from frame tpl, the first box from frame start
+            b = tracker.xywh_to_cxcywh(jnp.asarray(gt[start], jnp.float32))
+            st = st.replace(box=tracker.sanitize_box(b, b, frames.shape[1:3], cfg.min_size))
 
         def body(st, t):
             idx = jnp.minimum(start + t, n_frames - 1)
