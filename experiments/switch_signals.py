@@ -20,6 +20,14 @@ change later frames):
   IoU < ``T`` with every other template's box while two of those agree (IoU >= ``T``);
   then the others' medoid.
 
+Fusion rules output a box instead of picking one (the box's IoU with the ground truth is
+scored the same way):
+
+- ``mean``: the mean of every template's box (centre and size, averaged);
+- ``median``: their coordinate-wise median (centre and size);
+- ``consensus T``: the mean of the initial template's box and the boxes with IoU >= ``T``
+  with it (a template that has jumped elsewhere is left out).
+
 Rules are compared with ``single`` per sequence (wins / losses by more than 0.01). Meant
 for the training sequences, so that no rule is chosen on validation.
 """
@@ -37,6 +45,7 @@ from rdt_jax.api import Tracker
 DROPS = (0.05, 0.1, 0.2, 0.5)
 TAUS = (0.3, 0.5, 0.7)
 JUMPS = (0.1, 0.3, 0.5)
+CONSENSUS = (0.3, 0.5, 0.7)
 
 
 def log_trajectory(t: Tracker, seq) -> dict:
@@ -46,7 +55,7 @@ def log_trajectory(t: Tracker, seq) -> dict:
     ``track`` ``(T + 1, 4)``: the tracker's box, the initial box first."""
     frames = iter(seq)
     t.init(next(frames), seq.gt[0])
-    rows = {k: [] for k in ("peaks", "valid", "ages", "boxes", "ious", "track")}
+    rows = {k: [] for k in ("peaks", "valid", "ages", "boxes", "ious", "gt", "track")}
     rows["track"].append(np.asarray(seq.gt[0], np.float64))
     for i, frame in enumerate(frames, start=1):
         rows["track"].append(np.asarray(t.update(frame), np.float64))
@@ -54,7 +63,7 @@ def log_trajectory(t: Tracker, seq) -> dict:
         bx = np.asarray(tracker.cxcywh_to_xywh(info.boxes), np.float64)
         iou = metrics.iou(bx, np.repeat(np.asarray(seq.gt[i], np.float64)[None], len(bx), 0))
         for k, v in (("peaks", info.peaks), ("valid", info.valid), ("ages", t.state.ages),
-                     ("boxes", bx), ("ious", iou)):
+                     ("boxes", bx), ("ious", iou), ("gt", np.asarray(seq.gt[i], np.float64))):
             rows[k].append(np.asarray(v))
     return {k: np.array(v) for k, v in rows.items()}
 
@@ -141,6 +150,36 @@ def choices(log: dict) -> dict:
     return out
 
 
+def _to_centre(b: np.ndarray) -> np.ndarray:
+    return np.concatenate([b[..., :2] + b[..., 2:] / 2, b[..., 2:]], -1)
+
+
+def _to_corner(c: np.ndarray) -> np.ndarray:
+    return np.concatenate([c[..., :2] - c[..., 2:] / 2, c[..., 2:]], -1)
+
+
+def fusions(log: dict) -> dict:
+    """Box each fusion rule outputs on every frame: ``{rule: (T, 4)}`` x, y, w, h."""
+    boxes, valid = np.asarray(log["boxes"], np.float64), np.asarray(log["valid"], bool)
+    c = _to_centre(boxes)
+    T = len(boxes)
+    out = {"mean": np.zeros((T, 4)), "median": np.zeros((T, 4))}
+    out.update({f"consensus {tau}": np.zeros((T, 4)) for tau in CONSENSUS})
+    for t in range(T):
+        idx = np.flatnonzero(valid[t])
+        if len(idx) == 0 or idx[0] != 0:           # no initial template: keep slot 0's box
+            for v in out.values():
+                v[t] = boxes[t, 0]
+            continue
+        out["mean"][t] = _to_corner(c[t, idx].mean(0))
+        out["median"][t] = _to_corner(np.median(c[t, idx], 0))
+        m = pairwise_iou(boxes[t, idx])[0]
+        for tau in CONSENSUS:
+            keep = idx[m >= tau]                    # always holds slot 0 (IoU 1 with itself)
+            out[f"consensus {tau}"][t] = _to_corner(c[t, keep].mean(0))
+    return out
+
+
 def score(logs: dict) -> dict:
     """Per rule: the mean over sequences of the per-frame IoU the rule's picks give, the
     sequences where it beats / loses to ``single`` by more than 0.01, and the share of
@@ -152,6 +191,13 @@ def score(logs: dict) -> dict:
         for rule, c in choices(log).items():
             per.setdefault(rule, {})[name] = (float(iou[np.arange(len(c)), c].mean()),
                                               float((c != 0)[multi].mean()) if multi.any() else 0.0)
+        if "gt" in log:
+            gt = np.asarray(log["gt"], np.float64)
+            for rule, b in fusions(log).items():
+                fused = np.nan_to_num(metrics.iou(b, gt), nan=0.0)
+                moved = np.abs(b - log["boxes"][:, 0]).max(1) > 1e-9
+                per.setdefault(rule, {})[name] = (float(fused.mean()),
+                                                  float(moved[multi].mean()) if multi.any() else 0.0)
     base = np.array([v[0] for v in per["single"].values()])
     res = {}
     for rule, seqs in per.items():

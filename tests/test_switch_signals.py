@@ -84,3 +84,22 @@ def test_log_trajectory_shapes_on_a_synthetic_sequence():
     assert log["valid"][:10, 1:].sum() == 0 and log["valid"][10:, 1].all()   # admitted at frame 10
     assert np.all((log["ious"][log["valid"]] >= 0) & (log["ious"][log["valid"]] <= 1))
     assert set(ss.score({"x": log})) >= {"single", "ml", "oracle", "medoid", "outvoted 0.5", "drop 0.1", "jump 0.3"}
+
+
+def test_fusion_rules_by_hand():
+    # slot 0 at x = 0, slot 1 at x = 2 (IoU 8/12 with it), slot 2 far away
+    a, b, far = [0, 0, 10, 10], [2, 0, 10, 10], [100, 0, 20, 10]
+    log = _log([[0.9, 0.5, 0.4]], [[a, b, far]], [[0.5, 0.7, 0.0]])
+    f = ss.fusions(log)
+    # centres x 5, 7, 110 -> 122 / 3; widths 10, 10, 20 -> 40 / 3; left edge 122 / 3 - 20 / 3
+    np.testing.assert_allclose(f["mean"][0], [34, 0, 40 / 3, 10])
+    np.testing.assert_allclose(f["median"][0], [2, 0, 10, 10])       # the middle centre and size
+    np.testing.assert_allclose(f["consensus 0.5"][0], [1, 0, 10, 10])  # slots 0 and 1
+    np.testing.assert_allclose(f["consensus 0.7"][0], a)             # slot 1 is below 0.7
+    # the fused boxes are scored against the ground truth: the consensus box sits on it
+    log["gt"] = np.array([[1, 0, 10, 10]], float)
+    r = ss.score({"s": log})
+    np.testing.assert_allclose(r["consensus 0.5"]["iou"], 1.0)
+    np.testing.assert_allclose(r["consensus 0.7"]["iou"], 9 / 11)    # slot 0 alone, 1 px off
+    assert r["consensus 0.5"]["wins"] == 1 and r["mean"]["iou"] < r["consensus 0.5"]["iou"]
+    assert "mean" not in ss.score({"s": {k: v for k, v in log.items() if k != "gt"}})
