@@ -208,8 +208,20 @@ def _read_flags(path: Path, n: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- sequences
 
+class _FirstFrameSize:
+    """``size``: ``(W, H)`` of the first frame, pixels (decoded once, then cached in
+    ``self._size``)."""
+
+    @property
+    def size(self) -> tuple[int, int]:
+        if self._size is None:
+            h, w = self.frame(0).shape[:2]
+            self._size = (int(w), int(h))
+        return self._size
+
+
 @dataclass
-class Sequence:
+class Sequence(_FirstFrameSize):
     """One annotated image sequence; frames are decoded lazily.
 
     Attributes:
@@ -251,14 +263,6 @@ class Sequence:
         """Frames in order, decoded one at a time (uint8 RGB ``(H, W, 3)``)."""
         for i in range(len(self.frames)):
             yield self.frame(i)
-
-    @property
-    def size(self) -> tuple[int, int]:
-        """``(W, H)`` of the first frame, pixels (decoded once, then cached)."""
-        if self._size is None:
-            h, w = self.frame(0).shape[:2]
-            self._size = (int(w), int(h))
-        return self._size
 
     @property
     def init_box(self) -> np.ndarray:
@@ -471,7 +475,7 @@ def find_sequences(root: PathLike) -> list[Path]:
 # --------------------------------------------------------------------------- frames only
 
 @dataclass
-class VideoSequence:
+class VideoSequence(_FirstFrameSize):
     """Frames of a video file, decoded lazily and in order with ``cv2.VideoCapture``; no
     ground truth (``gt`` all NaN, ``valid`` all False).
 
@@ -558,14 +562,6 @@ class VideoSequence:
                 yield _to_rgb8(img)
         finally:
             cap.release()
-
-    @property
-    def size(self) -> tuple[int, int]:
-        """``(W, H)`` of the first frame, pixels."""
-        if self._size is None:
-            h, w = self.frame(0).shape[:2]
-            self._size = (int(w), int(h))
-        return self._size
 
     def close(self) -> None:
         """Release the decoder (reopened on the next ``frame`` call)."""
