@@ -209,11 +209,11 @@ def _read_flags(path: Path, n: int) -> np.ndarray:
 # --------------------------------------------------------------------------- sequences
 
 class _FirstFrameSize:
-    """``size``: ``(W, H)`` of the first frame, pixels (decoded once, then cached in
-    ``self._size``)."""
+    """The ``size`` property of a sequence with ``frame(i)`` and a ``_size`` slot."""
 
     @property
     def size(self) -> tuple[int, int]:
+        """``(W, H)`` of the first frame, pixels (decoded once, then cached)."""
         if self._size is None:
             h, w = self.frame(0).shape[:2]
             self._size = (int(w), int(h))
