@@ -153,3 +153,32 @@ def test_paired_compare_by_hand_and_errors(tmp_path):
                 [str(summ), str(other)]):
         p = subprocess.run([sys.executable, script, *bad], capture_output=True, text=True)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and "error:" in p.stderr, p.stderr
+
+
+def test_plot_policy_curve_reads_the_log_and_the_snapshot_reports(tmp_path):
+    import plot_policy_curve as ppc
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [{"update": 8 * k, "episodes": 8 * k, "success_rate": s} for k, s in enumerate([1.0, 0.5, 0.0], 1)]
+    (run / "log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    ep, succ = ppc.training_curve(run / "log.jsonl")
+    np.testing.assert_array_equal(ep, [8, 16, 24])
+    np.testing.assert_array_equal(succ, [1.0, 0.5, 0.0])
+    np.testing.assert_allclose(ppc.running_mean(succ, 2), [1.0, 0.75, 0.25])
+    rep = tmp_path / "reports"
+    rep.mkdir()
+    for e, auc in ((400, 0.70), (200, 0.72)):               # out of order on purpose
+        (rep / f"internal_m_long_ep{e}.json").write_text(json.dumps({"results": {"rdt": {"auc": auc}}}))
+    (rep / "internal_m_long_notes.json").write_text("{}")   # no _epN: ignored
+    snap_ep, auc = ppc.snapshot_aucs(str(rep / "internal_m_long_*.json"))
+    np.testing.assert_array_equal(snap_ep, [200, 400])
+    np.testing.assert_allclose(auc, [0.72, 0.70])
+    base = rep / "internal_m.json"
+    base.write_text(json.dumps({"results": {"ml": {"auc": 0.69}, "single": {"auc": 0.721}}}))
+    out = tmp_path / "curve.png"
+    assert ppc.main(["--run", str(run), "--reports", str(rep / "internal_m_long_ep*.json"),
+                     "--baseline", str(base), "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    # a missing log or no matching report: one error line, exit 2
+    assert ppc.main(["--run", str(tmp_path / "nope"), "--reports", str(rep / "*.json")]) == 2
+    assert ppc.main(["--run", str(run), "--reports", str(tmp_path / "none_ep*.json")]) == 2
