@@ -182,3 +182,7 @@ def test_plot_policy_curve_reads_the_log_and_the_snapshot_reports(tmp_path):
     # a missing log or no matching report: one error line, exit 2
     assert ppc.main(["--run", str(tmp_path / "nope"), "--reports", str(rep / "*.json")]) == 2
     assert ppc.main(["--run", str(run), "--reports", str(tmp_path / "none_ep*.json")]) == 2
+    # two runs, one glob each; a missing glob is refused
+    assert ppc.main(["--run", str(run), str(run), "--reports", str(rep / "internal_m_long_ep*.json"),
+                     str(rep / "internal_m_long_ep2*.json"), "--out", str(out)]) == 0
+    assert ppc.main(["--run", str(run), str(run), "--reports", str(rep / "*_ep*.json")]) == 2
