@@ -35,6 +35,20 @@ def write_json(path, obj, indent: int = 2) -> Path:
     return path
 
 
+def report_auc(path, variant: str) -> float:
+    """The AUC of ``variant`` in an ``internal_comparison.py`` report; an ``InputError``
+    when the file is missing or holds no AUC for it."""
+    import json
+    from rdt_jax.errors import InputError
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"no report {path}")
+    try:
+        return float(json.loads(p.read_text())["results"][variant]["auc"])
+    except (ValueError, KeyError, TypeError):
+        raise InputError(f"{path} holds no AUC for variant {variant!r}") from None
+
+
 def sequence_paths(data, names) -> list:
     """``data / name`` for each sequence name; prints one error line and exits 2 when any
     folder is missing."""

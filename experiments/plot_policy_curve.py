@@ -18,7 +18,7 @@ import re
 import sys
 from pathlib import Path
 
-from common import ROOT, one_line_errors
+from common import one_line_errors, report_auc
 
 import numpy as np
 
@@ -44,12 +44,8 @@ def snapshot_aucs(pattern: str, variant: str = "rdt") -> tuple[np.ndarray, np.nd
     pts = []
     for f in glob.glob(pattern):
         m = re.search(r"_ep(\d+)\.json$", f)
-        if not m:
-            continue
-        res = json.loads(Path(f).read_text())["results"]
-        if variant not in res:
-            raise InputError(f"{f} has no variant {variant!r}")
-        pts.append((int(m.group(1)), float(res[variant]["auc"])))
+        if m:
+            pts.append((int(m.group(1)), report_auc(f, variant)))
     if not pts:
         raise InputError(f"no report matches {pattern} (names must end in _ep<N>.json)")
     pts.sort()
@@ -88,6 +84,8 @@ def main(argv=None):
     ax[0].set_ylabel("training success rate\n(mean of 10 updates)")
     ax[0].legend(fontsize=8)
     if a.baseline:
+        if not Path(a.baseline).is_file():
+            raise InputError(f"no report {a.baseline}")
         res = json.loads(Path(a.baseline).read_text())["results"]
         for k, (name, style) in enumerate(zip(BASELINES, ("--", "-", ":"))):
             if name in res:

@@ -13,13 +13,11 @@ validation AUC, beside the mean over candidates:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
-from common import one_line_errors, write_json
+from common import one_line_errors, report_auc, write_json
 
 
 def ranks(x) -> np.ndarray:
@@ -35,17 +33,6 @@ def spearman(a, b) -> float:
     if len(ra) < 2 or ra.std() == 0 or rb.std() == 0:
         return float("nan")
     return float(np.corrcoef(ra, rb)[0, 1])
-
-
-def report_auc(path: str, variant: str) -> float:
-    from rdt_jax.errors import InputError
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"no report {path}")
-    try:
-        return float(json.loads(p.read_text())["results"][variant]["auc"])
-    except (ValueError, KeyError, TypeError):
-        raise InputError(f"{path} holds no AUC for variant {variant!r}") from None
 
 
 def parse_candidate(spec: str):
