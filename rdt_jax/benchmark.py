@@ -256,13 +256,23 @@ class SeqResult:
     times: List[np.ndarray] = field(default_factory=list)
     key: str = ""
 
+    def timed_updates(self) -> List[np.ndarray]:
+        """Each run's update times that count towards fps: slot 0 (the init frame) and the
+        first update (compilation, for ours) left out, as ``RunResult.fps`` does; a run
+        with a single update keeps it."""
+        out = []
+        for t in self.times:
+            u = np.asarray(t[1:], np.float64)
+            out.append(u[1:] if len(u) > 1 else u)
+        return out
+
     @property
     def n_updates(self) -> int:
-        return int(sum(max(len(t) - 1, 0) for t in self.times))
+        return int(sum(len(u) for u in self.timed_updates()))
 
     @property
     def seconds(self) -> float:
-        return float(sum(np.sum(t[1:]) for t in self.times if len(t) > 1))
+        return float(sum(u.sum() for u in self.timed_updates()))
 
     def score(self, seq) -> metrics.SeqScore:
         return score_runs(self.boxes, self.runs, seq.gt, seq.valid, self.sequence)
@@ -383,7 +393,8 @@ def cached_run(cache: ResultCache, make_tracker: Callable[[], object], seq, prot
 
 
 def fps_of(results: Iterable[SeqResult]) -> float:
-    """Updates per second of tracker time over results (first update of each run out)."""
+    """Updates per second of tracker time over results (``SeqResult.timed_updates``: the
+    init frame and the first update of each run out)."""
     n, t = 0, 0.0
     for r in results:
         n += r.n_updates

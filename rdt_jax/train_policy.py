@@ -83,6 +83,9 @@ def sample_batch(rs: np.random.RandomState, seqs: List[Canvas], batch: int, min_
     c = seqs[rs.randint(len(seqs))]
     F = len(c.frames)
     ok = usable_frames(c.gt)
+    ok = ok[ok <= F - 2]                    # at least one decision inside the sequence
+    if not len(ok):
+        raise InputError(f"{c.name}: no frame with valid ground truth before its last frame")
     ok = ok[ok < F - min_len] if np.any(ok < F - min_len) else ok[:1]
     starts = rs.choice(ok, batch)
     lengths = np.minimum(rs.randint(min_len, max_len + 1, batch), F - starts)
@@ -101,6 +104,41 @@ def template_starts(rs: np.random.RandomState, c: Canvas, starts: np.ndarray, st
         cand = ok[(ok <= s) & (ok >= s - stale)]
         out[i] = cand[rs.randint(len(cand))] if len(cand) else s
     return out.astype(np.int32)
+
+
+def drift_frames(rs: np.random.RandomState, frames: np.ndarray, lo: int, hi: int,
+                 strength: float, knot: int = 40) -> np.ndarray:
+    """A copy of ``frames`` whose appearance drifts over frames [lo, hi)
+    (``appearance_drift``, an illumination and camera change): a whole-frame colour
+    transform whose parameters change linearly between random knots every ``knot``
+    frames: per-channel gain in [1 - s, 1 + s], offset in [-40 s, 40 s], a mix towards
+    grey up to s, and a Gaussian blur up to 3 s px. The initial template goes stale as
+    the episode goes on, while a template cut later sees the scene as it now looks.
+    ``strength`` s = 0 returns ``frames`` unchanged."""
+    if strength <= 0:
+        return frames
+    s = float(strength)
+    out = np.array(frames, copy=True)
+    lo, hi = max(0, int(lo)), min(len(out), int(hi))
+    n_k = (hi - lo) // knot + 2
+    gain = rs.uniform(1 - s, 1 + s, (n_k, 3)).astype(np.float32)
+    off = rs.uniform(-40 * s, 40 * s, (n_k, 3)).astype(np.float32)
+    grey = rs.uniform(0, s, n_k).astype(np.float32)
+    blur = rs.uniform(0, 3 * s, n_k)
+    for t in range(lo, hi):
+        u = (t - lo) / knot
+        k, a = int(u), u - int(u)
+
+        def lerp(v):
+            return (1 - a) * v[k] + a * v[k + 1]
+        p = out[t].astype(np.float32)
+        q = (1 - lerp(grey)) * p + lerp(grey) * p.mean(2, keepdims=True)
+        q = q * lerp(gain) + lerp(off)
+        sig = float(lerp(blur))
+        if sig > 0.3:
+            q = cv2.GaussianBlur(q, (0, 0), sig)
+        out[t] = np.clip(q, 0, 255).astype(np.uint8)
+    return out
 
 
 def matcher_params(m, weights_path: Optional[str] = None):
@@ -229,14 +267,20 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     iou_replay = max(0, int(cfg.get("iou_replay", 0)))
     mode = str(cfg.get("rollout_mode", "auto"))
     stale = max(0, int(cfg.get("stale_initial", 0)))
+    drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
             tpl = jnp.asarray(template_starts(rs, c, starts, stale)) if stale > 0 else None
+            frames = c.frames
+            if drift > 0:
+                first = int(starts.min()) if tpl is None else int(min(starts.min(), np.min(tpl)))
+                frames = jnp.asarray(drift_frames(rs, np.asarray(c.frames), first,
+                                                  int((starts + lengths).max()), drift))
             horizon = bucket(int(lengths.max()) - 1)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
             t0 = time.time()
-            ro = reinforce.rollout(params._replace(policy=ts.params), c.frames,
+            ro = reinforce.rollout(params._replace(policy=ts.params), frames,
                                    gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
                                    rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl)
             if reward == "iou":      # exact per-state objective: several steps on one rollout
