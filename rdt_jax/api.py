@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rdt_jax import matchers, policy, tracker, weights
+from rdt_jax import datasets, matchers, policy, tracker, weights
 from rdt_jax.config import TrackerConfig
 from rdt_jax.errors import InputError
 
@@ -27,7 +27,8 @@ def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
     """Validate an image and return it as ``(H, W, 3)`` uint8 RGB.
 
     Accepts ``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` and ``(H, W, 4)`` arrays of uint8,
-    uint16 (scaled by 1/257), bool, or float (values in [0, 1] are scaled to [0, 255];
+    uint16, bool, other integers or float, converted as frames read from files are
+    (``datasets.to_uint8``: uint16 / 257, float in [0, 1] scaled to [0, 255], rounded;
     NaN becomes 0). Anything else raises ``InputError``.
     """
     if not isinstance(image, np.ndarray):
@@ -39,21 +40,10 @@ def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
         raise InputError(f"image must have shape (H, W), (H, W, 1), (H, W, 3) or (H, W, 4); got {image.shape}")
     if a.shape[0] < 1 or a.shape[1] < 1:
         raise InputError(f"image is empty: shape {image.shape}")
-    if a.dtype == np.uint8:
-        pass
-    elif a.dtype == np.uint16:
-        a = (a.astype(np.uint32) // 257).astype(np.uint8)
-    elif a.dtype == np.bool_:
-        a = a.astype(np.uint8) * 255
-    elif a.dtype.kind == "f":
-        f = np.nan_to_num(a.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        if f.size and f.max() <= 1.0:
-            f = f * 255.0
-        a = np.clip(f, 0, 255).astype(np.uint8)
-    elif a.dtype.kind in "iu":
-        a = np.clip(a, 0, 255).astype(np.uint8)
-    else:
-        raise InputError(f"unsupported image dtype {image.dtype}")
+    try:
+        a = datasets.to_uint8(a)
+    except TypeError:
+        raise InputError(f"unsupported image dtype {image.dtype}") from None
     if a.ndim == 2:
         a = np.repeat(a[:, :, None], 3, axis=2)
     elif a.shape[2] == 4:

@@ -76,15 +76,32 @@ class SequenceLike(Protocol):
 
 # --------------------------------------------------------------------------- decoding
 
+def to_uint8(img: np.ndarray) -> np.ndarray:
+    """Pixel values as uint8, one rule for decoded files and arrays passed to the API:
+    uint16 -> ``round(v / 257)`` (65535 -> 255), bool -> 0 / 255, other integers clipped
+    to [0, 255], float rounded after scaling by 255 when every finite value is in [0, 1]
+    (NaN -> 0, +inf -> 255, -inf -> 0). Raises ``TypeError`` for other dtypes."""
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype == np.uint16:
+        return np.round(img.astype(np.float32) / 257.0).astype(np.uint8)
+    if img.dtype == np.bool_:
+        return img.astype(np.uint8) * 255
+    if img.dtype.kind == "f":
+        f = img.astype(np.float32)
+        finite = f[np.isfinite(f)]
+        if finite.size == 0 or float(finite.max()) <= 1.0:
+            f = f * 255.0
+        f = np.nan_to_num(f, nan=0.0, posinf=255.0, neginf=0.0)
+        return np.clip(f, 0, 255).round().astype(np.uint8)
+    if img.dtype.kind in "iu":
+        return np.clip(img, 0, 255).astype(np.uint8)
+    raise TypeError(f"unsupported image dtype {img.dtype}")
+
+
 def _to_rgb8(img: np.ndarray) -> np.ndarray:
     """OpenCV's unchanged decode (gray / BGR / BGRA, 8 or 16 bit or float) -> uint8 RGB."""
-    if img.dtype == np.uint16:
-        img = np.round(img.astype(np.float32) / 257.0).astype(np.uint8)  # 65535 -> 255
-    elif img.dtype in (np.float32, np.float64):
-        scale = 255.0 if float(np.nanmax(img, initial=0.0)) <= 1.0 else 1.0
-        img = np.clip(np.nan_to_num(img) * scale, 0, 255).round().astype(np.uint8)
-    elif img.dtype != np.uint8:
-        img = np.clip(img, 0, 255).astype(np.uint8)
+    img = to_uint8(img)
     if img.ndim == 2:
         return np.repeat(img[:, :, None], 3, axis=2)
     c = img.shape[2]

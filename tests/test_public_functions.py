@@ -912,3 +912,17 @@ def test_drift_frames_changes_only_the_range_and_grows_with_strength():
     dev = [np.abs(train_policy.drift_frames(np.random.RandomState(1), frames, 0, 6, s, knot=2)
                   .astype(float) - 100).mean() for s in (0.1, 0.8)]
     assert dev[0] < dev[1]
+
+
+def test_to_uint8_rounds_as_the_api_does():
+    # one rule for frames read from files and arrays given to Tracker.init / update
+    f = np.array([[0.0, 0.6 / 255, 0.5, 1.0, np.nan, np.inf, -np.inf]], np.float32)
+    np.testing.assert_array_equal(datasets.to_uint8(f), [[0, 1, 128, 255, 0, 255, 0]])
+    np.testing.assert_array_equal(datasets.to_uint8(np.array([[128, 129, 65535]], np.uint16)),
+                                  [[0, 1, 255]])                  # round(v / 257)
+    np.testing.assert_array_equal(datasets.to_uint8(np.array([[-5, 300]], np.int32)), [[0, 255]])
+    np.testing.assert_array_equal(datasets.to_uint8(np.array([[True, False]])), [[255, 0]])
+    with pytest.raises(TypeError, match="unsupported image dtype"):
+        datasets.to_uint8(np.zeros((2, 2), np.complex64))
+    img = np.random.RandomState(0).rand(4, 5, 3).astype(np.float32)
+    np.testing.assert_array_equal(api.as_rgb_uint8(img), datasets.to_uint8(img))
