@@ -13,9 +13,10 @@ makes newer templates worth reading raises it, and raises ``ml`` against ``singl
 - ``colour``: ``train_policy.drift_frames``, the option policy training takes as
   ``appearance_drift`` (a whole-frame colour transform and blur whose parameters change
   between random knots every 40 frames).
-- ``rotation``: each frame rotated about its target's centre by an angle that changes
-  between random knots every 40 frames, up to ``45 * strength`` degrees. The centre, and
-  so the ground-truth box, is unchanged (the box is not re-fitted to the rotated target).
+- ``rotation``: ``train_policy.rotate_frames`` (``drift_kind="rotation"`` in policy
+  training): each frame rotated about its target's centre by an angle that changes between
+  random knots every 40 frames, up to ``45 * strength`` degrees. The centre, and so the
+  ground-truth box, is unchanged (the box is not re-fitted to the rotated target).
 
 Defaults: six training sequences, so that nothing here is chosen on validation.
 """
@@ -25,37 +26,14 @@ from pathlib import Path
 
 from common import ROOT, load_quietly, sequence_paths, write_json
 
-import cv2
 import numpy as np
 
 from rdt_jax import metrics
 from rdt_jax.api import Tracker
-from rdt_jax.train_policy import drift_frames, letterbox
+from rdt_jax.train_policy import drift_frames, letterbox, rotate_frames
 
 SEQUENCES = ("Bird1", "Car1", "Dog", "Toy", "Suv", "Human3")
 VARIANTS = ("single", "ml", "oracle")
-
-
-def rotate_frames(rs: np.random.RandomState, frames: np.ndarray, gt: np.ndarray, strength: float,
-                  knot: int = 40) -> np.ndarray:
-    """A copy of ``frames`` (``(F, H, W, 3)``), each rotated about the centre of its
-    ground-truth box (``gt`` ``(F, 4)`` x, y, w, h) by an angle interpolated linearly between
-    knots every ``knot`` frames, drawn in [-45 s, 45 s] degrees; frames without a valid box
-    are left as they are. ``strength`` 0 returns ``frames``."""
-    if strength <= 0:
-        return frames
-    out = np.array(frames, copy=True)
-    angles = rs.uniform(-45 * strength, 45 * strength, len(out) // knot + 2)
-    H, W = out.shape[1:3]
-    for t, g in enumerate(gt):
-        if not np.all(np.isfinite(g)):
-            continue
-        u = t / knot
-        k, a = int(u), u - int(u)
-        centre = (float(g[0] + g[2] / 2), float(g[1] + g[3] / 2))
-        M = cv2.getRotationMatrix2D(centre, (1 - a) * angles[k] + a * angles[k + 1], 1.0)
-        out[t] = cv2.warpAffine(out[t], M, (W, H), borderMode=cv2.BORDER_REFLECT)
-    return out
 
 
 def drifted(canvas, drift: str, strength: float, seed: int) -> np.ndarray:

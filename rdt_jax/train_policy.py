@@ -141,6 +141,28 @@ def drift_frames(rs: np.random.RandomState, frames: np.ndarray, lo: int, hi: int
     return out
 
 
+def rotate_frames(rs: np.random.RandomState, frames: np.ndarray, gt: np.ndarray, strength: float,
+                  knot: int = 40) -> np.ndarray:
+    """A copy of ``frames`` (``(F, H, W, 3)``), each rotated about the centre of its
+    ground-truth box (``gt`` ``(F, 4)`` x, y, w, h) by an angle interpolated linearly between
+    knots every ``knot`` frames, drawn in [-45 s, 45 s] degrees; frames without a valid box
+    are left as they are. ``strength`` 0 returns ``frames``."""
+    if strength <= 0:
+        return frames
+    out = np.array(frames, copy=True)
+    angles = rs.uniform(-45 * strength, 45 * strength, len(out) // knot + 2)
+    H, W = out.shape[1:3]
+    for t, g in enumerate(gt):
+        if not np.all(np.isfinite(g)):
+            continue
+        u = t / knot
+        k, a = int(u), u - int(u)
+        centre = (float(g[0] + g[2] / 2), float(g[1] + g[3] / 2))
+        M = cv2.getRotationMatrix2D(centre, (1 - a) * angles[k] + a * angles[k + 1], 1.0)
+        out[t] = cv2.warpAffine(out[t], M, (W, H), borderMode=cv2.BORDER_REFLECT)
+    return out
+
+
 def matcher_params(m, weights_path: Optional[str] = None):
     if weights_path:
         return weights.load(weights_path)[1]
@@ -268,6 +290,9 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     mode = str(cfg.get("rollout_mode", "auto"))
     stale = max(0, int(cfg.get("stale_initial", 0)))
     drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
+    drift_kind = str(cfg.get("drift_kind", "colour"))
+    if drift_kind not in ("colour", "rotation"):
+        raise ValueError(f"drift_kind must be 'colour' or 'rotation', not {drift_kind!r}")
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
@@ -275,8 +300,11 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             frames = c.frames
             if drift > 0:
                 first = int(starts.min()) if tpl is None else int(min(starts.min(), np.min(tpl)))
-                frames = jnp.asarray(drift_frames(rs, np.asarray(c.frames), first,
-                                                  int((starts + lengths).max()), drift))
+                if drift_kind == "rotation":
+                    frames = jnp.asarray(rotate_frames(rs, np.asarray(c.frames), c.gt, drift))
+                else:
+                    frames = jnp.asarray(drift_frames(rs, np.asarray(c.frames), first,
+                                                      int((starts + lengths).max()), drift))
             horizon = bucket(int(lengths.max()) - 1)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
             t0 = time.time()

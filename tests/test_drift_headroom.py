@@ -10,6 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 
 from experiments import drift_headroom as dh  # noqa: E402
+from rdt_jax import train_policy  # noqa: E402
 from tests.conftest import synthetic_sequences  # noqa: E402
 
 
@@ -18,8 +19,8 @@ def test_rotation_keeps_the_target_centre_and_turns_the_rest():
     frames[:, 20, 30:] = 255                      # a bright ray from the centre to the right
     gt = np.tile([25.0, 15.0, 10.0, 10.0], (3, 1))  # centre (30, 20)
     gt[2] = np.nan
-    assert dh.rotate_frames(np.random.RandomState(0), frames, gt, 0.0) is frames
-    out = dh.rotate_frames(np.random.RandomState(0), frames, gt, 1.0, knot=1)
+    assert train_policy.rotate_frames(np.random.RandomState(0), frames, gt, 0.0) is frames
+    out = train_policy.rotate_frames(np.random.RandomState(0), frames, gt, 1.0, knot=1)
     assert out.shape == frames.shape and out.dtype == np.uint8
     np.testing.assert_array_equal(frames[:, 20, 30:], 255)        # the input is not modified
     assert np.all(out[:2, 20, 30] > 200)                           # the centre stays in place

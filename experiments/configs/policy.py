@@ -40,6 +40,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.iou_steps = 1             # reward="iou": optimiser steps per rollout (its objective is exact per state)
     c.stale_initial = 0         # > 0: each episode's initial template cut up to this many frames before its start
     c.appearance_drift = 0.0    # > 0: the frames' colour and sharpness drift over each episode (train_policy.drift_frames)
+    c.drift_kind = "colour"     # appearance_drift > 0: "colour" (drift_frames) or "rotation" (rotate_frames)
     c.iou_replay = 0            # reward="iou": past decisions drawn from each memory per step (0: none)
     c.rollout_mode = "auto"     # reinforce.rollout_mode: "map" on a CPU, "vmap" (lockstep) on an accelerator
     c.ckpt_every = 5            # rollouts (= updates unless reward="iou" with iou_steps > 1)
