@@ -83,7 +83,7 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
     (NaN -> 0, +inf -> 255, -inf -> 0). Raises ``TypeError`` for other dtypes."""
     if img.dtype == np.uint8:
         return img
-    if img.dtype == np.uint16:
+    if img.dtype.kind == "u" and img.dtype.itemsize == 2:       # either byte order
         return np.round(img.astype(np.float32) / 257.0).astype(np.uint8)
     if img.dtype == np.bool_:
         return img.astype(np.uint8) * 255

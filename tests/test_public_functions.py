@@ -920,6 +920,7 @@ def test_to_uint8_rounds_as_the_api_does():
     np.testing.assert_array_equal(datasets.to_uint8(f), [[0, 1, 128, 255, 0, 255, 0]])
     np.testing.assert_array_equal(datasets.to_uint8(np.array([[128, 129, 65535]], np.uint16)),
                                   [[0, 1, 255]])                  # round(v / 257)
+    np.testing.assert_array_equal(datasets.to_uint8(np.array([[128, 65535]], ">u2")), [[0, 255]])
     np.testing.assert_array_equal(datasets.to_uint8(np.array([[-5, 300]], np.int32)), [[0, 255]])
     np.testing.assert_array_equal(datasets.to_uint8(np.array([[True, False]])), [[255, 0]])
     with pytest.raises(TypeError, match="unsupported image dtype"):
