@@ -30,17 +30,10 @@ import numpy as np
 
 from rdt_jax import metrics
 from rdt_jax.api import Tracker
-from rdt_jax.train_policy import drift_frames, letterbox, rotate_frames
+from rdt_jax.train_policy import DRIFT_KINDS, drift_canvas, letterbox
 
 SEQUENCES = ("Bird1", "Car1", "Dog", "Toy", "Suv", "Human3")
 VARIANTS = ("single", "ml", "oracle")
-
-
-def drifted(canvas, drift: str, strength: float, seed: int) -> np.ndarray:
-    rs = np.random.RandomState(seed)
-    if drift == "colour":
-        return drift_frames(rs, canvas.frames, 0, len(canvas.frames), strength)
-    return rotate_frames(rs, canvas.frames, canvas.gt, strength)
 
 
 def mean_ious(matcher: str, frames: np.ndarray, gt: np.ndarray) -> dict:
@@ -59,7 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--matcher", default="nanotrack")
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("--sequences", nargs="*", default=list(SEQUENCES))
-    ap.add_argument("--drift", choices=("colour", "rotation"), default="colour")
+    ap.add_argument("--drift", choices=DRIFT_KINDS, default="colour")
     ap.add_argument("--strength", type=float, default=0.5)
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
@@ -70,7 +63,8 @@ def main(argv=None) -> int:
     rows = {}
     for path in sequence_paths(a.data, a.sequences):
         c = letterbox(load_quietly(path), max_frames=a.frames + 1)
-        rows[path.name] = mean_ious(a.matcher, drifted(c, a.drift, a.strength, a.seed), c.gt)
+        rows[path.name] = mean_ious(a.matcher, drift_canvas(np.random.RandomState(a.seed), c, a.drift,
+                                                            a.strength), c.gt)
         print(path.name, " ".join(f"{v} {rows[path.name][v]:.3f}" for v in VARIANTS), flush=True)
     mean = {v: float(np.mean([r[v] for r in rows.values()])) for v in VARIANTS}
     print(f"mean ({a.drift} {a.strength:g}): " + " ".join(f"{v} {mean[v]:.3f}" for v in VARIANTS)

@@ -142,17 +142,19 @@ def drift_frames(rs: np.random.RandomState, frames: np.ndarray, lo: int, hi: int
 
 
 def rotate_frames(rs: np.random.RandomState, frames: np.ndarray, gt: np.ndarray, strength: float,
-                  knot: int = 40) -> np.ndarray:
-    """A copy of ``frames`` (``(F, H, W, 3)``), each rotated about the centre of its
-    ground-truth box (``gt`` ``(F, 4)`` x, y, w, h) by an angle interpolated linearly between
-    knots every ``knot`` frames, drawn in [-45 s, 45 s] degrees; frames without a valid box
-    are left as they are. ``strength`` 0 returns ``frames``."""
+                  knot: int = 40, lo: int = 0, hi: Optional[int] = None) -> np.ndarray:
+    """A copy of ``frames`` (``(F, H, W, 3)``), each of frames [lo, hi) (default: all)
+    rotated about the centre of its ground-truth box (``gt`` ``(F, 4)`` x, y, w, h) by an
+    angle interpolated linearly between knots every ``knot`` frames of the sequence, drawn
+    in [-45 s, 45 s] degrees; frames without a valid box are left as they are. The angles
+    do not depend on [lo, hi). ``strength`` 0 returns ``frames``."""
     if strength <= 0:
         return frames
     out = np.array(frames, copy=True)
     angles = rs.uniform(-45 * strength, 45 * strength, len(out) // knot + 2)
     H, W = out.shape[1:3]
-    for t, g in enumerate(gt):
+    for t in range(max(0, lo), len(out) if hi is None else min(len(out), hi)):
+        g = gt[t]
         if not np.all(np.isfinite(g)):
             continue
         u = t / knot
@@ -161,6 +163,22 @@ def rotate_frames(rs: np.random.RandomState, frames: np.ndarray, gt: np.ndarray,
         M = cv2.getRotationMatrix2D(centre, (1 - a) * angles[k] + a * angles[k + 1], 1.0)
         out[t] = cv2.warpAffine(out[t], M, (W, H), borderMode=cv2.BORDER_REFLECT)
     return out
+
+
+DRIFT_KINDS = ("colour", "rotation")
+
+
+def drift_canvas(rs: np.random.RandomState, c: Canvas, kind: str, strength: float, lo: int = 0,
+                 hi: Optional[int] = None) -> np.ndarray:
+    """``c``'s frames under the ``kind`` drift (``DRIFT_KINDS``: ``drift_frames`` or
+    ``rotate_frames``) over frames [lo, hi) (default: all), as a numpy copy."""
+    frames = np.asarray(c.frames)
+    hi = len(frames) if hi is None else hi
+    if kind == "rotation":
+        return rotate_frames(rs, frames, c.gt, strength, lo=lo, hi=hi)
+    if kind == "colour":
+        return drift_frames(rs, frames, lo, hi, strength)
+    raise ValueError(f"drift_kind must be one of {', '.join(DRIFT_KINDS)}, not {kind!r}")
 
 
 def matcher_params(m, weights_path: Optional[str] = None):
@@ -291,8 +309,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     stale = max(0, int(cfg.get("stale_initial", 0)))
     drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
     drift_kind = str(cfg.get("drift_kind", "colour"))
-    if drift_kind not in ("colour", "rotation"):
-        raise ValueError(f"drift_kind must be 'colour' or 'rotation', not {drift_kind!r}")
+    if drift_kind not in DRIFT_KINDS:
+        raise ValueError(f"drift_kind must be one of {', '.join(DRIFT_KINDS)}, not {drift_kind!r}")
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
@@ -300,11 +318,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             frames = c.frames
             if drift > 0:
                 first = int(starts.min()) if tpl is None else int(min(starts.min(), np.min(tpl)))
-                if drift_kind == "rotation":
-                    frames = jnp.asarray(rotate_frames(rs, np.asarray(c.frames), c.gt, drift))
-                else:
-                    frames = jnp.asarray(drift_frames(rs, np.asarray(c.frames), first,
-                                                      int((starts + lengths).max()), drift))
+                frames = jnp.asarray(drift_canvas(rs, c, drift_kind, drift, first,
+                                                  int((starts + lengths).max())))
             horizon = bucket(int(lengths.max()) - 1)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
             t0 = time.time()

@@ -927,3 +927,20 @@ def test_to_uint8_rounds_as_the_api_does():
         datasets.to_uint8(np.zeros((2, 2), np.complex64))
     img = np.random.RandomState(0).rand(4, 5, 3).astype(np.float32)
     np.testing.assert_array_equal(api.as_rgb_uint8(img), datasets.to_uint8(img))
+
+
+def test_drift_canvas_dispatches_and_a_range_leaves_the_angles_as_they_are():
+    frames = np.random.RandomState(2).randint(0, 256, (9, 12, 16, 3)).astype(np.uint8)
+    gt = np.tile([4.0, 3.0, 6.0, 5.0], (9, 1)).astype(np.float32)
+    c = train_policy.Canvas("c", frames, gt)
+    full = train_policy.rotate_frames(np.random.RandomState(0), frames, gt, 0.5, knot=2)
+    part = train_policy.drift_canvas(np.random.RandomState(0), c, "rotation", 0.5, 3, 7)
+    part2 = train_policy.rotate_frames(np.random.RandomState(0), frames, gt, 0.5, knot=2, lo=3, hi=7)
+    np.testing.assert_array_equal(part2[3:7], full[3:7])          # same angles inside the range
+    np.testing.assert_array_equal(part2[[0, 1, 2, 7, 8]], frames[[0, 1, 2, 7, 8]])
+    assert part.shape == frames.shape and np.any(part[3:7] != frames[3:7])
+    np.testing.assert_array_equal(part[:3], frames[:3])
+    colour = train_policy.drift_canvas(np.random.RandomState(0), c, "colour", 0.5, 2, 5)
+    np.testing.assert_array_equal(colour, train_policy.drift_frames(np.random.RandomState(0), frames, 2, 5, 0.5))
+    with pytest.raises(ValueError, match="drift_kind must be one of colour, rotation"):
+        train_policy.drift_canvas(np.random.RandomState(0), c, "shear", 0.5)
