@@ -6,6 +6,8 @@ import hashlib
 import json
 from typing import Tuple
 
+from rdt_jax.errors import InputError
+
 VARIANTS = ("rdt", "ml", "rand", "single", "oracle")
 SCALE_FROM = ("chosen", "initial", "blend")      # TrackerConfig.scale_from
 ADMIT_FROM = ("box", "initial")                 # TrackerConfig.admit_from
@@ -57,19 +59,19 @@ class TrackerConfig:
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
-            raise ValueError(f"unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
+            raise InputError(f"unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
         if self.scale_from not in SCALE_FROM:
-            raise ValueError(f"unknown scale_from {self.scale_from!r}; choose from {', '.join(SCALE_FROM)}")
+            raise InputError(f"unknown scale_from {self.scale_from!r}; choose from {', '.join(SCALE_FROM)}")
         if self.admit_from not in ADMIT_FROM:
-            raise ValueError(f"unknown admit_from {self.admit_from!r}; choose from {', '.join(ADMIT_FROM)}")
+            raise InputError(f"unknown admit_from {self.admit_from!r}; choose from {', '.join(ADMIT_FROM)}")
         if not 0.0 <= self.template_mix <= 1.0:
-            raise ValueError(f"template_mix must be in [0, 1], not {self.template_mix}")
+            raise InputError(f"template_mix must be in [0, 1], not {self.template_mix}")
         if self.pool_size < 1:
-            raise ValueError("pool_size must be >= 1")
+            raise InputError("pool_size must be >= 1")
         if self.interval < 1:
-            raise ValueError("interval must be >= 1")
+            raise InputError("interval must be >= 1")
         if not self.scales:
-            raise ValueError("scales must not be empty")
+            raise InputError("scales must not be empty")
         object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
 
     def replace(self, **kw) -> "TrackerConfig":

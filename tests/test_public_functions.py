@@ -184,8 +184,10 @@ class TestMatcherFor:
         assert api.matcher_for("ncc", p) == api.matchers.get("ncc")
 
     def test_unknown_matcher(self):
-        with pytest.raises(ValueError, match="unknown matcher"):
+        with pytest.raises(InputError, match="unknown matcher"):
             api.matcher_for("no_such_matcher")
+        with pytest.raises(InputError, match="unknown matcher 'no_such_matcher'; choose from .*xcorr_nano"):
+            api.Tracker(matcher="no_such_matcher")
 
 
 class _RecordingTracker(api.Tracker):

@@ -8,6 +8,7 @@ import pytest
 
 from rdt_jax import matchers, policy, tracker
 from rdt_jax.config import TrackerConfig
+from rdt_jax.errors import InputError
 from rdt_jax.matchers.base import PoolOut
 
 
@@ -27,10 +28,12 @@ def test_paper_numbers():
 
 
 def test_bad_config():
-    with pytest.raises(ValueError, match="unknown variant"):
+    with pytest.raises(InputError, match="unknown variant"):
         TrackerConfig(variant="best")
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError, match="interval must be >= 1"):
         TrackerConfig(interval=0)
+    with pytest.raises(InputError, match="pool_size must be >= 1"):
+        TrackerConfig(pool_size=0)
 
 
 def _setup(variant="ml", name="ncc", **kw):

@@ -1,6 +1,7 @@
 """Matcher plug-ins behind one interface (``base.Matcher``); pick one by name."""
 from __future__ import annotations
 
+from rdt_jax.errors import InputError
 from rdt_jax.matchers.base import Matcher, PoolOut
 from rdt_jax.matchers.ncc import NCCMatcher
 from rdt_jax.matchers.ycnn import YCNNMatcher
@@ -30,5 +31,5 @@ def get(name: str, **kw) -> Matcher:
     if isinstance(name, Matcher):
         return name
     if name not in _REGISTRY:
-        raise ValueError(f"unknown matcher {name!r}; choose from {', '.join(names())}")
+        raise InputError(f"unknown matcher {name!r}; choose from {', '.join(names())}")
     return _REGISTRY[name](**kw)
