@@ -248,7 +248,10 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from rdt_jax import __version__
+
     ap = _Parser(prog="rdt", description="RDT visual tracker (JAX)")
+    ap.add_argument("--version", action="version", version=f"rdt-jax {__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("track", help="track one sequence, video file or image folder")
     t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")
@@ -257,18 +260,19 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--save-video", default=None, help="write an annotated .mp4")
     _add_tracker_args(t)
     t.set_defaults(func=cmd_track)
-    e = sub.add_parser("eval", help="one-pass evaluation over sequences")
+    e = sub.add_parser("eval", help="evaluate over sequences: OTB one-pass (OPE), TRE or SRE")
     e.add_argument("roots", nargs="+", help="dataset roots or sequence folders")
     e.add_argument("--output-dir", required=True)
     e.add_argument("--name", default=None, help="results subfolder (default: the variant)")
     e.add_argument("--limit", type=int, default=None, help="only the first N sequences")
-    e.add_argument("--protocol", default="ope", help="ope | tre | sre (OTB toolkit rules)")
+    e.add_argument("--protocol", default="ope", choices=("ope", "tre", "sre"),
+                   help="OTB toolkit rules (default: ope)")
     e.add_argument("--force", action="store_true", help="recompute results found in the cache")
     _add_tracker_args(e)
     e.set_defaults(func=cmd_eval)
     d = sub.add_parser("demo", help="track the shipped clip (or --seq) and write a strip and video")
-    d.add_argument("--seq", default=None)
-    d.add_argument("--output-dir", default="outputs/demo")
+    d.add_argument("--seq", default=None, help="sequence folder or video (default: the shipped clip)")
+    d.add_argument("--output-dir", default="outputs/demo", help="where the strip, video and boxes go")
     _add_tracker_args(d)
     d.set_defaults(func=cmd_demo)
     return ap

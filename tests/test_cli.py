@@ -92,7 +92,8 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--variant", "best", "--matcher", "ncc"], "unknown variant"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--template-mix", "1.5"], "template_mix"),
     (["eval", "/no/such", "--output-dir", "o"], "no such"),
-    (["eval", "{seq}", "--output-dir", "o", "--protocol", "xyz", "--matcher", "ncc"], "unknown protocol"),
+    (["eval", "{seq}", "--output-dir", "o", "--protocol", "xyz", "--matcher", "ncc"], "invalid choice: 'xyz'"),
+    (["track", "{seq}", "--output", "x.txt", "--interval", "0", "--matcher", "ncc"], "interval must be >= 1"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ycnn", "--weights", "/no/w.npz"], "not found"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "/proc/no/v.mp4"], "--save-video"),
     (["track", "{seq}"], "required: --output"),                       # usage errors: one line too
@@ -107,6 +108,12 @@ def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
     lines = r.stderr.strip().splitlines()     # the error is the only line: no usage block,
     assert len(lines) == 1 and lines[0].startswith("rdt: error: "), r.stderr   # no info line
     assert needle in lines[0], r.stderr
+
+
+def test_version():
+    from rdt_jax import __version__
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"rdt-jax {__version__}", (r.stdout, r.stderr)
 
 
 def test_empty_folder_is_a_clear_error(tmp_path):
