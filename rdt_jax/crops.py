@@ -11,7 +11,8 @@ def crop(frame: Array, window: Array, out_size: int, fill: Array) -> Array:
     """Resample the window ``(cx, cy, w, h)`` of ``frame`` to ``(out_size, out_size, 3)``.
 
     Args:
-      frame: ``(H, W, 3)`` float32 (any range; RGB in [0, 255] inside the package).
+      frame: ``(H, W, 3)`` float32 (any range; RGB in [0, 255] inside the package) or
+        uint8 (the gathered pixels are converted to float32; the output is float32).
       window: ``(4,)`` centre ``(cx, cy)`` and size ``(w, h)`` in frame pixels, with pixel
         ``i`` covering ``[i, i + 1)`` so pixel centres sit at ``i + 0.5``.
       out_size: output side in pixels (static).
@@ -43,5 +44,13 @@ def crop(frame: Array, window: Array, out_size: int, fill: Array) -> Array:
 
 
 def mean_colour(frame: Array) -> Array:
-    """``(3,)`` mean colour of an ``(H, W, 3)`` frame (the padding colour)."""
-    return frame.reshape(-1, frame.shape[-1]).mean(0)
+    """``(3,)`` float32 mean colour of an ``(H, W, 3)`` frame (the padding colour).
+
+    Summed down the rows of the ``(H, W * 3)`` view first, then over the columns of each
+    channel: the same value as ``frame.reshape(-1, 3).mean(0)`` (float32 rounding aside),
+    about 4x faster on a CPU, where the strided reduction over ``(H * W, 3)`` cost about
+    4 ms a 1280×720 frame.
+    """
+    h, w, c = frame.shape
+    cols = frame.reshape(h, w * c).astype(jnp.float32).sum(0)
+    return cols.reshape(w, c).sum(0) / (h * w)

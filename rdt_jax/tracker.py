@@ -72,6 +72,18 @@ def to_float_frame(frame: jax.Array) -> jax.Array:
     return jnp.clip(jnp.nan_to_num(f, nan=0.0, posinf=255.0, neginf=0.0), 0.0, 255.0)
 
 
+def prepare_frame(frame: jax.Array) -> jax.Array:
+    """The frame as ``init_state`` and ``step`` read it: a uint8 frame as it is, any other
+    dtype through ``to_float_frame``.
+
+    The frame is only ever read through ``crops.crop`` (which converts the pixels it
+    gathers to float32, exactly) and ``crops.mean_colour``, so a uint8 frame gives the same
+    values as its float32 copy without converting the whole frame each step (about 4 ms a
+    1280×720 frame on 2 CPU cores).
+    """
+    return frame if frame.dtype == jnp.uint8 else to_float_frame(frame)
+
+
 def sanitize_box(box: jax.Array, prev: jax.Array, frame_hw, min_size: float) -> jax.Array:
     """Never NaN, never smaller than ``min_size``, always overlapping the frame.
 
@@ -109,7 +121,7 @@ def box_iou(a: jax.Array, b: jax.Array) -> jax.Array:
 def init_state(params: Params, frame: jax.Array, box_xywh: jax.Array, rng: jax.Array,
                matcher: Matcher, cfg: TrackerConfig) -> TrackerState:
     """State after the initial frame: the pool holds the initial template only."""
-    f = to_float_frame(frame)
+    f = prepare_frame(frame)
     fill = crops.mean_colour(f)
     box = xywh_to_cxcywh(jnp.asarray(box_xywh, jnp.float32))
     box = sanitize_box(box, box, f.shape[:2], cfg.min_size)
@@ -184,7 +196,7 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
 
     ``gt_box`` (``(x, y, w, h)``) is read only by the ``oracle`` variant.
     """
-    f = to_float_frame(frame)
+    f = prepare_frame(frame)
     fill = crops.mean_colour(f)
     rng, k_sel = jax.random.split(state.rng)
     out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)

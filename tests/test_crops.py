@@ -37,3 +37,22 @@ def test_crop_shift_direction():
 def test_mean_colour():
     img = jnp.stack([jnp.full((4, 4), 1.0), jnp.full((4, 4), 2.0), jnp.full((4, 4), 3.0)], -1)
     np.testing.assert_allclose(np.asarray(crops.mean_colour(img)), [1, 2, 3])
+    # uint8, channels not mixed up, a non-square frame: the per-channel mean as float32
+    rs = np.random.RandomState(0)
+    u8 = rs.randint(0, 256, (37, 53, 3)).astype(np.uint8)
+    u8[..., 2] = 255
+    m = crops.mean_colour(jnp.asarray(u8))
+    assert m.dtype == jnp.float32 and m.shape == (3,)
+    np.testing.assert_allclose(np.asarray(m), u8.reshape(-1, 3).astype(np.float64).mean(0), rtol=1e-6)
+    assert abs(float(m[2]) - 255.0) < 1e-3
+
+
+def test_crop_of_uint8_frame_equals_crop_of_its_float_copy():
+    rs = np.random.RandomState(1)
+    u8 = rs.randint(0, 256, (40, 60, 3)).astype(np.uint8)
+    win = jnp.array([5.3, 37.2, 30.0, 21.0])          # hangs off the left edge: padding too
+    fill = jnp.array([10.0, 20.0, 30.0])
+    a = crops.crop(jnp.asarray(u8), win, 17, fill)
+    b = crops.crop(jnp.asarray(u8, jnp.float32), win, 17, fill)
+    assert a.dtype == jnp.float32 and a.shape == (17, 17, 3)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

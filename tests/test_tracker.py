@@ -216,6 +216,30 @@ def test_pool_entries_carry_their_score_against_the_initial_template():
     assert abs(bias[1] - bias[0]) > 1e-4
 
 
+def test_prepare_frame_keeps_uint8_and_sanitises_float():
+    u8 = jnp.asarray(_textured_square_frame(0))
+    assert tracker.prepare_frame(u8) is u8
+    f = jnp.array([[[np.nan, np.inf, -np.inf], [300.0, -4.0, 7.5]]], jnp.float32)
+    out = tracker.prepare_frame(f)
+    assert out.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(out), [[[0, 255, 0], [255, 0, 7.5]]])
+
+
+def test_step_on_uint8_frame_equals_step_on_its_float_copy():
+    m = matchers.get("ncc")
+    cfg = TrackerConfig(variant="ml", interval=1)      # admits a template on every step
+    p = tracker.Params({}, None)
+    f0, f1 = _textured_square_frame(3), np.roll(_textured_square_frame(3), (4, -3), (0, 1))
+    box = jnp.array([55.0, 58.0, 40.0, 40.0])          # near enough the edge to pad
+    outs = []
+    for conv in (lambda a: jnp.asarray(a), lambda a: jnp.asarray(a, jnp.float32)):
+        st = tracker.init_state(p, conv(f0), box, jax.random.PRNGKey(0), m, cfg)
+        st, b, info = tracker.step(p, st, conv(f1), m, cfg)
+        outs.append((np.asarray(b), np.asarray(info.maps), np.asarray(st.crops)))
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)
+
+
 def _textured_square_frame(seed: int) -> np.ndarray:
     """A 160×160 grey uint8 frame with a smooth random 40×40 texture at (60, 60)."""
     import cv2
