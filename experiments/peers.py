@@ -119,7 +119,7 @@ class OpenCVTracker:
 
     def init(self, image_rgb, box) -> None:
         self._t = self._factory()
-        img = np.ascontiguousarray(np.asarray(image_rgb)[:, :, ::-1])
+        img = datasets.swap_red_blue(np.asarray(image_rgb))
         b = np.asarray(box, np.float64)
         if self.api == "legacy":
             r = tuple(float(v) for v in b)
@@ -132,7 +132,7 @@ class OpenCVTracker:
         self.failures = 0
 
     def update(self, image_rgb):
-        img = np.ascontiguousarray(np.asarray(image_rgb)[:, :, ::-1])
+        img = datasets.swap_red_blue(np.asarray(image_rgb))
         ok, r = self._t.update(img)
         r = np.asarray(r, np.float64).reshape(-1)
         if r.size == 4 and np.all(np.isfinite(r)) and r[2] > 0 and r[3] > 0:

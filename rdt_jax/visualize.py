@@ -7,13 +7,15 @@ from typing import Optional
 import cv2
 import numpy as np
 
+from rdt_jax.datasets import swap_red_blue
+
 PRED = (0, 0, 255)   # BGR red
 GT = (0, 200, 0)     # BGR green
 
 
 def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "") -> np.ndarray:
     """BGR copy of ``frame_rgb`` with the predicted box (red) and ground truth (green)."""
-    img = np.ascontiguousarray(frame_rgb[:, :, ::-1])
+    img = swap_red_blue(np.asarray(frame_rgb))
     t = max(1, round(max(img.shape[:2]) / 300))
     if gt is not None and np.all(np.isfinite(gt)) and gt[2] > 0 and gt[3] > 0:
         x, y, w, h = [int(round(v)) for v in gt]

@@ -54,6 +54,20 @@ class TestAsRgbUint8:
         np.testing.assert_array_equal(out, [[[30, 20, 10]]])
         assert out.flags.c_contiguous          # a reversed view would not be
 
+    def test_bgra_drops_alpha_and_reverses_channels(self):
+        img = np.array([[[10, 20, 30, 0], [40, 50, 60, 255]]], np.uint8)
+        out = api.as_rgb_uint8(img, color="bgr")
+        np.testing.assert_array_equal(out, [[[30, 20, 10], [60, 50, 40]]])
+        assert out.shape == (1, 2, 3) and out.flags.c_contiguous
+
+    def test_non_contiguous_input(self):
+        base = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(4, 6, 3)
+        view = base[::2, ::3]                  # strided: (2, 2, 3)
+        for color, ref in (("rgb", view), ("bgr", view[:, :, ::-1])):
+            out = api.as_rgb_uint8(view, color=color)
+            np.testing.assert_array_equal(out, ref)
+            assert out.flags.c_contiguous
+
     def test_uint16_scaled_by_1_over_257(self):
         # 65535 / 257 = 255, 257 / 257 = 1, 514 / 257 = 2, 0 -> 0
         img = np.array([[0, 257, 514, 65535]], np.uint16)
@@ -914,6 +928,17 @@ def test_drift_frames_changes_only_the_range_and_grows_with_strength():
     dev = [np.abs(train_policy.drift_frames(np.random.RandomState(1), frames, 0, 6, s, knot=2)
                   .astype(float) - 100).mean() for s in (0.1, 0.8)]
     assert dev[0] < dev[1]
+
+
+def test_swap_red_blue():
+    img = np.array([[[1, 2, 3], [4, 5, 6]]], np.uint8)
+    out = datasets.swap_red_blue(img)
+    np.testing.assert_array_equal(out, [[[3, 2, 1], [6, 5, 4]]])
+    assert out.dtype == np.uint8 and out.flags.c_contiguous and out is not img
+    np.testing.assert_array_equal(datasets.swap_red_blue(out), img)     # its own inverse
+    np.testing.assert_array_equal(datasets.swap_red_blue(img[:, ::-1]), [[[6, 5, 4], [3, 2, 1]]])
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        datasets.swap_red_blue(np.zeros((2, 2, 4), np.uint8))
 
 
 def test_to_uint8_rounds_as_the_api_does():
