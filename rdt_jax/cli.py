@@ -9,6 +9,7 @@ import argparse
 import os
 import platform
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import List, Optional
@@ -176,8 +177,9 @@ def cmd_eval(args) -> int:
     key = trk.fingerprint()
     seqs, results, n_cached = [], [], 0
     from tqdm import tqdm
-    bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False,
-               disable=not sys.stderr.isatty())
+    quiet = not sys.stderr.isatty() and os.environ.get("RDT_PROGRESS") != "1"
+    bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
+    t_start = time.time()
     try:
         for p in bar:
             with warnings.catch_warnings():
@@ -191,6 +193,10 @@ def cmd_eval(args) -> int:
                 evaluation.write_boxes(outdir / f"{seq.name}.txt", res.boxes[0])
             seqs.append(seq)
             results.append(res)
+            if quiet:     # a log, not a terminal: one line per sequence instead of a bar
+                print(f"rdt eval: {len(results)}/{len(paths)} {seq.name} "
+                      f"{'(cached)' if cached else 'done'}, {time.time() - t_start:.0f} s",
+                      file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
     finally:

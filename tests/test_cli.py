@@ -49,6 +49,10 @@ def test_eval_writes_results_and_summary(seqdir, tmp_path):
     assert set(s["sequences"]) == {"syn1", "syn2"}
     assert 0.3 < s["auc"] <= 1.0
     assert "mean" in r.stdout
+    # not a terminal: one progress line per sequence on stderr, in order, no bar
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("rdt eval: ")]
+    assert [ln.split()[2:4] for ln in lines] == [["1/2", "syn1"], ["2/2", "syn2"]], r.stderr
+    assert all(ln.split()[4] == "done," for ln in lines)
 
 
 def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
@@ -63,6 +67,7 @@ def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
     assert (tmp_path / "ml" / "tre" / "syn1.npz").is_file()
     r2 = run(*args)                   # --force is checked in test_benchmark (cached_run)
     assert r2.returncode == 0 and "from the cache" in r2.stdout
+    assert "rdt eval: 1/1 syn1 (cached)" in r2.stderr
     assert json.loads((tmp_path / "ml" / "summary_tre.json").read_text())["auc"] == s["auc"]
 
 
