@@ -24,6 +24,13 @@ from rdt_jax.errors import InputError
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
+# Part of every fingerprint (the result caches' key): raised whenever a code change moves
+# the boxes of an unchanged tracker, so that no cache serves boxes the code no longer gives.
+# 2: the padding colour's float32 sum runs down the rows first (crops.mean_colour), which
+# moves boxes by about 0.002 px where a crop leaves the frame, and trajectories with them.
+BOXES_REVISION = 2
+
+
 def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
     """Validate an image and return it as ``(H, W, 3)`` uint8 RGB.
 
@@ -266,7 +273,8 @@ class Tracker:
         except Exception:   # noqa: BLE001 - a matcher class without defaults
             mkey = repr(m)
         h = hashlib.sha1(json.dumps({"matcher": mkey, "config": self.config.to_dict(),
-                                     "policy": repr(self.policy_net), "seed": self.seed}, sort_keys=True).encode())
+                                     "policy": repr(self.policy_net), "seed": self.seed,
+                                     "revision": BOXES_REVISION}, sort_keys=True).encode())
         for leaf in jax.tree_util.tree_leaves(self.params):
             a = np.asarray(leaf)
             h.update(str((a.shape, a.dtype)).encode())

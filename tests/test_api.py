@@ -164,3 +164,9 @@ def test_fingerprint_tells_matcher_options_and_configs_apart():
     assert a == Tracker(matcher=NCCMatcher(), variant="ml").fingerprint()
     assert a != Tracker(matcher=NCCMatcher(template_size=40), variant="ml").fingerprint()
     assert a != Tracker(matcher="ncc", variant="single").fingerprint()
+    from rdt_jax import api
+    try:                                  # the code revision of the boxes is part of the key
+        api.BOXES_REVISION += 1
+        assert Tracker(matcher="ncc", variant="ml").fingerprint() != a
+    finally:
+        api.BOXES_REVISION -= 1
