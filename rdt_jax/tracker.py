@@ -78,8 +78,7 @@ def prepare_frame(frame: jax.Array) -> jax.Array:
 
     The frame is only ever read through ``crops.crop`` (which converts the pixels it
     gathers to float32, exactly) and ``crops.mean_colour``, so a uint8 frame gives the same
-    values as its float32 copy without converting the whole frame each step (about 4 ms a
-    1280×720 frame on 2 CPU cores).
+    crops as its float32 copy, and no float32 copy of the whole frame is made each step.
     """
     return frame if frame.dtype == jnp.uint8 else to_float_frame(frame)
 

@@ -230,7 +230,7 @@ def test_step_on_uint8_frame_equals_step_on_its_float_copy():
     cfg = TrackerConfig(variant="ml", interval=1)      # admits a template on every step
     p = tracker.Params({}, None)
     f0, f1 = _textured_square_frame(3), np.roll(_textured_square_frame(3), (4, -3), (0, 1))
-    box = jnp.array([55.0, 58.0, 40.0, 40.0])          # near enough the edge to pad
+    box = jnp.array([2.0, 2.0, 40.0, 40.0])            # the search crops leave the frame: padding
     outs = []
     for conv in (lambda a: jnp.asarray(a), lambda a: jnp.asarray(a, jnp.float32)):
         st = tracker.init_state(p, conv(f0), box, jax.random.PRNGKey(0), m, cfg)
