@@ -91,10 +91,14 @@ def _make_tracker(args):
                                    policy_weights=pw, **over)
 
 
+def _bars_off() -> bool:
+    """No progress bars when stderr is not a terminal, unless ``RDT_PROGRESS=1``."""
+    return not sys.stderr.isatty() and os.environ.get("RDT_PROGRESS") != "1"
+
+
 def _progress(total, desc):
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="frame", leave=False,
-                disable=not sys.stderr.isatty() and os.environ.get("RDT_PROGRESS") != "1")
+    return tqdm(total=total, desc=desc, unit="frame", leave=False, disable=_bars_off())
 
 
 def cmd_track(args) -> int:
@@ -177,7 +181,7 @@ def cmd_eval(args) -> int:
     key = trk.fingerprint()
     seqs, results, n_cached = [], [], 0
     from tqdm import tqdm
-    quiet = not sys.stderr.isatty() and os.environ.get("RDT_PROGRESS") != "1"
+    quiet = _bars_off()
     bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
     t_start = time.time()
     try:

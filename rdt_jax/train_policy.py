@@ -168,17 +168,22 @@ def rotate_frames(rs: np.random.RandomState, frames: np.ndarray, gt: np.ndarray,
 DRIFT_KINDS = ("colour", "rotation")
 
 
+def check_drift_kind(kind: str) -> str:
+    """``kind`` if it is one of ``DRIFT_KINDS``; otherwise a ``ValueError`` naming them."""
+    if kind not in DRIFT_KINDS:
+        raise ValueError(f"drift_kind must be one of {', '.join(DRIFT_KINDS)}, not {kind!r}")
+    return kind
+
+
 def drift_canvas(rs: np.random.RandomState, c: Canvas, kind: str, strength: float, lo: int = 0,
                  hi: Optional[int] = None) -> np.ndarray:
     """``c``'s frames under the ``kind`` drift (``DRIFT_KINDS``: ``drift_frames`` or
     ``rotate_frames``) over frames [lo, hi) (default: all), as a numpy copy."""
     frames = np.asarray(c.frames)
     hi = len(frames) if hi is None else hi
-    if kind == "rotation":
+    if check_drift_kind(kind) == "rotation":
         return rotate_frames(rs, frames, c.gt, strength, lo=lo, hi=hi)
-    if kind == "colour":
-        return drift_frames(rs, frames, lo, hi, strength)
-    raise ValueError(f"drift_kind must be one of {', '.join(DRIFT_KINDS)}, not {kind!r}")
+    return drift_frames(rs, frames, lo, hi, strength)
 
 
 def matcher_params(m, weights_path: Optional[str] = None):
@@ -308,9 +313,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     mode = str(cfg.get("rollout_mode", "auto"))
     stale = max(0, int(cfg.get("stale_initial", 0)))
     drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
-    drift_kind = str(cfg.get("drift_kind", "colour"))
-    if drift_kind not in DRIFT_KINDS:
-        raise ValueError(f"drift_kind must be one of {', '.join(DRIFT_KINDS)}, not {drift_kind!r}")
+    drift_kind = check_drift_kind(str(cfg.get("drift_kind", "colour")))
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
