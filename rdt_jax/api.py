@@ -232,9 +232,28 @@ class Tracker:
         img = as_rgb_uint8(image, self.color)
         b = check_box(box, img.shape[:2])
         self._rng, k = jax.random.split(self._rng)
-        self.state = tracker.init_state(self.params, jnp.asarray(img), jnp.asarray(b), k,
+        self.state = tracker.init_state(self.params, self._on_device(img), jnp.asarray(b), k,
                                         self.matcher, self.config)
+        jax.block_until_ready(self.state)   # the frame's memory may be the caller's (_on_device)
         self.info = None
+
+    def _on_device(self, img: np.ndarray) -> jax.Array:
+        """``img`` as a JAX array, without copying it where the backend allows.
+
+        An ``ALIGN``-byte aligned frame (the loaders' and ``color="bgr"``'s are) is passed
+        as it is: on the CPU backend the array then shares its memory. Any other frame is
+        first copied into a buffer this tracker keeps and reuses (about 0.2 ms at
+        1280×720, where ``jnp.asarray``'s copy takes 0.5-0.8 ms). Either way the caller
+        must wait for the step that reads it to finish before the memory is written again:
+        ``init`` and ``update`` do.
+        """
+        if not datasets.is_aligned(img):
+            buf = getattr(self, "_frame_buf", None)
+            if buf is None or buf.shape != img.shape:
+                buf = self._frame_buf = datasets.aligned_empty(img.shape, img.dtype)
+            np.copyto(buf, img)
+            img = buf
+        return jax.device_put(img)
 
     def update(self, image, gt_box: Optional[Sequence[float]] = None) -> Tuple[float, float, float, float]:
         """Track one frame; returns ``(x, y, w, h)`` floats. ``gt_box`` only for ``oracle``."""
@@ -246,8 +265,9 @@ class Tracker:
             if gt_box is None:
                 raise InputError("variant 'oracle' picks templates by ground truth: pass gt_box")
             gt = jnp.asarray(np.nan_to_num(np.asarray(gt_box, np.float32)))
-        self.state, box, self.info = tracker.step(self.params, self.state, jnp.asarray(img),
+        self.state, box, self.info = tracker.step(self.params, self.state, self._on_device(img),
                                                   self.matcher, self.config, gt, self.policy_net)
+        jax.block_until_ready((self.state, self.info))   # before the frame's memory is reused
         return tuple(float(v) for v in np.asarray(box))
 
     def track(self, frames: Iterable, box: Sequence[float], gt: Optional[np.ndarray] = None) -> np.ndarray:

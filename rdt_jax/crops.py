@@ -54,3 +54,33 @@ def mean_colour(frame: Array) -> Array:
     h, w, c = frame.shape
     cols = frame.reshape(h, w * c).astype(jnp.float32).sum(0)
     return cols.reshape(w, c).sum(0) / (h * w)
+
+
+def window_inside(window: Array, frame_hw) -> Array:
+    """True where ``crop(frame, window, n, fill)`` reads no pixel outside the frame, for
+    any ``n``: its bilinear samples, and their right/lower neighbours, all lie inside.
+
+    Conservative by a pixel (the samples run from ``cx - w/2 - 0.5`` to ``cx + w/2 - 0.5``
+    in pixel-index coordinates, and the gather reads one more to the right and below), so
+    float rounding cannot make it wrong; a non-finite window is never inside.
+    """
+    h_img, w_img = frame_hw
+    cx, cy = window[..., 0], window[..., 1]
+    hw, hh = jnp.abs(window[..., 2]) / 2, jnp.abs(window[..., 3]) / 2
+    return ((cx - hw >= 1.5) & (cx + hw <= w_img - 1.5)
+            & (cy - hh >= 1.5) & (cy + hh <= h_img - 1.5))
+
+
+def padding_colour(frame: Array, windows: Array | None) -> Array:
+    """The ``fill`` for crops of ``windows`` (``(K, 4)``): ``mean_colour(frame)`` when one
+    of them reaches outside the frame, else zeros, which no such crop reads.
+
+    Either way the crops are those ``mean_colour``'s fill gives, bit for bit; the mean
+    (a pass over the whole frame, about 1 ms at 1280×720 on a CPU) is only computed when
+    it is read (``lax.cond``: a real branch when tracking; under ``vmap`` both branches
+    run and nothing is saved). ``windows=None`` (not known) always computes it.
+    """
+    if windows is None:
+        return mean_colour(frame)
+    inside = jnp.all(window_inside(windows, frame.shape[:2]))
+    return jax.lax.cond(inside, lambda f: jnp.zeros((3,), jnp.float32), mean_colour, frame)

@@ -99,13 +99,37 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
     raise TypeError(f"unsupported image dtype {img.dtype}")
 
 
+ALIGN = 64   # bytes: XLA's CPU backend takes a host array this aligned without a copy
+
+
+def aligned_empty(shape, dtype=np.uint8) -> np.ndarray:
+    """An uninitialised C-contiguous array whose data starts on an ``ALIGN``-byte boundary.
+
+    ``jax.device_put`` of such an array on the CPU backend uses its memory as it is; an
+    unaligned one is copied (about 0.5 ms for a 1280×720 frame on 2 CPU cores).
+    """
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape)) * dtype.itemsize
+    raw = np.empty(n + ALIGN, np.uint8)
+    off = (-raw.ctypes.data) % ALIGN
+    return raw[off:off + n].view(dtype).reshape(shape)
+
+
+def is_aligned(a: np.ndarray) -> bool:
+    """C-contiguous with its data on an ``ALIGN``-byte boundary (see ``aligned_empty``)."""
+    return a.flags.c_contiguous and a.ctypes.data % ALIGN == 0
+
+
 def swap_red_blue(img: np.ndarray) -> np.ndarray:
-    """A contiguous copy of an ``(H, W, 3)`` uint8 image with its first and last channels
-    swapped (BGR <-> RGB). ``cv2.cvtColor`` does it in about 0.2 ms for a 1280×720 frame,
-    where ``np.ascontiguousarray(img[:, :, ::-1])`` takes 3 to 7 ms on 2 CPU cores."""
+    """A contiguous, ``ALIGN``-byte aligned copy of an ``(H, W, 3)`` uint8 image with its
+    first and last channels swapped (BGR <-> RGB). ``cv2.cvtColor`` does it in about 0.2 ms
+    for a 1280×720 frame, where ``np.ascontiguousarray(img[:, :, ::-1])`` takes 3 to 7 ms
+    on 2 CPU cores."""
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"swap_red_blue needs an (H, W, 3) image, got shape {img.shape}")
-    return cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2RGB)
+    out = aligned_empty(img.shape, img.dtype)
+    cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2RGB, dst=out)
+    return out
 
 
 def _to_rgb8(img: np.ndarray) -> np.ndarray:

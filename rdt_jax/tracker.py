@@ -121,9 +121,9 @@ def init_state(params: Params, frame: jax.Array, box_xywh: jax.Array, rng: jax.A
                matcher: Matcher, cfg: TrackerConfig) -> TrackerState:
     """State after the initial frame: the pool holds the initial template only."""
     f = prepare_frame(frame)
-    fill = crops.mean_colour(f)
     box = xywh_to_cxcywh(jnp.asarray(box_xywh, jnp.float32))
     box = sanitize_box(box, box, f.shape[:2], cfg.min_size)
+    fill = crops.padding_colour(f, matcher.template_window(box)[None])
     crop = matcher.crop_template(f, box, fill)
     emb = matcher.pool_embed(params.matcher, crop)
     n = effective_pool_size(cfg)
@@ -196,7 +196,7 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     ``gt_box`` (``(x, y, w, h)``) is read only by the ``oracle`` variant.
     """
     f = prepare_frame(frame)
-    fill = crops.mean_colour(f)
+    fill = crops.padding_colour(f, matcher.crop_windows(state.box, cfg))
     rng, k_sel = jax.random.split(state.rng)
     out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)
     extra = policy.template_features(state.valid, state.ages, out.boxes, cfg.interval)
@@ -224,7 +224,8 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     if effective_pool_size(cfg) > 1:
         def admit_here(s):      # cut at the box TrackerConfig.admit_from names
             at = box if cfg.admit_from == "box" else sanitize_box(out.boxes[0], box, f.shape[:2], cfg.min_size)
-            return admit(params, s, f, at, fill, matcher, cfg)
+            fill_at = crops.padding_colour(f, matcher.template_window(at)[None])
+            return admit(params, s, f, at, fill_at, matcher, cfg)
         new = jax.lax.cond(idx % cfg.interval == 0, admit_here, lambda s: s, new)
     info = StepInfo(a, sc, pi, out.peaks, out.boxes,
                     out.maps, state.valid, extra)

@@ -170,3 +170,29 @@ def test_fingerprint_tells_matcher_options_and_configs_apart():
         assert Tracker(matcher="ncc", variant="ml").fingerprint() != a
     finally:
         api.BOXES_REVISION -= 1
+
+
+def test_frames_aligned_or_not_track_alike_and_stay_the_callers():
+    """``update`` takes an aligned frame without a copy and copies any other into a
+    buffer it reuses: the boxes are the same either way, and the caller's frames are
+    never written."""
+    from rdt_jax import datasets
+    s = synthetic.make_sequence(4, n_frames=6, size=(120, 90), target_size=(24, 24))
+    frames = [s.frame(i) for i in range(6)]
+    aligned, unaligned = [], []
+    for f in frames:
+        a = datasets.aligned_empty(f.shape)
+        a[...] = f
+        aligned.append(a)
+        raw = np.empty(f.nbytes + 1, np.uint8)[1:].reshape(f.shape)   # odd address
+        raw[...] = f
+        unaligned.append(raw)
+    assert all(datasets.is_aligned(a) for a in aligned) and not any(datasets.is_aligned(u) for u in unaligned)
+    before = [u.copy() for u in unaligned]
+    ta, tu = Tracker(matcher="ncc", variant="ml"), Tracker(matcher="ncc", variant="ml")
+    np.testing.assert_array_equal(ta.track(aligned, s.gt[0]), tu.track(unaligned, s.gt[0]))
+    for u, b in zip(unaligned, before):
+        np.testing.assert_array_equal(u, b)
+    # a frame of another size after the first: the buffer follows it
+    tu.init(unaligned[0][:80, :100], s.gt[0])
+    assert np.all(np.isfinite(tu.update(unaligned[1][:80, :100])))

@@ -1,3 +1,4 @@
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -56,3 +57,45 @@ def test_crop_of_uint8_frame_equals_crop_of_its_float_copy():
     b = crops.crop(jnp.asarray(u8, jnp.float32), win, 17, fill)
     assert a.dtype == jnp.float32 and a.shape == (17, 17, 3)
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_window_inside_by_hand():
+    hw = (100, 200)                                     # (H, W)
+    w = jnp.array([[100.0, 50.0, 20.0, 10.0],          # well inside
+                   [11.4, 50.0, 20.0, 10.0],           # left edge at 1.4 px: out (margin 1.5)
+                   [11.5, 50.0, 20.0, 10.0],           # left edge at 1.5 px: in
+                   [188.5, 50.0, 20.0, 10.0],          # right edge at 198.5 = W - 1.5: in
+                   [188.6, 50.0, 20.0, 10.0],          # right edge past it: out
+                   [100.0, 94.0, 20.0, 10.0],          # bottom edge at 99 > H - 1.5: out
+                   [100.0, 50.0, -20.0, 10.0],         # a negative size counts by its extent
+                   [np.nan, 50.0, 20.0, 10.0]])        # never inside
+    got = np.asarray(crops.window_inside(w, hw))
+    np.testing.assert_array_equal(got, [True, False, True, True, False, False, True, False])
+    assert crops.window_inside(w, hw).shape == (8,)
+
+
+def test_padding_colour_is_the_mean_only_where_a_crop_reads_it():
+    rs = np.random.RandomState(2)
+    u8 = jnp.asarray(rs.randint(0, 256, (48, 64, 3)).astype(np.uint8))
+    mean = crops.mean_colour(u8)
+    inside = jnp.array([[32.0, 24.0, 20.0, 16.0]])
+    outside = jnp.array([[32.0, 24.0, 20.0, 16.0], [3.0, 24.0, 20.0, 16.0]])
+    np.testing.assert_array_equal(np.asarray(crops.padding_colour(u8, inside)), 0.0)
+    np.testing.assert_array_equal(np.asarray(crops.padding_colour(u8, outside)), np.asarray(mean))
+    np.testing.assert_array_equal(np.asarray(crops.padding_colour(u8, None)), np.asarray(mean))
+    assert crops.padding_colour(u8, inside).dtype == jnp.float32
+    # whatever the window, its crop with padding_colour's fill is its crop with the mean, bit
+    # for bit: random sizes, one edge of the window within 3 px of the same edge of the frame
+    # (where a bound half a pixel too loose reads the padding), the other coordinate anywhere
+    fill_of = jax.jit(crops.padding_colour)
+    crop = jax.jit(crops.crop, static_argnums=2)
+    for _ in range(300):
+        w, h = rs.uniform(2, 40, 2)
+        cx, cy = rs.uniform(0, 64), rs.uniform(0, 48)
+        side, e = rs.randint(4), rs.uniform(-1.0, 3.0)     # edge's distance into the frame
+        cx = [e + w / 2, 64 - e - w / 2, cx, cx][side]
+        cy = [cy, cy, e + h / 2, 48 - e - h / 2][side]
+        win = jnp.asarray([cx, cy, w, h], jnp.float32)
+        n = int(rs.choice([5, 16, 31, 127]))
+        np.testing.assert_array_equal(np.asarray(crop(u8, win, n, fill_of(u8, win[None]))),
+                                      np.asarray(crop(u8, win, n, mean)))

@@ -930,11 +930,23 @@ def test_drift_frames_changes_only_the_range_and_grows_with_strength():
     assert dev[0] < dev[1]
 
 
+def test_aligned_empty_and_is_aligned():
+    for shape, dtype in [((3, 5, 3), np.uint8), ((7,), np.float32), ((720, 1280, 3), np.uint8)]:
+        a = datasets.aligned_empty(shape, dtype)
+        assert a.shape == shape and a.dtype == dtype and a.flags.c_contiguous
+        assert a.ctypes.data % datasets.ALIGN == 0 and datasets.is_aligned(a)
+    assert datasets.ALIGN == 64
+    raw = datasets.aligned_empty((65,))
+    assert not datasets.is_aligned(raw[1:])                             # one byte off
+    assert not datasets.is_aligned(datasets.aligned_empty((4, 4))[:, ::2])   # not contiguous
+
+
 def test_swap_red_blue():
     img = np.array([[[1, 2, 3], [4, 5, 6]]], np.uint8)
     out = datasets.swap_red_blue(img)
     np.testing.assert_array_equal(out, [[[3, 2, 1], [6, 5, 4]]])
     assert out.dtype == np.uint8 and out.flags.c_contiguous and out is not img
+    assert datasets.is_aligned(out)                                      # device_put takes it as it is
     np.testing.assert_array_equal(datasets.swap_red_blue(out), img)     # its own inverse
     np.testing.assert_array_equal(datasets.swap_red_blue(img[:, ::-1]), [[[6, 5, 4], [3, 2, 1]]])
     with pytest.raises(ValueError, match=r"\(H, W, 3\)"):

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rdt_jax import matchers, policy, tracker
+from rdt_jax import crops, matchers, policy, tracker
 from rdt_jax.config import TrackerConfig
 from rdt_jax.errors import InputError
 from rdt_jax.matchers.base import PoolOut
@@ -397,3 +397,69 @@ def test_evaluate_pool_shares_search_crops_exactly(kw):
     np.testing.assert_allclose(np.asarray(batched.boxes[0]), want_boxes, rtol=1e-5, atol=1e-4)
     flipped, _, _ = _reference_pool(m, {}, f[::-1], box, pool, fill, cfg)
     np.testing.assert_allclose(np.asarray(batched.boxes[1]), flipped, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("name,kw", [("ncc", {}), ("ncc", {"shift_include_center": True, "scales": (1.2, 1.0, 0.8)}),
+                                     ("nanotrack", {})])
+def test_crop_windows_list_every_crop_evaluate_pool_makes(name, kw):
+    """Every window ``evaluate_pool`` crops (recorded from inside the jitted call) is one
+    that ``crop_windows`` lists, so the padding colour is computed whenever a crop reads it;
+    with templates that pick different scales, so that several scales' shifts are cut."""
+    base = type(matchers.get(name))
+    seen = []
+
+    class Recording(base):
+        def crop_search(self, frame, window, fill):
+            jax.debug.callback(lambda w: seen.append(np.asarray(w).reshape(-1, 4)), window)
+            return super().crop_search(frame, window, fill)
+    m = Recording()
+    cfg = TrackerConfig(variant="ml", **kw)
+    params = m.pretrained_params() if hasattr(m, "pretrained_params") else m.init_params(jax.random.PRNGKey(0))
+    rs = np.random.RandomState(6)
+    f = jnp.asarray((rs.rand(240, 320, 3) * 255).astype(np.uint8))
+    box = jnp.array([150.0, 110.0, 30.0, 24.0])
+    ts = [m.crop_template(f, box * jnp.array([1, 1, s, s]), crops.mean_colour(f)) for s in (1.0, 0.7, 1.4)]
+    pool = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[m.pool_embed(params, t) for t in ts])
+    jax.block_until_ready(jax.jit(lambda b: m.evaluate_pool(params, f, b, pool, crops.mean_colour(f), cfg))(box))
+    jax.effects_barrier()
+    listed = np.asarray(m.crop_windows(box, cfg))
+    assert listed.ndim == 2 and listed.shape[1] == 4
+    cropped = np.concatenate(seen)
+    assert len(cropped) >= 2 if name == "ncc" else len(cropped) >= 1
+    for w in cropped:
+        assert np.min(np.abs(listed - w).max(1)) < 1e-3, (w, listed)
+
+
+def test_crop_windows_unknown_for_a_matcher_with_its_own_evaluate_pool():
+    class Own(type(matchers.get("ncc"))):
+        def evaluate_pool(self, params, frame, box, pool, fill, cfg):
+            return super().evaluate_pool(params, frame, box, pool, fill, cfg)
+    assert Own().crop_windows(jnp.array([50.0, 50.0, 10.0, 10.0]), TrackerConfig()) is None
+    assert matchers.get("ncc").crop_windows(jnp.array([50.0, 50.0, 10.0, 10.0]), TrackerConfig()).shape == (3 + 12, 4)
+
+
+def test_step_with_lazy_padding_equals_step_with_the_mean_everywhere(monkeypatch):
+    """The padding colour is computed only where a crop reads it (``crops.padding_colour``):
+    boxes, maps and pool crops are bit for bit those of the mean computed every frame, for
+    a target that walks off the frame's corner while templates are admitted (interval 2)."""
+    m = matchers.get("ncc")
+    cfg = TrackerConfig(variant="ml", interval=2)
+    p = tracker.Params({}, None)
+    base = _textured_square_frame(4)
+    frames = [np.roll(base, (-12 * i, -12 * i), (0, 1)) for i in range(7)]
+
+    def run(step):
+        st = tracker.init_state(p, jnp.asarray(frames[0]), jnp.array([60.0, 60.0, 40.0, 40.0]),
+                                jax.random.PRNGKey(0), m, cfg)
+        out = []
+        for fr in frames[1:]:
+            st, b, info = step(p, st, jnp.asarray(fr), m, cfg)
+            out.append((np.asarray(b), np.asarray(info.maps), np.asarray(st.crops)))
+        return out
+    lazy = run(tracker.step)
+    monkeypatch.setattr(tracker.crops, "padding_colour", lambda f, w: tracker.crops.mean_colour(f))
+    eager = run(jax.jit(tracker.step.__wrapped__, static_argnames=("matcher", "cfg", "policy_net")))
+    assert lazy[-1][0][0] < 10                             # the box ended at the corner
+    for a, b in zip(lazy, eager):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)

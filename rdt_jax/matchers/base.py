@@ -151,6 +151,31 @@ class Matcher:
         off = (pos / (n - 1) - 0.5) * self.map_span
         return off, conf.reshape(-1)[idx]
 
+    def _search_windows(self, box: Array, cfg: Any) -> Tuple[Array, Array]:
+        """``evaluate_pool``'s crop windows around ``box``: one per scale ``(S, 4)``, and
+        the shifted ones at every scale ``(S, M, 4)`` (up, down, left, right by
+        ``cfg.shift`` of the box, and the centre if ``cfg.shift_include_center``)."""
+        scales = jnp.asarray(cfg.scales, jnp.float32)
+        windows = jax.vmap(lambda sc: self.search_window(box, sc))(scales)
+        offs = [(0.0, -1.0), (0.0, 1.0), (-1.0, 0.0), (1.0, 0.0)]
+        if cfg.shift_include_center:
+            offs.append((0.0, 0.0))
+        offs = jnp.asarray(offs, jnp.float32)                                   # (M, 2)
+        centres_m = box[:2][None] + offs * cfg.shift * box[2:][None]            # (M, 2)
+        wins = jax.vmap(lambda sc: jax.vmap(
+            lambda c: self.search_window(jnp.concatenate([c, box[2:]]), sc))(centres_m))(scales)
+        return windows, wins
+
+    def crop_windows(self, box: Array, cfg: Any) -> Array | None:
+        """``(K, 4)``: every window ``evaluate_pool`` may crop around ``box`` (centre
+        form), so that the tracker computes the padding colour only for frames where one
+        of them leaves the frame (``crops.padding_colour``). ``None`` (always compute it)
+        for a subclass that overrides ``evaluate_pool`` without overriding this."""
+        if type(self).evaluate_pool is not Matcher.evaluate_pool:
+            return None
+        windows, wins = self._search_windows(box, cfg)
+        return jnp.concatenate([windows, wins.reshape(-1, 4)], axis=0)
+
     def evaluate_pool(self, params: Params, frame: Array, box: Array, pool: Any,
                       fill: Array, cfg: Any) -> PoolOut:
         """Run every template of the pool on one frame (Algorithm 1, lines 4-9).
@@ -169,7 +194,7 @@ class Matcher:
         def search_emb(window):
             return self.embed_search(params, self.crop_search(frame, window, fill))
 
-        windows = jax.vmap(lambda sc: self.search_window(box, sc))(scales)      # (S, 4)
+        windows, wins = self._search_windows(box, cfg)                          # (S, 4), (S, M, 4)
         s_embs = jax.vmap(search_emb)(windows)
         # (N, S, m, m): every template against every scale
         maps = jax.vmap(lambda t: jax.vmap(lambda s: self.head(params, t, s))(s_embs))(pool)
@@ -184,13 +209,6 @@ class Matcher:
         # crop is embedded once and shared by every template whose best scale it is; a
         # scale no template picked is skipped (``lax.cond``: a real branch when tracking,
         # both branches under ``vmap``, as in the batched rollouts).
-        offs = [(0.0, -1.0), (0.0, 1.0), (-1.0, 0.0), (1.0, 0.0)]
-        if cfg.shift_include_center:
-            offs.append((0.0, 0.0))
-        offs = jnp.asarray(offs, jnp.float32)                                   # (M, 2)
-        centres_m = box[:2][None] + offs * cfg.shift * box[2:][None]            # (M, 2)
-        wins = jax.vmap(lambda sc: jax.vmap(
-            lambda c: self.search_window(jnp.concatenate([c, box[2:]]), sc))(centres_m))(scales)  # (S, M, 4)
         embed_all = jax.vmap(search_emb)
         zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(embed_all, wins[0]))
         shift_embs = [jax.lax.cond(jnp.any(best == k), embed_all, lambda _: zeros, wins[k])

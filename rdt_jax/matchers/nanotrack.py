@@ -618,6 +618,11 @@ class NanoTrackMatcher(Matcher):
         nw, nh = jnp.maximum(nw, self.min_size), jnp.maximum(nh, self.min_size)
         return jnp.stack([cx, cy, nw, nh]), flat(pscore)
 
+    def crop_windows(self, box, cfg):
+        """The one search window ``evaluate_pool`` crops (``(1, 4)``)."""
+        del cfg
+        return self.search_window(box)[None]
+
     def evaluate_pool(self, params, frame, box, pool, fill, cfg) -> PoolOut:
         """One 255 px search crop, every template through the head in one vmap.
 
