@@ -118,6 +118,17 @@ def _default_matcher() -> str:
     return "ncc"
 
 
+def weights_matcher(path) -> Optional[str]:
+    """The matcher a weights file was saved for (its ``__meta__``), or None: no file, or
+    one without that record (``Tracker`` then reports what is wrong with it)."""
+    if not path:
+        return None
+    try:
+        return weights.load(path)[0].get("matcher")
+    except InputError:
+        return None
+
+
 def matcher_for(name: str, path=None) -> matchers.Matcher:
     """The matcher ``name``, rebuilt with the constructor arguments its weights file
     (``path``, else the shipped one) stores, so a file trained with non-default options
@@ -142,7 +153,8 @@ class Tracker:
     """RDT tracker over any registered matcher.
 
     Args:
-      matcher: registry name (``ncc``, ``ycnn``, ``xcorr``, ``xcorr_nano``, ``nanotrack``) or instance.
+      matcher: registry name (``ncc``, ``ycnn``, ``xcorr``, ``xcorr_nano``, ``nanotrack``) or
+        instance; default: the matcher ``weights`` was saved for, else ``ncc``.
       variant: ``rdt`` (policy), ``ml`` (highest peak), ``rand``, ``single``; ``oracle``
         needs ground truth (``update(image, gt_box=...)``) and is a diagnostic only.
       config: a ``TrackerConfig``; keyword overrides go to ``config.replace``.
@@ -151,7 +163,7 @@ class Tracker:
       seed: PRNG seed (random init of unshipped networks, ``rand``/``sample``).
     """
 
-    def __init__(self, matcher="ncc", variant: Optional[str] = None,
+    def __init__(self, matcher=None, variant: Optional[str] = None,
                  config: Optional[TrackerConfig] = None, weights: Optional[str] = None,
                  color: str = "rgb", seed: int = 0, params: Optional[tracker.Params] = None,
                  policy_weights: Optional[str] = None, **overrides):
@@ -163,8 +175,12 @@ class Tracker:
         except (TypeError, ValueError) as e:
             raise InputError(str(e)) from None
         self.config = cfg
+        if matcher is None:
+            matcher = weights_matcher(weights) or "ncc"
         self.matcher = matcher if isinstance(matcher, matchers.Matcher) else matcher_for(matcher, weights)
-        self.color = color
+        if not isinstance(color, str) or color.lower() not in ("rgb", "bgr"):
+            raise InputError(f"color must be 'rgb' or 'bgr', got {color!r}")
+        self.color = color.lower()
         self.seed = seed
         self.weights_note = ""
         rng = jax.random.PRNGKey(seed)
@@ -186,17 +202,32 @@ class Tracker:
 
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:
         m = self.matcher
-        m_params, p_params = None, None
+        m_params, p_params, p_file = None, None, None
+        given = path is not None
         path = Path(path) if path else default_weights(m.name)
+        if given and hasattr(m, "pretrained_params") and weights.is_foreign_npz(path):
+            try:                                     # the matcher's own converted file
+                m_params = m.pretrained_params(path)
+            except ValueError as e:
+                raise InputError(str(e)) from None
+            self.weights_note = f"weights {path}"
+            path = None
         if path is not None:
             meta, m_params, p_params = weights.load(path)
             if meta.get("matcher") not in (None, m.name):
                 raise InputError(f"weights file {path} is for matcher {meta['matcher']!r}, not {m.name!r}")
+            if p_params is not None:   # the policy network as that file's policy was trained
+                self.policy_net = policy.PolicyNet(**meta.get("policy_kwargs", {}))
+                p_file = path
             self.weights_note = f"weights {path}"
         if m_params is None:
+            shipped = default_weights(m.name) if given else None
             if hasattr(m, "pretrained_params"):
                 m_params = m.pretrained_params()
-                self.weights_note = self.weights_note or f"{m.name} pretrained weights"
+                self.weights_note += ("; " if self.weights_note else "") + f"{m.name} pretrained weights"
+            elif shipped is not None and m.learned:    # a policy-only file: the shipped matcher
+                m_params = weights.load(shipped)[1]
+                self.weights_note += f"; matcher weights {shipped.name}"
             else:
                 ref = m.init_params(k_m)
                 m_params = ref
@@ -204,7 +235,6 @@ class Tracker:
                     self.weights_note = f"{m.name} with RANDOM weights (none shipped)"
         elif m.learned:
             weights.check_like(path, m.export_params(m.init_params(k_m)), m_params, "matcher")
-        self.policy_net = policy.PolicyNet()
         policy_path = Path(policy_path) if policy_path else (
             None if p_params is not None else default_policy(m.name))
         if policy_path is not None and self.config.variant == "rdt":
@@ -215,11 +245,11 @@ class Tracker:
             if meta.get("matcher") not in (None, m.name):
                 raise InputError(f"policy file {policy_path} was trained for matcher "
                                  f"{meta['matcher']!r}, not {m.name!r}")
-            path = policy_path
+            p_file = policy_path
             self.weights_note += ("; " if self.weights_note else "") + f"policy {policy_path.name}"
         ref_p = policy.init_policy(k_p, self.policy_net)
         if p_params is not None:
-            weights.check_like(path, ref_p, p_params, "policy")
+            weights.check_like(p_file, ref_p, p_params, "policy")
         elif self.config.variant == "rdt":
             p_params = ref_p
             self.weights_note += ("; " if self.weights_note else "") + "policy with RANDOM weights (none shipped)"

@@ -72,7 +72,9 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    help="ncc | ycnn | xcorr | xcorr_nano | nanotrack (default: the best shipped one)")
     p.add_argument("--variant", default=None,
                    help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
-    p.add_argument("--weights", default=None, help="weights file (.npz) for the matcher/policy")
+    p.add_argument("--weights", default=None,
+                   help="weights file (.npz) for the matcher and/or policy (default matcher: the one "
+                        "the file was saved for; default variant: ml)")
     p.add_argument("--policy-weights", default=None,
                    help="policy weights (.npz); default: the shipped policy of the matcher")
     add_config_args(p)
@@ -84,8 +86,15 @@ def _make_tracker(args):
     from rdt_jax.api import Tracker
     over = config_overrides(args)
     pw = getattr(args, "policy_weights", None)
-    if args.weights:
-        return Tracker(matcher=args.matcher or "ycnn", variant=args.variant or "ml",
+    if args.weights:     # the matcher the file was saved for, unless --matcher names one
+        from rdt_jax.api import weights_matcher
+        name = args.matcher or weights_matcher(args.weights)
+        if name is None and not Path(args.weights).is_file():
+            raise CLIError(f"weights file not found: {args.weights}")
+        if name is None:
+            raise CLIError(f"--weights {args.weights} does not say which matcher it is for: "
+                           "give --matcher")
+        return Tracker(matcher=name, variant=args.variant or "ml",
                        weights=args.weights, seed=args.seed, policy_weights=pw, **over)
     return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed,
                                    policy_weights=pw, **over)
@@ -101,6 +110,33 @@ def _progress(total, desc):
     return tqdm(total=total, desc=desc, unit="frame", leave=False, disable=_bars_off())
 
 
+def _all_frames(src: Path):
+    """``load_sequence(src)``, keeping the frames past the end of a short ground truth
+    (tracked, not scored: their boxes are invalid) where the loader's frames are the first
+    of the folder's images; its warning becomes one saying so."""
+    import dataclasses
+
+    import numpy as np
+    from rdt_jax import datasets
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", datasets.DatasetWarning)
+        seq = datasets.load_sequence(src)
+    try:
+        full = datasets.load_frames_only(src)
+    except datasets.DatasetError:
+        full = None
+    extra = 0 if full is None else len(full) - len(seq)
+    if extra > 0 and list(getattr(full, "frames", []))[: len(seq)] == list(seq.frames):
+        warnings.warn(f"{seq.name}: {len(full)} frames but {len(seq)} ground-truth lines; tracking all "
+                      f"{len(full)}, scoring the first {len(seq)}", datasets.DatasetWarning)
+        return dataclasses.replace(seq, frames=list(full.frames),
+                                   gt=np.concatenate([seq.gt, np.full((extra, 4), np.nan)]),
+                                   valid=np.concatenate([seq.valid, np.zeros(extra, bool)]))
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return seq
+
+
 def cmd_track(args) -> int:
     import numpy as np
     from rdt_jax import datasets, evaluation
@@ -110,7 +146,7 @@ def cmd_track(args) -> int:
     init = _parse_box(args.init) if args.init else None
     seq = None
     if src.is_dir() and datasets.detect_layout(src):
-        seq = datasets.load_sequence(src)
+        seq = _all_frames(src)
     else:
         seq = datasets.load_frames_only(src)
         if init is None:
@@ -130,11 +166,15 @@ def cmd_track(args) -> int:
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise CLIError(f"cannot create the folder of {flag} {path}: {e}") from None
+        if not os.access(path.parent, os.W_OK):
+            raise CLIError(f"cannot write {flag} {path}: its folder is not writable")
+    if args.save_video and Path(args.save_video).suffix.lower() != ".mp4":
+        raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
-    if use_gt and getattr(seq, "gt", None) is None:
-        raise CLIError("variant oracle needs ground truth")
+    if use_gt and (getattr(seq, "gt", None) is None or not np.any(getattr(seq, "valid", False))):
+        raise CLIError(f"variant oracle picks templates by ground truth, and {src} has none")
     bar = _progress(len(seq) - 1, seq.name)
     try:
         res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init), use_gt=use_gt,
@@ -170,7 +210,9 @@ def cmd_eval(args) -> int:
         paths += datasets.find_sequences(r)
     if not paths:
         raise CLIError(f"no sequences found under {' '.join(args.roots)}")
-    if args.limit:
+    if args.limit is not None:
+        if args.limit < 1:
+            raise CLIError(f"--limit must be a positive number of sequences, got {args.limit}")
         paths = paths[: args.limit]
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
@@ -180,31 +222,42 @@ def cmd_eval(args) -> int:
     cache = benchmark.ResultCache(args.output_dir)     # OUTPUT_DIR/NAME/PROTOCOL/SEQ.npz
     key = trk.fingerprint()
     seqs, results, n_cached = [], [], 0
+    failed = {}
+    from rdt_jax.datasets import DatasetError, FrameError
+    from rdt_jax.errors import InputError
     from tqdm import tqdm
     quiet = _bars_off()
     bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
     t_start = time.time()
     try:
         for p in bar:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", datasets.DatasetWarning)
-                seq = datasets.load_sequence(p)
-            bar.set_postfix_str(seq.name)
-            res, cached = benchmark.cached_run(cache, lambda: trk, seq, protocol, name, key,
-                                               args.force, use_gt=variant == "oracle")
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", datasets.DatasetWarning)
+                    seq = datasets.load_sequence(p)
+                bar.set_postfix_str(seq.name)
+                res, cached = benchmark.cached_run(cache, lambda: trk, seq, protocol, name, key,
+                                                   args.force, use_gt=variant == "oracle")
+            except (DatasetError, FrameError, InputError, benchmark.BenchmarkError) as e:   # this one only
+                failed[Path(p).name] = str(e)
+                msg = str(e) if str(e).startswith(f"{Path(p).name}:") else f"{Path(p).name}: {e}"
+                print(f"rdt: error: {msg} (skipped)", file=sys.stderr, flush=True)
+                continue
             n_cached += cached
             if protocol == "ope":
                 evaluation.write_boxes(outdir / f"{seq.name}.txt", res.boxes[0])
             seqs.append(seq)
             results.append(res)
             if quiet:     # a log, not a terminal: one line per sequence instead of a bar
-                print(f"rdt eval: {len(results)}/{len(paths)} {seq.name} "
+                print(f"rdt eval: {len(results) + len(failed)}/{len(paths)} {seq.name} "
                       f"{'(cached)' if cached else 'done'}, {time.time() - t_start:.0f} s",
                       file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
     finally:
         bar.close()
+    if not results:
+        raise CLIError(f"no sequence could be evaluated ({len(failed)} failed)")
     scores = [r.score(s) for r, s in zip(results, seqs)]
     agg = metrics.aggregate(scores) if scores else {}
     summary = {
@@ -220,6 +273,7 @@ def cmd_eval(args) -> int:
                       for s, sc, r in zip(seqs, scores, results)},
         "machine": machine_string(), "matcher": trk.matcher.name, "variant": variant,
         "config": trk.config.to_dict(), "fingerprint": key,
+        "failed": failed,
     }
     out_json = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
     evaluation.write_json(out_json, summary)
@@ -232,18 +286,33 @@ def cmd_eval(args) -> int:
         print(f"({n_cached} of {len(results)} sequences from the cache in {args.output_dir}; "
               "--force recomputes)")
     print(f"-> {out_json}")
+    if failed:
+        print(f"rdt: error: {len(failed)} of {len(paths)} sequences failed and are not in the mean: "
+              f"{', '.join(failed)}", file=sys.stderr)
+        return 2
     return 130 if len(results) < len(paths) else 0
 
 
 def cmd_demo(args) -> int:
     from rdt_jax import datasets, evaluation, visualize
+    import numpy as np
     src = Path(args.seq) if args.seq else DEMO_CLIP
     if not src.exists():
         raise CLIError(f"no such sequence: {src}")
-    seq = datasets.load_sequence(src)
+    init = _parse_box(args.init) if args.init else None
+    if src.is_dir() and datasets.detect_layout(src):
+        seq = datasets.load_sequence(src)
+    else:                                       # a video or a folder of images
+        seq = datasets.load_frames_only(src)
+        if init is None:
+            raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
+    if init is None:
+        init = evaluation.first_valid_box(seq)
+    from rdt_jax.api import check_box
+    check_box(init, seq.size[::-1])
     trk = _make_tracker(args)
     print(f"rdt demo: tracking {seq.name} ({len(seq)} frames) with {trk.description}")
-    res = evaluation.run_sequence(trk, seq, init_box=evaluation.first_valid_box(seq))
+    res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init))
     out = Path(args.output_dir)
     evaluation.write_boxes(out / f"{seq.name}_boxes.txt", res.boxes)
     strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.png", gt=seq.gt,
@@ -251,8 +320,11 @@ def cmd_demo(args) -> int:
     video = visualize.write_video(seq, res.boxes, out / f"{seq.name}.mp4", gt=seq.gt,
                                   label=trk.description)
     from rdt_jax import metrics
-    sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
-    print(f"AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  {res.fps:.1f} fps")
+    if getattr(seq, "gt", None) is not None and np.any(seq.valid):
+        sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
+        print(f"AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  {res.fps:.1f} fps")
+    else:
+        print(f"{res.fps:.1f} fps (no ground truth to score)")
     print(f"boxes -> {out / (seq.name + '_boxes.txt')}\nstrip -> {strip}\nvideo -> {video}")
     return 0
 
@@ -283,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="track the shipped clip (or --seq) and write a strip and video")
     d.add_argument("--seq", default=None, help="sequence folder or video (default: the shipped clip)")
     d.add_argument("--output-dir", default="outputs/demo", help="where the strip, video and boxes go")
+    d.add_argument("--init", default=None, help="first box x,y,w,h (needed without ground truth)")
     _add_tracker_args(d)
     d.set_defaults(func=cmd_demo)
     return ap
@@ -295,6 +368,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = [f"--init={argv[k + 1]}" if a == "--init" and k + 1 < len(argv) else a
             for k, a in enumerate(argv) if not (k > 0 and argv[k - 1] == "--init")]
     args = ap.parse_args(argv)
+    warnings.formatwarning = lambda message, category, *a, **k: f"rdt: warning: {message}\n"
     try:
         from rdt_jax.datasets import DatasetError, FrameError
         from rdt_jax.errors import InputError

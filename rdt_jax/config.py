@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from typing import Tuple
 
 from rdt_jax.errors import InputError
@@ -72,6 +73,16 @@ class TrackerConfig:
             raise InputError("interval must be >= 1")
         if not self.scales:
             raise InputError("scales must not be empty")
+        if not all(math.isfinite(float(s)) and float(s) > 0 for s in self.scales):
+            raise InputError(f"scales must be positive numbers, not {self.scales}")
+        if not 0.0 <= self.scale_lr <= 1.0:      # also rejects NaN
+            raise InputError(f"scale_lr must be in [0, 1], not {self.scale_lr}")
+        if not 0.0 < self.scale_penalty <= 1.0:
+            raise InputError(f"scale_penalty must be in (0, 1], not {self.scale_penalty}")
+        if not 0.0 <= self.shift < 1.0:
+            raise InputError(f"shift must be in [0, 1), not {self.shift}")
+        if not 0.0 < self.min_size < math.inf:
+            raise InputError(f"min_size must be a positive number, not {self.min_size}")
         object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
 
     def replace(self, **kw) -> "TrackerConfig":

@@ -69,7 +69,7 @@ class TrackerRDT:
             from rdt_jax.errors import InputError
             raise InputError("variant 'oracle' needs ground truth; not available in TrackerRDT")
         if kw.get("weights"):
-            self.tracker = Tracker(matcher=matcher or "ycnn", variant=variant or "ml",
+            self.tracker = Tracker(matcher=matcher, variant=variant or "ml",
                                    color=color, **kw)
         else:
             self.tracker = Tracker.from_pretrained(matcher=matcher, variant=variant,

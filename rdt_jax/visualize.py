@@ -42,7 +42,8 @@ def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, 
                     cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
         strip = np.concatenate([bar, strip], axis=0)
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), strip)
+    if not cv2.imwrite(str(path), strip):
+        raise OSError(f"cannot write the image {path}")
     return path
 
 
@@ -52,6 +53,8 @@ def write_video(seq, boxes, path: Path, gt=None, fps: float = 25.0, label: str =
     first = seq.frame(0)
     h, w = first.shape[:2]
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    if not vw.isOpened():
+        raise OSError(f"cannot write the video {path} (an .mp4 name in a writable folder)")
     try:
         for i in range(len(boxes)):
             try:

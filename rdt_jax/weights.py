@@ -84,6 +84,17 @@ def load(path):
     return meta, tree.get("matcher"), tree.get("policy")
 
 
+def is_foreign_npz(path) -> bool:
+    """True for a readable ``.npz`` file without this package's ``__meta__`` record (such
+    as a matcher's converted upstream weights, ``nanotrack_v2.npz``); False for anything
+    else, including files ``load`` would reject for another reason."""
+    try:
+        with np.load(Path(path), allow_pickle=False) as z:
+            return "__meta__" not in z.files
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, AttributeError):
+        return False
+
+
 def check_like(path, reference, loaded, what: str) -> None:
     """Raise ``InputError`` naming the file and the first mismatched leaf."""
     ref = _flatten(reference, what)

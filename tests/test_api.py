@@ -196,3 +196,13 @@ def test_frames_aligned_or_not_track_alike_and_stay_the_callers():
     # a frame of another size after the first: the buffer follows it
     tu.init(unaligned[0][:80, :100], s.gt[0])
     assert np.all(np.isfinite(tu.update(unaligned[1][:80, :100])))
+
+
+def test_color_checked_when_built_and_matcher_taken_from_the_weights_file():
+    from pathlib import Path
+    with pytest.raises(InputError, match="color must be 'rgb' or 'bgr'"):
+        Tracker(matcher="ncc", color="xyz")
+    assert Tracker(matcher="ncc", color="BGR").color == "bgr"
+    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
+    assert Tracker(weights=str(w / "xcorr.npz")).matcher.name == "xcorr"
+    assert Tracker().matcher.name == "ncc"                       # no weights: the cheap default

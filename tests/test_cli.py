@@ -105,6 +105,12 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--scale-from", "bogus"], "invalid choice"),
     (["track", "{seq}", "--output", "x.txt", "--scale-lr", "abc"], "invalid float"),
     (["bogus"], "invalid choice"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--scale-lr", "nan"], "scale_lr must be in [0, 1]"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--scale-penalty", "-1"], "scale_penalty must be"),
+    (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--limit", "-1"], "--limit must be a positive"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "v.txt"], "writes an .mp4"),
+    (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/groundtruth_rect.txt"], "does not say which matcher"),
+    (["demo", "--seq", "/no/such/clip.mp4"], "no such"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
     args = [a.replace("{seq}", str(seqdir / "syn1")) for a in args]
@@ -140,3 +146,81 @@ def test_config_args_parse_to_tracker_config_overrides():
     over = config_overrides(p.parse_args(["--interval", "20", "--admit-from", "initial", "--template-mix", "0.5"]))
     assert over == {"interval": 20, "admit_from": "initial", "template_mix": 0.5}
     assert TrackerConfig().replace(**over).template_mix == 0.5
+
+
+def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path):
+    """``--weights`` takes any shipped file: the matcher it was saved for (no --matcher
+    needed), a policy file with the policy network it was trained with, nanotrack's own
+    converted file; a file for another matcher is one error line."""
+    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
+    r = run("track", seqdir / "syn1", "--output", tmp_path / "a.txt", "--weights", w / "xcorr.npz")
+    assert r.returncode == 0, r.stderr
+    assert "matcher=xcorr variant=ml" in r.stderr
+    r = run("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--variant", "rdt",
+            "--weights", w / "policy_ncc.npz")
+    assert r.returncode == 0, r.stderr
+    assert "matcher=ncc variant=rdt" in r.stderr
+    r = run("track", seqdir / "syn1", "--output", tmp_path / "c.txt", "--matcher", "ncc", "--weights", w / "xcorr.npz")
+    assert r.returncode == 2 and "is for matcher 'xcorr', not 'ncc'" in r.stderr, r.stderr
+
+
+def test_nanotrack_takes_its_converted_file_as_weights():
+    from rdt_jax import Tracker
+    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights" / "nanotrack_v2.npz"
+    t = Tracker(matcher="nanotrack", variant="single", weights=str(w))
+    ref = Tracker(matcher="nanotrack", variant="single")
+    assert t.fingerprint() == ref.fingerprint()          # the same parameters, bit for bit
+
+
+def test_eval_reports_a_bad_sequence_and_scores_the_others(seqdir, tmp_path):
+    import shutil
+    root = tmp_path / "data"
+    shutil.copytree(seqdir / "syn1", root / "syn1")
+    shutil.copytree(seqdir / "syn1", root / "bad")
+    (root / "bad" / "groundtruth_rect.txt").write_text("nan,nan,nan,nan\n" * 25)
+    r = run("eval", root, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o")
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    assert any(ln.startswith("rdt: error: bad:") and ln.endswith("(skipped)") for ln in r.stderr.splitlines()), r.stderr
+    s = json.loads((tmp_path / "o" / "ml" / "summary.json").read_text())
+    assert set(s["sequences"]) == {"syn1"} and set(s["failed"]) == {"bad"}
+    assert 0.0 < s["auc"] <= 1.0
+
+
+def test_oracle_without_ground_truth_and_one_line_warnings(seqdir, tmp_path):
+    import shutil
+    frames = tmp_path / "frames"
+    shutil.copytree(seqdir / "syn1" / "img", frames)
+    r = run("track", frames, "--output", tmp_path / "x.txt", "--init", "10,10,20,20",
+            "--matcher", "ncc", "--variant", "oracle")
+    assert r.returncode == 2 and "oracle picks templates by ground truth" in r.stderr, r.stderr
+    short = tmp_path / "short"
+    shutil.copytree(seqdir / "syn1", short)
+    gt = (short / "groundtruth_rect.txt").read_text().splitlines()
+    (short / "groundtruth_rect.txt").write_text("\n".join(gt[:10]) + "\n")
+    r = run("track", short, "--output", tmp_path / "s.txt", "--matcher", "ncc", "--variant", "ml")
+    assert r.returncode == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
+    assert warn and all(ln.startswith("rdt: warning: ") and ".py:" not in ln for ln in warn), r.stderr
+    assert "tracking all 25, scoring the first 10" in r.stderr
+    boxes = np.loadtxt(tmp_path / "s.txt", delimiter=",")      # every frame is tracked
+    assert boxes.shape == (25, 4) and np.all(np.isfinite(boxes))
+    assert "AUC" in r.stdout                                    # scored on the annotated 10
+
+
+def test_demo_on_a_video_with_init(seqdir, tmp_path):
+    seq = datasets.load_sequence(seqdir / "syn1")
+    vid = tmp_path / "clip.avi"
+    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
+    for i in range(8):
+        vw.write(seq.frame(i)[:, :, ::-1])
+    vw.release()
+    r = run("demo", "--seq", vid, "--output-dir", tmp_path / "d", "--matcher", "ncc", "--variant", "ml")
+    assert r.returncode == 2 and "--init" in r.stderr, r.stderr
+    x, y, w, h = seq.gt[0]
+    r = run("demo", "--seq", vid, "--output-dir", tmp_path / "d", "--matcher", "ncc", "--variant", "ml",
+            "--init", f"{x},{y},{w},{h}")
+    assert r.returncode == 0, r.stderr
+    assert "no ground truth" in r.stdout
+    assert (tmp_path / "d" / "clip_strip.png").is_file() and (tmp_path / "d" / "clip.mp4").is_file()
+    assert np.loadtxt(tmp_path / "d" / "clip_boxes.txt", delimiter=",").shape == (8, 4)

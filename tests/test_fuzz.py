@@ -168,7 +168,7 @@ def check_cli(res):
 
 def test_cli_bad_frames_and_annotation_lines(cli):
     r, boxes = check_cli(cli["bad_frames_and_gt"])
-    warned = [ln for ln in r.stderr.splitlines() if "Warning" in ln and "keeping the last box" in ln]
+    warned = [ln for ln in r.stderr.splitlines() if ln.startswith("rdt: warning: ") and "keeping the last box" in ln]
     assert len(warned) == len(BAD_FRAMES), r.stderr
     for i in BAD_FRAMES:
         assert any(f"frame {i}:" in ln for ln in warned), (i, warned)

@@ -34,6 +34,14 @@ def test_bad_config():
         TrackerConfig(interval=0)
     with pytest.raises(InputError, match="pool_size must be >= 1"):
         TrackerConfig(pool_size=0)
+    for kw, msg in [({"scale_lr": float("nan")}, "scale_lr"), ({"scale_lr": 1.5}, "scale_lr"),
+                    ({"scale_penalty": 0.0}, "scale_penalty"), ({"scale_penalty": float("inf")}, "scale_penalty"),
+                    ({"shift": -0.1}, "shift"), ({"min_size": 0.0}, "min_size"),
+                    ({"scales": (1.0, float("nan"))}, "scales"), ({"scales": (1.0, -1.0)}, "scales")]:
+        with pytest.raises(InputError, match=msg):
+            TrackerConfig(**kw)
+    # the bounds themselves are allowed: no damping / frozen size, the paper's rule
+    TrackerConfig(scale_lr=0.0, scale_penalty=1.0, shift=0.0)
 
 
 def _setup(variant="ml", name="ncc", **kw):
