@@ -137,9 +137,13 @@ def matcher_for(name: str, path=None) -> matchers.Matcher:
     kw = {}
     if p is not None and p.is_file():
         try:
-            meta = weights.load(p)[0]
+            meta, m_params, _ = weights.load(p)
         except InputError:
-            meta = {}                       # reported with its reason by _load_params
+            meta, m_params = {}, None       # reported with its reason by _load_params
+        shipped = default_weights(name)
+        if m_params is None and meta and shipped is not None and p != shipped:
+            # a policy-only file: the matcher is the shipped one, so are its options
+            return matcher_for(name, shipped)
         if meta.get("matcher") == name:
             kw = {k: tuple(v) if isinstance(v, list) else v
                   for k, v in (meta.get("matcher_kwargs") or {}).items()}
@@ -227,13 +231,16 @@ class Tracker:
                 self.weights_note += ("; " if self.weights_note else "") + f"{m.name} pretrained weights"
             elif shipped is not None and m.learned:    # a policy-only file: the shipped matcher
                 m_params = weights.load(shipped)[1]
+                if m_params is None:
+                    raise InputError(f"weights file {shipped} holds no matcher parameters")
+                weights.check_like(shipped, m.export_params(m.init_params(k_m)), m_params, "matcher")
                 self.weights_note += f"; matcher weights {shipped.name}"
             else:
                 ref = m.init_params(k_m)
                 m_params = ref
                 if m.learned:
                     self.weights_note = f"{m.name} with RANDOM weights (none shipped)"
-        elif m.learned:
+        elif m.learned and path is not None:   # (a converted foreign file was checked by its loader)
             weights.check_like(path, m.export_params(m.init_params(k_m)), m_params, "matcher")
         policy_path = Path(policy_path) if policy_path else (
             None if p_params is not None else default_policy(m.name))

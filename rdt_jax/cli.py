@@ -229,6 +229,7 @@ def cmd_eval(args) -> int:
     quiet = _bars_off()
     bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
     t_start = time.time()
+    interrupted = False
     try:
         for p in bar:
             try:
@@ -253,6 +254,9 @@ def cmd_eval(args) -> int:
                       f"{'(cached)' if cached else 'done'}, {time.time() - t_start:.0f} s",
                       file=sys.stderr, flush=True)
     except KeyboardInterrupt:
+        interrupted = True
+        if not results:
+            raise      # nothing finished: main reports the interrupt (exit 130)
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
     finally:
         bar.close()
@@ -289,8 +293,9 @@ def cmd_eval(args) -> int:
     if failed:
         print(f"rdt: error: {len(failed)} of {len(paths)} sequences failed and are not in the mean: "
               f"{', '.join(failed)}", file=sys.stderr)
-        return 2
-    return 130 if len(results) < len(paths) else 0
+    if interrupted:
+        return 130
+    return 2 if failed else 0
 
 
 def cmd_demo(args) -> int:
@@ -301,7 +306,7 @@ def cmd_demo(args) -> int:
         raise CLIError(f"no such sequence: {src}")
     init = _parse_box(args.init) if args.init else None
     if src.is_dir() and datasets.detect_layout(src):
-        seq = datasets.load_sequence(src)
+        seq = _all_frames(src)
     else:                                       # a video or a folder of images
         seq = datasets.load_frames_only(src)
         if init is None:
@@ -368,6 +373,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = [f"--init={argv[k + 1]}" if a == "--init" and k + 1 < len(argv) else a
             for k, a in enumerate(argv) if not (k > 0 and argv[k - 1] == "--init")]
     args = ap.parse_args(argv)
+    saved_format = warnings.formatwarning
     warnings.formatwarning = lambda message, category, *a, **k: f"rdt: warning: {message}\n"
     try:
         from rdt_jax.datasets import DatasetError, FrameError
@@ -383,6 +389,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("rdt: interrupted", file=sys.stderr)
         return 130
+    finally:
+        warnings.formatwarning = saved_format
 
 
 if __name__ == "__main__":

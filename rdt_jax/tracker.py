@@ -123,7 +123,7 @@ def init_state(params: Params, frame: jax.Array, box_xywh: jax.Array, rng: jax.A
     f = prepare_frame(frame)
     box = xywh_to_cxcywh(jnp.asarray(box_xywh, jnp.float32))
     box = sanitize_box(box, box, f.shape[:2], cfg.min_size)
-    fill = crops.padding_colour(f, matcher.template_window(box)[None])
+    fill = crops.padding_colour(f, matcher.template_windows(box))
     crop = matcher.crop_template(f, box, fill)
     emb = matcher.pool_embed(params.matcher, crop)
     n = effective_pool_size(cfg)
@@ -224,7 +224,7 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     if effective_pool_size(cfg) > 1:
         def admit_here(s):      # cut at the box TrackerConfig.admit_from names
             at = box if cfg.admit_from == "box" else sanitize_box(out.boxes[0], box, f.shape[:2], cfg.min_size)
-            fill_at = crops.padding_colour(f, matcher.template_window(at)[None])
+            fill_at = crops.padding_colour(f, matcher.template_windows(at))
             return admit(params, s, f, at, fill_at, matcher, cfg)
         new = jax.lax.cond(idx % cfg.interval == 0, admit_here, lambda s: s, new)
     info = StepInfo(a, sc, pi, out.peaks, out.boxes,

@@ -193,9 +193,23 @@ def test_frames_aligned_or_not_track_alike_and_stay_the_callers():
     np.testing.assert_array_equal(ta.track(aligned, s.gt[0]), tu.track(unaligned, s.gt[0]))
     for u, b in zip(unaligned, before):
         np.testing.assert_array_equal(u, b)
-    # a frame of another size after the first: the buffer follows it
-    tu.init(unaligned[0][:80, :100], s.gt[0])
-    assert np.all(np.isfinite(tu.update(unaligned[1][:80, :100])))
+    # unaligned frames of another size after the first: the buffer is reallocated to fit
+    small_a = [np.ascontiguousarray(f[:80, :100]) for f in frames[:3]]
+    small_u = []
+    for f in small_a:
+        raw = np.empty(f.nbytes + 1, np.uint8)[1:].reshape(f.shape)
+        raw[...] = f
+        small_u.append(raw)
+    assert not any(datasets.is_aligned(u) for u in small_u)
+    assert tu._frame_buf.shape == (90, 120, 3)
+    got = tu.track(small_u, s.gt[0])
+    assert tu._frame_buf.shape == (80, 100, 3) and datasets.is_aligned(tu._frame_buf)
+    small_aligned = []
+    for f in small_a:
+        a = datasets.aligned_empty(f.shape)
+        a[...] = f
+        small_aligned.append(a)
+    np.testing.assert_array_equal(got, Tracker(matcher="ncc", variant="ml").track(small_aligned, s.gt[0]))
 
 
 def test_color_checked_when_built_and_matcher_taken_from_the_weights_file():

@@ -164,6 +164,38 @@ def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path):
     assert r.returncode == 2 and "is for matcher 'xcorr', not 'ncc'" in r.stderr, r.stderr
 
 
+def test_a_policy_file_loads_into_the_shipped_matcher_it_was_trained_on():
+    """Policy files store no matcher options: the matcher is rebuilt as the shipped matcher
+    file says (xcorr_nano's dw head), so its parameters load and the boxes equal those of
+    the shipped matcher with that policy named separately."""
+    from rdt_jax import Tracker
+    from rdt_jax.synthetic import make_sequence
+    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
+    t = Tracker(weights=str(w / "policy_xcorr_nano.npz"), variant="rdt")
+    ref = Tracker(matcher="xcorr_nano", variant="rdt", policy_weights=str(w / "policy_xcorr_nano.npz"))
+    assert t.matcher.name == "xcorr_nano"
+    assert t.fingerprint() == ref.fingerprint()
+    seq = make_sequence(3, n_frames=6, size=(160, 120), target_size=(24, 24))
+    frames = [seq.frame(i) for i in range(6)]
+    np.testing.assert_array_equal(t.track(frames, seq.gt[0]), ref.track(frames, seq.gt[0]))
+
+
+def test_interrupt_before_any_sequence_exits_130(seqdir, tmp_path, monkeypatch):
+    """Ctrl-C during the first sequence is an interrupt (130), not 'no sequence could be
+    evaluated' (2); the warning format main sets is restored when it returns."""
+    import warnings
+    from rdt_jax import benchmark, cli
+    before = warnings.formatwarning
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(benchmark, "cached_run", interrupted)
+    rc = cli.main(["eval", str(seqdir / "syn1"), "--matcher", "ncc", "--variant", "ml",
+                   "--output-dir", str(tmp_path / "o")])
+    assert rc == 130
+    assert warnings.formatwarning is before
+
+
 def test_nanotrack_takes_its_converted_file_as_weights():
     from rdt_jax import Tracker
     w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights" / "nanotrack_v2.npz"
@@ -206,6 +238,10 @@ def test_oracle_without_ground_truth_and_one_line_warnings(seqdir, tmp_path):
     boxes = np.loadtxt(tmp_path / "s.txt", delimiter=",")      # every frame is tracked
     assert boxes.shape == (25, 4) and np.all(np.isfinite(boxes))
     assert "AUC" in r.stdout                                    # scored on the annotated 10
+    r = run("demo", "--seq", short, "--output-dir", tmp_path / "demo", "--matcher", "ncc", "--variant", "ml")
+    assert r.returncode == 0 and "tracking all 25, scoring the first 10" in r.stderr, r.stderr
+    assert np.loadtxt(tmp_path / "demo" / "short_boxes.txt", delimiter=",").shape == (25, 4)
+    assert "AUC" in r.stdout
 
 
 def test_demo_on_a_video_with_init(seqdir, tmp_path):

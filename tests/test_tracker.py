@@ -428,9 +428,12 @@ def test_crop_windows_list_every_crop_evaluate_pool_makes(name, kw):
     box = jnp.array([150.0, 110.0, 30.0, 24.0])
     ts = [m.crop_template(f, box * jnp.array([1, 1, s, s]), crops.mean_colour(f)) for s in (1.0, 0.7, 1.4)]
     pool = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[m.pool_embed(params, t) for t in ts])
-    jax.block_until_ready(jax.jit(lambda b: m.evaluate_pool(params, f, b, pool, crops.mean_colour(f), cfg))(box))
+    out = jax.block_until_ready(jax.jit(lambda b: m.evaluate_pool(params, f, b, pool, crops.mean_colour(f), cfg))(box))
     jax.effects_barrier()
-    listed = np.asarray(m.crop_windows(box, cfg))
+    if name == "ncc":      # the templates picked different scales, so more than one scale's shifts were cut
+        assert len(set(np.round(np.asarray(out.boxes)[:, 2], 3).tolist())) >= 2, out.boxes
+    assert m.crop_windows(box, cfg) is None              # Recording replaces crop_search
+    listed = np.asarray(base().crop_windows(box, cfg))
     assert listed.ndim == 2 and listed.shape[1] == 4
     cropped = np.concatenate(seen)
     assert len(cropped) >= 2 if name == "ncc" else len(cropped) >= 1
@@ -442,8 +445,26 @@ def test_crop_windows_unknown_for_a_matcher_with_its_own_evaluate_pool():
     class Own(type(matchers.get("ncc"))):
         def evaluate_pool(self, params, frame, box, pool, fill, cfg):
             return super().evaluate_pool(params, frame, box, pool, fill, cfg)
-    assert Own().crop_windows(jnp.array([50.0, 50.0, 10.0, 10.0]), TrackerConfig()) is None
-    assert matchers.get("ncc").crop_windows(jnp.array([50.0, 50.0, 10.0, 10.0]), TrackerConfig()).shape == (3 + 12, 4)
+    class OwnCrop(type(matchers.get("ncc"))):
+        def crop_search(self, frame, window, fill):
+            return super().crop_search(frame, window, fill)
+
+    class OwnTemplate(type(matchers.get("ncc"))):
+        def crop_template(self, frame, box, fill):
+            return super().crop_template(frame, box, fill)
+
+    class OwnNano(type(matchers.get("nanotrack"))):
+        def crop_search(self, frame, window, fill):
+            return super().crop_search(frame, window, fill)
+    b = jnp.array([50.0, 50.0, 10.0, 10.0])
+    for own in (Own, OwnCrop, OwnNano):
+        assert own().crop_windows(b, TrackerConfig()) is None, own
+    assert OwnTemplate().template_windows(b) is None
+    assert OwnTemplate().crop_windows(b, TrackerConfig()).shape == (3 + 12, 4)
+    assert matchers.get("ncc").crop_windows(b, TrackerConfig()).shape == (3 + 12, 4)
+    assert matchers.get("nanotrack").crop_windows(b, TrackerConfig()).shape == (1, 4)
+    np.testing.assert_array_equal(matchers.get("ncc").template_windows(b),
+                                  matchers.get("ncc").template_window(b)[None])
 
 
 def test_step_with_lazy_padding_equals_step_with_the_mean_everywhere(monkeypatch):
@@ -456,17 +477,18 @@ def test_step_with_lazy_padding_equals_step_with_the_mean_everywhere(monkeypatch
     base = _textured_square_frame(4)
     frames = [np.roll(base, (-12 * i, -12 * i), (0, 1)) for i in range(7)]
 
-    def run(step):
-        st = tracker.init_state(p, jnp.asarray(frames[0]), jnp.array([60.0, 60.0, 40.0, 40.0]),
-                                jax.random.PRNGKey(0), m, cfg)
+    def run(step, init_state):
+        st = init_state(p, jnp.asarray(frames[0]), jnp.array([60.0, 60.0, 40.0, 40.0]),
+                        jax.random.PRNGKey(0), m, cfg)
         out = []
         for fr in frames[1:]:
             st, b, info = step(p, st, jnp.asarray(fr), m, cfg)
             out.append((np.asarray(b), np.asarray(info.maps), np.asarray(st.crops)))
         return out
-    lazy = run(tracker.step)
+    lazy = run(tracker.step, tracker.init_state)
     monkeypatch.setattr(tracker.crops, "padding_colour", lambda f, w: tracker.crops.mean_colour(f))
-    eager = run(jax.jit(tracker.step.__wrapped__, static_argnames=("matcher", "cfg", "policy_net")))
+    eager = run(jax.jit(tracker.step.__wrapped__, static_argnames=("matcher", "cfg", "policy_net")),
+                jax.jit(tracker.init_state.__wrapped__, static_argnames=("matcher", "cfg")))
     assert lazy[-1][0][0] < 10                             # the box ended at the corner
     for a, b in zip(lazy, eager):
         for x, y in zip(a, b):

@@ -166,12 +166,24 @@ class Matcher:
             lambda c: self.search_window(jnp.concatenate([c, box[2:]]), sc))(centres_m))(scales)
         return windows, wins
 
+    def _overrides(self, owner: type, *names: str) -> bool:
+        """Whether this object's class replaces any of ``owner``'s methods ``names``."""
+        return any(getattr(type(self), n) is not getattr(owner, n) for n in names)
+
+    def template_windows(self, box: Array) -> Array | None:
+        """``(1, 4)``: the window ``crop_template`` crops around ``box``; ``None`` (always
+        compute the padding colour) for a subclass that overrides ``crop_template``."""
+        if self._overrides(Matcher, "crop_template"):
+            return None
+        return self.template_window(box)[None]
+
     def crop_windows(self, box: Array, cfg: Any) -> Array | None:
         """``(K, 4)``: every window ``evaluate_pool`` may crop around ``box`` (centre
         form), so that the tracker computes the padding colour only for frames where one
         of them leaves the frame (``crops.padding_colour``). ``None`` (always compute it)
-        for a subclass that overrides ``evaluate_pool`` without overriding this."""
-        if type(self).evaluate_pool is not Matcher.evaluate_pool:
+        for a subclass that overrides ``evaluate_pool`` or ``crop_search`` without
+        overriding this."""
+        if self._overrides(Matcher, "evaluate_pool", "crop_search"):
             return None
         windows, wins = self._search_windows(box, cfg)
         return jnp.concatenate([windows, wins.reshape(-1, 4)], axis=0)

@@ -619,8 +619,11 @@ class NanoTrackMatcher(Matcher):
         return jnp.stack([cx, cy, nw, nh]), flat(pscore)
 
     def crop_windows(self, box, cfg):
-        """The one search window ``evaluate_pool`` crops (``(1, 4)``)."""
+        """The one search window ``evaluate_pool`` crops (``(1, 4)``); ``None`` for a
+        subclass that replaces ``evaluate_pool`` or ``crop_search``."""
         del cfg
+        if self._overrides(NanoTrackMatcher, "evaluate_pool", "crop_search"):
+            return None
         return self.search_window(box)[None]
 
     def evaluate_pool(self, params, frame, box, pool, fill, cfg) -> PoolOut:
