@@ -129,6 +129,14 @@ def weights_matcher(path) -> Optional[str]:
         return None
 
 
+def weights_has_policy(path) -> bool:
+    """Whether a weights file holds policy parameters (False: no file, or unreadable)."""
+    try:
+        return weights.load(path)[2] is not None
+    except InputError:
+        return False
+
+
 def matcher_for(name: str, path=None) -> matchers.Matcher:
     """The matcher ``name``, rebuilt with the constructor arguments its weights file
     (``path``, else the shipped one) stores, so a file trained with non-default options
@@ -231,15 +239,20 @@ class Tracker:
                 self.weights_note += ("; " if self.weights_note else "") + f"{m.name} pretrained weights"
             elif shipped is not None and m.learned:    # a policy-only file: the shipped matcher
                 m_params = weights.load(shipped)[1]
-                if m_params is None:
-                    raise InputError(f"weights file {shipped} holds no matcher parameters")
-                weights.check_like(shipped, m.export_params(m.init_params(k_m)), m_params, "matcher")
+                try:
+                    if m_params is None:
+                        raise InputError("it holds no matcher parameters")
+                    weights.check_like(shipped, m.export_params(m.init_params(k_m)), m_params, "matcher")
+                except InputError as e:
+                    raise InputError(f"weights file {path} holds no matcher parameters, and the shipped "
+                                     f"{m.name} weights do not fit this matcher ({e})") from None
                 self.weights_note += f"; matcher weights {shipped.name}"
             else:
                 ref = m.init_params(k_m)
                 m_params = ref
                 if m.learned:
-                    self.weights_note = f"{m.name} with RANDOM weights (none shipped)"
+                    self.weights_note += (("; " if self.weights_note else "")
+                                          + f"{m.name} with RANDOM weights (none shipped)")
         elif m.learned and path is not None:   # (a converted foreign file was checked by its loader)
             weights.check_like(path, m.export_params(m.init_params(k_m)), m_params, "matcher")
         policy_path = Path(policy_path) if policy_path else (

@@ -94,7 +94,11 @@ def _make_tracker(args):
         if name is None:
             raise CLIError(f"--weights {args.weights} does not say which matcher it is for: "
                            "give --matcher")
-        return Tracker(matcher=name, variant=args.variant or "ml",
+        variant = args.variant
+        if variant is None:      # a file with a policy is meant to be used: rdt, else ml
+            from rdt_jax.api import weights_has_policy
+            variant = "rdt" if weights_has_policy(args.weights) else "ml"
+        return Tracker(matcher=name, variant=variant,
                        weights=args.weights, seed=args.seed, policy_weights=pw, **over)
     return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed,
                                    policy_weights=pw, **over)
@@ -255,8 +259,11 @@ def cmd_eval(args) -> int:
                       file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         interrupted = True
-        if not results:
-            raise      # nothing finished: main reports the interrupt (exit 130)
+        if not results:      # nothing finished: main reports the interrupt (exit 130)
+            if failed:
+                print(f"rdt: error: {len(failed)} of {len(paths)} sequences failed: "
+                      f"{', '.join(failed)}", file=sys.stderr)
+            raise
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
     finally:
         bar.close()

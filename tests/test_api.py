@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from rdt_jax import InputError, Tracker, metrics, synthetic
+from rdt_jax import InputError, Tracker, matchers, metrics, synthetic
 
 
 @pytest.fixture(scope="module")
@@ -220,3 +220,32 @@ def test_color_checked_when_built_and_matcher_taken_from_the_weights_file():
     w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
     assert Tracker(weights=str(w / "xcorr.npz")).matcher.name == "xcorr"
     assert Tracker().matcher.name == "ncc"                       # no weights: the cheap default
+
+
+def test_a_policy_file_loads_into_the_shipped_matcher_it_was_trained_on():
+    """Policy files store no matcher options: the matcher is rebuilt as the shipped matcher
+    file says (xcorr_nano's dw head), so its parameters load and the boxes equal those of
+    the shipped matcher with that policy named separately."""
+    from pathlib import Path
+    from rdt_jax.synthetic import make_sequence
+    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
+    t = Tracker(weights=str(w / "policy_xcorr_nano.npz"), variant="rdt")
+    ref = Tracker(matcher="xcorr_nano", variant="rdt", policy_weights=str(w / "policy_xcorr_nano.npz"))
+    assert t.matcher.name == "xcorr_nano"
+    assert t.fingerprint() == ref.fingerprint()
+    seq = make_sequence(3, n_frames=6, size=(160, 120), target_size=(24, 24))
+    frames = [seq.frame(i) for i in range(6)]
+    np.testing.assert_array_equal(t.track(frames, seq.gt[0]), ref.track(frames, seq.gt[0]))
+
+
+
+def test_weights_has_policy(tmp_path):
+    from pathlib import Path
+    from rdt_jax import api
+    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
+    assert api.weights_has_policy(w / "policy_ncc.npz")
+    assert not api.weights_has_policy(w / "xcorr.npz")
+    assert not api.weights_has_policy(tmp_path / "missing.npz")
+    with pytest.raises(InputError, match="holds no matcher parameters, and the shipped xcorr_nano"):
+        Tracker(matcher=matchers.get("xcorr_nano"), variant="rdt",
+                weights=str(w / "policy_xcorr_nano.npz"))

@@ -156,28 +156,14 @@ def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path):
     r = run("track", seqdir / "syn1", "--output", tmp_path / "a.txt", "--weights", w / "xcorr.npz")
     assert r.returncode == 0, r.stderr
     assert "matcher=xcorr variant=ml" in r.stderr
-    r = run("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--variant", "rdt",
-            "--weights", w / "policy_ncc.npz")
+    r = run("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--weights", w / "policy_ncc.npz")
     assert r.returncode == 0, r.stderr
-    assert "matcher=ncc variant=rdt" in r.stderr
+    assert "matcher=ncc variant=rdt" in r.stderr and "policy_ncc.npz" in r.stderr   # a policy file: rdt
+    r = run("track", seqdir / "syn1", "--output", tmp_path / "b2.txt", "--variant", "single",
+            "--weights", w / "policy_ncc.npz")
+    assert r.returncode == 0 and "matcher=ncc variant=single" in r.stderr, r.stderr
     r = run("track", seqdir / "syn1", "--output", tmp_path / "c.txt", "--matcher", "ncc", "--weights", w / "xcorr.npz")
     assert r.returncode == 2 and "is for matcher 'xcorr', not 'ncc'" in r.stderr, r.stderr
-
-
-def test_a_policy_file_loads_into_the_shipped_matcher_it_was_trained_on():
-    """Policy files store no matcher options: the matcher is rebuilt as the shipped matcher
-    file says (xcorr_nano's dw head), so its parameters load and the boxes equal those of
-    the shipped matcher with that policy named separately."""
-    from rdt_jax import Tracker
-    from rdt_jax.synthetic import make_sequence
-    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
-    t = Tracker(weights=str(w / "policy_xcorr_nano.npz"), variant="rdt")
-    ref = Tracker(matcher="xcorr_nano", variant="rdt", policy_weights=str(w / "policy_xcorr_nano.npz"))
-    assert t.matcher.name == "xcorr_nano"
-    assert t.fingerprint() == ref.fingerprint()
-    seq = make_sequence(3, n_frames=6, size=(160, 120), target_size=(24, 24))
-    frames = [seq.frame(i) for i in range(6)]
-    np.testing.assert_array_equal(t.track(frames, seq.gt[0]), ref.track(frames, seq.gt[0]))
 
 
 def test_interrupt_before_any_sequence_exits_130(seqdir, tmp_path, monkeypatch):
@@ -194,6 +180,31 @@ def test_interrupt_before_any_sequence_exits_130(seqdir, tmp_path, monkeypatch):
                    "--output-dir", str(tmp_path / "o")])
     assert rc == 130
     assert warnings.formatwarning is before
+
+
+def test_interrupt_after_a_failure_and_a_result_exits_130_and_writes_the_summary(seqdir, tmp_path,
+                                                                                  monkeypatch, capsys):
+    import shutil
+    from rdt_jax import benchmark, cli
+    from rdt_jax.errors import InputError
+    root = tmp_path / "data"
+    for n in ("a_bad", "b_good", "c_cut"):
+        shutil.copytree(seqdir / "syn1", root / n)
+    real = benchmark.cached_run
+
+    def run_one(cache, make, seq, *a, **k):
+        if seq.name == "a_bad":
+            raise InputError("a_bad: broken")
+        if seq.name == "c_cut":
+            raise KeyboardInterrupt
+        return real(cache, make, seq, *a, **k)
+    monkeypatch.setattr(benchmark, "cached_run", run_one)
+    rc = cli.main(["eval", str(root), "--matcher", "ncc", "--variant", "ml", "--output-dir", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 130, err
+    assert "interrupted after 1 sequences" in err and "rdt: error: a_bad: broken (skipped)" in err
+    s = json.loads((tmp_path / "o" / "ml" / "summary.json").read_text())
+    assert list(s["sequences"]) == ["b_good"] and list(s["failed"]) == ["a_bad"]
 
 
 def test_nanotrack_takes_its_converted_file_as_weights():

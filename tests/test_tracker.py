@@ -486,9 +486,18 @@ def test_step_with_lazy_padding_equals_step_with_the_mean_everywhere(monkeypatch
             out.append((np.asarray(b), np.asarray(info.maps), np.asarray(st.crops)))
         return out
     lazy = run(tracker.step, tracker.init_state)
-    monkeypatch.setattr(tracker.crops, "padding_colour", lambda f, w: tracker.crops.mean_colour(f))
-    eager = run(jax.jit(tracker.step.__wrapped__, static_argnames=("matcher", "cfg", "policy_net")),
-                jax.jit(tracker.init_state.__wrapped__, static_argnames=("matcher", "cfg")))
+    traced = []
+
+    def mean_everywhere(f, w):
+        traced.append(w)
+        return tracker.crops.mean_colour(f)
+    monkeypatch.setattr(tracker.crops, "padding_colour", mean_everywhere)
+    # new functions, so that jit traces them afresh (jitting ``__wrapped__`` reuses the trace)
+    eager = run(jax.jit(lambda p, s, f, matcher, cfg: tracker.step.__wrapped__(p, s, f, matcher, cfg),
+                        static_argnames=("matcher", "cfg")),
+                jax.jit(lambda p, f, b, r, matcher, cfg: tracker.init_state.__wrapped__(p, f, b, r, matcher, cfg),
+                        static_argnames=("matcher", "cfg")))
+    assert len(traced) >= 3         # init_state, the step and its admission ran the patched fill
     assert lazy[-1][0][0] < 10                             # the box ended at the corner
     for a, b in zip(lazy, eager):
         for x, y in zip(a, b):
