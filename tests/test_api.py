@@ -172,6 +172,17 @@ def test_fingerprint_tells_matcher_options_and_configs_apart():
         api.BOXES_REVISION -= 1
 
 
+def _copy_at(f, aligned: bool):
+    """A copy of ``f`` at an ``ALIGN``-aligned address, or at an odd one."""
+    from rdt_jax import datasets
+    if aligned:
+        out = datasets.aligned_empty(f.shape)
+    else:
+        out = np.empty(f.nbytes + 1, np.uint8)[1:].reshape(f.shape)
+    out[...] = f
+    return out
+
+
 def test_frames_aligned_or_not_track_alike_and_stay_the_callers():
     """``update`` takes an aligned frame without a copy and copies any other into a
     buffer it reuses: the boxes are the same either way, and the caller's frames are
@@ -179,14 +190,8 @@ def test_frames_aligned_or_not_track_alike_and_stay_the_callers():
     from rdt_jax import datasets
     s = synthetic.make_sequence(4, n_frames=6, size=(120, 90), target_size=(24, 24))
     frames = [s.frame(i) for i in range(6)]
-    aligned, unaligned = [], []
-    for f in frames:
-        a = datasets.aligned_empty(f.shape)
-        a[...] = f
-        aligned.append(a)
-        raw = np.empty(f.nbytes + 1, np.uint8)[1:].reshape(f.shape)   # odd address
-        raw[...] = f
-        unaligned.append(raw)
+    aligned = [_copy_at(f, True) for f in frames]
+    unaligned = [_copy_at(f, False) for f in frames]
     assert all(datasets.is_aligned(a) for a in aligned) and not any(datasets.is_aligned(u) for u in unaligned)
     before = [u.copy() for u in unaligned]
     ta, tu = Tracker(matcher="ncc", variant="ml"), Tracker(matcher="ncc", variant="ml")
@@ -194,22 +199,12 @@ def test_frames_aligned_or_not_track_alike_and_stay_the_callers():
     for u, b in zip(unaligned, before):
         np.testing.assert_array_equal(u, b)
     # unaligned frames of another size after the first: the buffer is reallocated to fit
-    small_a = [np.ascontiguousarray(f[:80, :100]) for f in frames[:3]]
-    small_u = []
-    for f in small_a:
-        raw = np.empty(f.nbytes + 1, np.uint8)[1:].reshape(f.shape)
-        raw[...] = f
-        small_u.append(raw)
-    assert not any(datasets.is_aligned(u) for u in small_u)
+    small = [f[:80, :100] for f in frames[:3]]
     assert tu._frame_buf.shape == (90, 120, 3)
-    got = tu.track(small_u, s.gt[0])
+    got = tu.track([_copy_at(f, False) for f in small], s.gt[0])
     assert tu._frame_buf.shape == (80, 100, 3) and datasets.is_aligned(tu._frame_buf)
-    small_aligned = []
-    for f in small_a:
-        a = datasets.aligned_empty(f.shape)
-        a[...] = f
-        small_aligned.append(a)
-    np.testing.assert_array_equal(got, Tracker(matcher="ncc", variant="ml").track(small_aligned, s.gt[0]))
+    want = Tracker(matcher="ncc", variant="ml").track([_copy_at(f, True) for f in small], s.gt[0])
+    np.testing.assert_array_equal(got, want)
 
 
 def test_color_checked_when_built_and_matcher_taken_from_the_weights_file():
