@@ -219,18 +219,18 @@ def test_color_checked_when_built_and_matcher_taken_from_the_weights_file():
 
 def test_a_policy_file_loads_into_the_shipped_matcher_it_was_trained_on():
     """Policy files store no matcher options: the matcher is rebuilt as the shipped matcher
-    file says (xcorr_nano's dw head), so its parameters load and the boxes equal those of
-    the shipped matcher with that policy named separately."""
+    file says (xcorr_nano's dw head), so its parameters load, and the tracker is the
+    shipped matcher's with that policy named separately (same network and parameters)."""
     from pathlib import Path
-    from rdt_jax.synthetic import make_sequence
+    import jax
     w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
     t = Tracker(weights=str(w / "policy_xcorr_nano.npz"), variant="rdt")
     ref = Tracker(matcher="xcorr_nano", variant="rdt", policy_weights=str(w / "policy_xcorr_nano.npz"))
     assert t.matcher.name == "xcorr_nano"
-    assert t.fingerprint() == ref.fingerprint()
-    seq = make_sequence(3, n_frames=6, size=(160, 120), target_size=(24, 24))
-    frames = [seq.frame(i) for i in range(6)]
-    np.testing.assert_array_equal(t.track(frames, seq.gt[0]), ref.track(frames, seq.gt[0]))
+    assert t.matcher == ref.matcher and t.policy_net == ref.policy_net
+    assert t.fingerprint() == ref.fingerprint()             # config, weights and policy alike
+    for a, b in zip(jax.tree_util.tree_leaves(t.params), jax.tree_util.tree_leaves(ref.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 

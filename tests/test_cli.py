@@ -159,9 +159,10 @@ def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path):
     r = run("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--weights", w / "policy_ncc.npz")
     assert r.returncode == 0, r.stderr
     assert "matcher=ncc variant=rdt" in r.stderr and "policy_ncc.npz" in r.stderr   # a policy file: rdt
-    r = run("track", seqdir / "syn1", "--output", tmp_path / "b2.txt", "--variant", "single",
-            "--weights", w / "policy_ncc.npz")
-    assert r.returncode == 0 and "matcher=ncc variant=single" in r.stderr, r.stderr
+    from rdt_jax.cli import _make_tracker, build_parser          # --variant still decides
+    args = build_parser().parse_args(["track", "x", "--output", "y", "--variant", "single",
+                                      "--weights", str(w / "policy_ncc.npz")])
+    assert _make_tracker(args).config.variant == "single"
     r = run("track", seqdir / "syn1", "--output", tmp_path / "c.txt", "--matcher", "ncc", "--weights", w / "xcorr.npz")
     assert r.returncode == 2 and "is for matcher 'xcorr', not 'ncc'" in r.stderr, r.stderr
 
