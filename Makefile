@@ -23,7 +23,7 @@ venv: $(STAMP)
 ## compile each jitted function once; delete the folder to start cold.
 test: $(STAMP)
 	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2 \
-	  $(PY) -m pytest -n 2 --durations=15 tests
+	  $(PY) -m pytest -n 2 --dist worksteal --durations=15 tests
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
 demo: $(STAMP)

@@ -148,23 +148,26 @@ def test_config_args_parse_to_tracker_config_overrides():
     assert TrackerConfig().replace(**over).template_mix == 0.5
 
 
-def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path):
+def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path, capsys):
     """``--weights`` takes any shipped file: the matcher it was saved for (no --matcher
-    needed), a policy file with the policy network it was trained with, nanotrack's own
-    converted file; a file for another matcher is one error line."""
+    needed; variant ml), a policy file with the policy network it was trained with
+    (variant rdt unless --variant says otherwise); a file for another matcher is one error
+    line. One run end to end, the others through the parser and ``main`` in-process."""
+    from rdt_jax import cli
     w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
-    r = run("track", seqdir / "syn1", "--output", tmp_path / "a.txt", "--weights", w / "xcorr.npz")
-    assert r.returncode == 0, r.stderr
-    assert "matcher=xcorr variant=ml" in r.stderr
     r = run("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--weights", w / "policy_ncc.npz")
     assert r.returncode == 0, r.stderr
     assert "matcher=ncc variant=rdt" in r.stderr and "policy_ncc.npz" in r.stderr   # a policy file: rdt
-    from rdt_jax.cli import _make_tracker, build_parser          # --variant still decides
-    args = build_parser().parse_args(["track", "x", "--output", "y", "--variant", "single",
-                                      "--weights", str(w / "policy_ncc.npz")])
-    assert _make_tracker(args).config.variant == "single"
-    r = run("track", seqdir / "syn1", "--output", tmp_path / "c.txt", "--matcher", "ncc", "--weights", w / "xcorr.npz")
-    assert r.returncode == 2 and "is for matcher 'xcorr', not 'ncc'" in r.stderr, r.stderr
+
+    def tracker_for(*flags):
+        return cli._make_tracker(cli.build_parser().parse_args(["track", "x", "--output", "y", *flags]))
+    t = tracker_for("--weights", str(w / "xcorr.npz"))
+    assert (t.matcher.name, t.config.variant) == ("xcorr", "ml")
+    assert tracker_for("--variant", "single", "--weights", str(w / "policy_ncc.npz")).config.variant == "single"
+    rc = cli.main(["track", str(seqdir / "syn1"), "--output", str(tmp_path / "c.txt"), "--matcher", "ncc",
+                   "--weights", str(w / "xcorr.npz")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "is for matcher 'xcorr', not 'ncc'" in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_interrupt_before_any_sequence_exits_130(seqdir, tmp_path, monkeypatch):
@@ -231,13 +234,15 @@ def test_eval_reports_a_bad_sequence_and_scores_the_others(seqdir, tmp_path):
     assert 0.0 < s["auc"] <= 1.0
 
 
-def test_oracle_without_ground_truth_and_one_line_warnings(seqdir, tmp_path):
+def test_oracle_without_ground_truth_and_one_line_warnings(seqdir, tmp_path, capsys):
     import shutil
     frames = tmp_path / "frames"
     shutil.copytree(seqdir / "syn1" / "img", frames)
-    r = run("track", frames, "--output", tmp_path / "x.txt", "--init", "10,10,20,20",
-            "--matcher", "ncc", "--variant", "oracle")
-    assert r.returncode == 2 and "oracle picks templates by ground truth" in r.stderr, r.stderr
+    from rdt_jax import cli
+    rc = cli.main(["track", str(frames), "--output", str(tmp_path / "x.txt"), "--init", "10,10,20,20",
+                   "--matcher", "ncc", "--variant", "oracle"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "oracle picks templates by ground truth" in err, err
     short = tmp_path / "short"
     shutil.copytree(seqdir / "syn1", short)
     gt = (short / "groundtruth_rect.txt").read_text().splitlines()

@@ -98,7 +98,7 @@ def test_fit_learns_what_the_peak_gets_wrong():
         policy_bank.fit(b, net, 1, holdout=["tr", "ho"], progress=False)
 
 
-def test_collect_resumes_and_fit_cli_writes_weights(tmp_path):
+def test_collect_resumes_and_fit_cli_writes_weights(tmp_path, monkeypatch, capsys):
     data = synthetic_sequences(tmp_path / "data")
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["policy_softmax=True"])
     work = tmp_path / "bank"
@@ -123,15 +123,18 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path):
     meta, m, pp = weights.load(out)
     assert pp is not None and meta["policy_kwargs"] == {"n_extra": 6, "softmax": True}
     assert meta["holdout"] == ["b"] and meta["steps"] == 4
-    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
-                        "--bank", str(tmp_path / "nothing"), "--out", str(out)],
-                       capture_output=True, text=True, cwd=ROOT)
-    assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
-    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
-                        "--bank", str(work), "--out", str(out), "--holdout", "a,nope"],
-                       capture_output=True, text=True, cwd=ROOT)
-    assert p.returncode == 2 and "nope" in p.stderr and "Traceback" not in p.stderr
-    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
-                        "--bank", str(work), "--out", str(out), "matcher=xcorr"],
-                       capture_output=True, text=True, cwd=ROOT)
-    assert p.returncode == 2 and "matcher=ncc" in p.stderr
+    # the errors, through the script's main in this process (one line on stderr, exit 2)
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("policy_bank_script", ROOT / "experiments/policy_bank.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    def fit_error(*args):
+        monkeypatch.setattr(sys, "argv", ["policy_bank.py", "fit", *map(str, args)])
+        rc = script.main()
+        err = capsys.readouterr().err
+        assert rc == 2 and err.startswith("error:") and len(err.strip().splitlines()) == 1, (rc, err)
+        return err
+    fit_error("--bank", tmp_path / "nothing", "--out", out)
+    assert "nope" in fit_error("--bank", work, "--out", out, "--holdout", "a,nope")
+    assert "matcher=ncc" in fit_error("--bank", work, "--out", out, "matcher=xcorr")

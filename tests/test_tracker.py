@@ -407,13 +407,12 @@ def test_evaluate_pool_shares_search_crops_exactly(kw):
     np.testing.assert_allclose(np.asarray(batched.boxes[1]), flipped, rtol=1e-5, atol=1e-4)
 
 
-@pytest.mark.parametrize("name,kw", [("ncc", {}), ("ncc", {"shift_include_center": True, "scales": (1.2, 1.0, 0.8)}),
-                                     ("nanotrack", {})])
-def test_crop_windows_list_every_crop_evaluate_pool_makes(name, kw):
+@pytest.mark.parametrize("kw", [{}, {"shift_include_center": True, "scales": (1.2, 1.0, 0.8)}])
+def test_crop_windows_list_every_crop_evaluate_pool_makes(kw):
     """Every window ``evaluate_pool`` crops (recorded from inside the jitted call) is one
     that ``crop_windows`` lists, so the padding colour is computed whenever a crop reads it;
     with templates that pick different scales, so that several scales' shifts are cut."""
-    base = type(matchers.get(name))
+    base = type(matchers.get("ncc"))
     seen = []
 
     class Recording(base):
@@ -422,7 +421,7 @@ def test_crop_windows_list_every_crop_evaluate_pool_makes(name, kw):
             return super().crop_search(frame, window, fill)
     m = Recording()
     cfg = TrackerConfig(variant="ml", **kw)
-    params = m.pretrained_params() if hasattr(m, "pretrained_params") else m.init_params(jax.random.PRNGKey(0))
+    params = m.init_params(jax.random.PRNGKey(0))
     rs = np.random.RandomState(6)
     f = jnp.asarray((rs.rand(240, 320, 3) * 255).astype(np.uint8))
     box = jnp.array([150.0, 110.0, 30.0, 24.0])
@@ -430,15 +429,37 @@ def test_crop_windows_list_every_crop_evaluate_pool_makes(name, kw):
     pool = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[m.pool_embed(params, t) for t in ts])
     out = jax.block_until_ready(jax.jit(lambda b: m.evaluate_pool(params, f, b, pool, crops.mean_colour(f), cfg))(box))
     jax.effects_barrier()
-    if name == "ncc":      # the templates picked different scales, so more than one scale's shifts were cut
-        assert len(set(np.round(np.asarray(out.boxes)[:, 2], 3).tolist())) >= 2, out.boxes
+    # the templates picked different scales, so more than one scale's shifts were cut
+    assert len(set(np.round(np.asarray(out.boxes)[:, 2], 3).tolist())) >= 2, out.boxes
     assert m.crop_windows(box, cfg) is None              # Recording replaces crop_search
     listed = np.asarray(base().crop_windows(box, cfg))
     assert listed.ndim == 2 and listed.shape[1] == 4
     cropped = np.concatenate(seen)
-    assert len(cropped) >= 2 if name == "ncc" else len(cropped) >= 1
+    assert len(cropped) >= 2
     for w in cropped:
         assert np.min(np.abs(listed - w).max(1)) < 1e-3, (w, listed)
+
+
+def test_nanotrack_crop_windows_is_its_search_crop():
+    """nanotrack's ``evaluate_pool`` crops one window, the one ``crop_windows`` lists
+    (recorded eagerly, stopping before the network runs)."""
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    class Recording(type(matchers.get("nanotrack"))):
+        def crop_search(self, frame, window, fill):
+            seen.append(np.asarray(window))
+            raise Stop
+    f = jnp.zeros((240, 320, 3), jnp.uint8)
+    box = jnp.array([150.0, 110.0, 30.0, 24.0])
+    with pytest.raises(Stop):
+        Recording().evaluate_pool(None, f, box, None, jnp.zeros(3), TrackerConfig())
+    listed = np.asarray(matchers.get("nanotrack").crop_windows(box, TrackerConfig()))
+    assert listed.shape == (1, 4) and len(seen) == 1
+    np.testing.assert_allclose(seen[0], listed[0], rtol=1e-6)
+    assert listed[0, 2] > box[2] and listed[0, 3] > box[3]     # the search window holds the box
 
 
 def test_crop_windows_unknown_for_a_matcher_with_its_own_evaluate_pool():
