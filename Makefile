@@ -20,11 +20,10 @@ venv: $(STAMP)
 
 ## make test: the whole test suite (under 10 minutes on 2 CPU cores). XLA programs are
 ## cached on disk (.jax-cache/), so the many processes the suite starts (CLI tests, workers)
-## compile each jitted function once; delete the folder to start cold. Three workers on two
-## cores: many tests wait on a subprocess's imports, so a third keeps the cores busy.
+## compile each jitted function once; delete the folder to start cold.
 test: $(STAMP)
 	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2 \
-	  $(PY) -m pytest -n 3 --dist worksteal --durations=15 tests
+	  $(PY) -m pytest -n 2 --dist worksteal --durations=15 tests
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
 demo: $(STAMP)
