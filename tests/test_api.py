@@ -233,7 +233,6 @@ def test_a_policy_file_loads_into_the_shipped_matcher_it_was_trained_on():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-
 def test_weights_has_policy(tmp_path):
     from pathlib import Path
     from rdt_jax import api
