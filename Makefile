@@ -143,7 +143,8 @@ peers: $(PEERS_STAMP)
 ##            [BENCH_SEQ=VALIDATION|ALL|ATTRIBUTED|names] [FORCE=1]: OTB protocols, cached in
 ## results/bench/<tracker>/<protocol>/<sequence>.npz (a rerun computes only what is missing)
 OURS      ?= nanotrack-single
-PEERS_B   ?=
+# peers only when PEERS is given (make peers has its own default list)
+PEERS_B   := $(if $(filter command line environment,$(origin PEERS)),$(PEERS))
 PROTOCOLS ?= ope tre sre
 BENCH_SEQ ?= VALIDATION
 .PHONY: bench report

@@ -212,6 +212,22 @@ class Tracker:
             variant = BEST_VARIANT.get(name, "ml")
         return cls(matcher=name, variant=variant, **kw)
 
+    @classmethod
+    def from_weights(cls, weights: str, matcher: Optional[str] = None,
+                     variant: Optional[str] = None, **kw) -> "Tracker":
+        """A weights file's tracker: the matcher the file was saved for (unless ``matcher``
+        names one) and variant ``rdt`` for a file holding a policy, else ``ml`` (unless
+        ``variant`` names one). The rule of ``rdt --weights``, got10k and VOT."""
+        name = matcher or weights_matcher(weights)
+        if name is None:
+            if not Path(weights).is_file():
+                raise InputError(f"weights file not found: {weights}")
+            raise InputError(f"weights file {weights} does not say which matcher it is for: "
+                             "name the matcher")
+        if variant is None:
+            variant = "rdt" if weights_has_policy(weights) else "ml"
+        return cls(matcher=name, variant=variant, weights=weights, **kw)
+
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:
         m = self.matcher
         m_params, p_params, p_file = None, None, None

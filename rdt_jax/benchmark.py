@@ -21,8 +21,8 @@ Protocols, as the OTB toolkit (``tracker_benchmark_v1.0``) defines them:
   MATLAB's (halves away from zero).
 
 Scoring (``genPerfMat.m``): each run is scored like OPE (its first box replaced by the
-ground truth of its start frame, frames without a usable ground truth left out, see
-``metrics``); within a sequence the per-threshold success counts of all runs are summed
+ground truth of its start frame, frames without a usable ground truth left out as
+got10k's UAV123 scoring does, where the MATLAB toolkit counts them: see ``metrics``); within a sequence the per-threshold success counts of all runs are summed
 and divided by the total number of scored frames (longer runs weigh more), and the curves
 are then averaged over sequences (each sequence weighs the same).
 """
@@ -35,6 +35,7 @@ import math
 import os
 import time
 import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence
@@ -209,8 +210,11 @@ def load_attributes(path) -> Dict[str, set]:
     if not path.is_file():
         raise BenchmarkError(f"attribute file not found: {path}")
     out: Dict[str, set] = {}
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:    # -sig: a BOM is not data
+            rows = list(csv.reader(f))
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise BenchmarkError(f"{path}: not a UTF-8 CSV file ({e})") from None
     if not rows or not rows[0] or rows[0][0].strip().lower() != "sequence":
         raise BenchmarkError(f"{path}: the first column of the header must be 'sequence'")
     head = [h.strip() for h in rows[0]]
@@ -220,9 +224,11 @@ def load_attributes(path) -> Dict[str, set]:
         if len(row) != len(head):
             raise BenchmarkError(f"{path}:{k}: {len(row)} fields, the header has {len(head)}")
         try:
-            flags = [int(float(v)) for v in row[1:]]
+            flags = [float(v) for v in row[1:]]
         except ValueError:
-            raise BenchmarkError(f"{path}:{k}: attribute flags must be 0 or 1") from None
+            flags = [None]
+        if any(v not in (0.0, 1.0) for v in flags):
+            raise BenchmarkError(f"{path}:{k}: attribute flags must be 0 or 1")
         out[row[0].strip()] = {a for a, v in zip(head[1:], flags) if v}
     return out
 
@@ -294,35 +300,43 @@ class ResultCache:
     def path(self, tracker: str, protocol: str, sequence: str) -> Path:
         return self.root / _safe(tracker) / check_protocol(protocol) / f"{_safe(sequence)}.npz"
 
-    def load(self, tracker: str, protocol: str, sequence: str, key: Optional[str] = None
-             ) -> Optional[SeqResult]:
-        """The cached result, or None when absent, unreadable or made with another key
-        (``key=None`` accepts any)."""
+    def load(self, tracker: str, protocol: str, sequence: str, key: Optional[str] = None,
+             digest: Optional[str] = None) -> Optional[SeqResult]:
+        """The cached result, or None when absent, unreadable (empty, truncated), made with
+        another key (``key=None`` accepts any) or on another sequence of the same name
+        (``digest``, from ``sequence_digest``; None accepts any)."""
         p = self.path(tracker, protocol, sequence)
         if not p.is_file():
             return None
         try:
-            z = np.load(p, allow_pickle=False)
-            meta = json.loads(str(z["meta"]))
-            if key is not None and meta.get("key") != key:
-                return None
-            lens = z["lengths"].astype(int)
-            tl = z["time_lengths"].astype(int)
-            cut = np.cumsum(lens)[:-1]
-            boxes = np.split(z["boxes"], cut) if len(lens) else []
-            times = np.split(z["times"], np.cumsum(tl)[:-1]) if len(tl) else []
-            runs = [Run(int(s), tuple(map(float, b)), str(l))
-                    for s, b, l in zip(z["starts"], z["init_boxes"], meta["labels"])]
-        except (OSError, ValueError, KeyError, json.JSONDecodeError):
+            with np.load(p, allow_pickle=False) as z:
+                return self._read(z, tracker, protocol, sequence, key, digest)
+        except (OSError, EOFError, ValueError, KeyError, TypeError, json.JSONDecodeError,
+                zipfile.BadZipFile):
             return None
+
+    @staticmethod
+    def _read(z, tracker, protocol, sequence, key, digest) -> Optional[SeqResult]:
+        meta = json.loads(str(z["meta"]))
+        if key is not None and meta.get("key") != key:
+            return None
+        if digest is not None and meta.get("sequence_digest") != digest:
+            return None
+        lens = z["lengths"].astype(int)
+        tl = z["time_lengths"].astype(int)
+        cut = np.cumsum(lens)[:-1]
+        boxes = np.split(z["boxes"], cut) if len(lens) else []
+        times = np.split(z["times"], np.cumsum(tl)[:-1]) if len(tl) else []
+        runs = [Run(int(s), tuple(map(float, b)), str(l))
+                for s, b, l in zip(z["starts"], z["init_boxes"], meta["labels"])]
         return SeqResult(tracker, protocol, sequence, runs, boxes, times, meta.get("key", ""))
 
-    def save(self, r: SeqResult) -> Path:
+    def save(self, r: SeqResult, digest: Optional[str] = None) -> Path:
         p = self.path(r.tracker, r.protocol, r.sequence)
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(p.name + ".tmp.npz")
         meta = {"key": r.key, "labels": [u.label for u in r.runs], "tracker": r.tracker,
-                "written": time.strftime("%Y-%m-%d %H:%M:%S")}
+                "sequence_digest": digest, "written": time.strftime("%Y-%m-%d %H:%M:%S")}
         np.savez(tmp, meta=json.dumps(meta),
                  starts=np.array([u.start for u in r.runs], np.int64),
                  init_boxes=np.array([u.init_box for u in r.runs], np.float64).reshape(-1, 4),
@@ -378,17 +392,29 @@ def run_protocol(tracker, seq, protocol: str, name: str = "", key: str = "",
     return SeqResult(name, check_protocol(protocol), seq.name, runs, boxes, times, key)
 
 
+def sequence_digest(seq) -> str:
+    """What tells two sequences of the same name apart in the cache: their length and
+    ground truth (a short hash)."""
+    h = hashlib.sha1(str(len(seq)).encode())
+    gt = getattr(seq, "gt", None)
+    if gt is not None:
+        h.update(np.ascontiguousarray(np.asarray(gt, np.float64)).tobytes())
+    return h.hexdigest()[:16]
+
+
 def cached_run(cache: ResultCache, make_tracker: Callable[[], object], seq, protocol: str,
                name: str, key: str, force: bool = False, use_gt: bool = False,
                on_run: Optional[Callable[[int], None]] = None):
     """``(SeqResult, was_cached)``: the cached result for (name, protocol, seq) with this
-    ``key``, or a fresh run (saved) when absent, stale or ``force``."""
+    ``key`` on this very sequence (``sequence_digest``), or a fresh run (saved) when
+    absent, stale or ``force``."""
+    digest = sequence_digest(seq)
     if not force:
-        r = cache.load(name, protocol, seq.name, key)
+        r = cache.load(name, protocol, seq.name, key, digest)
         if r is not None:
             return r, True
     r = run_protocol(make_tracker(), seq, protocol, name, key, use_gt, on_run)
-    cache.save(r)
+    cache.save(r, digest)
     return r, False
 
 

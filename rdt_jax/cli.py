@@ -74,7 +74,7 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
     p.add_argument("--weights", default=None,
                    help="weights file (.npz) for the matcher and/or policy (default matcher: the one "
-                        "the file was saved for; default variant: ml)")
+                        "the file was saved for; default variant: rdt for a file holding a policy, else ml)")
     p.add_argument("--policy-weights", default=None,
                    help="policy weights (.npz); default: the shipped policy of the matcher")
     add_config_args(p)
@@ -86,20 +86,9 @@ def _make_tracker(args):
     from rdt_jax.api import Tracker
     over = config_overrides(args)
     pw = getattr(args, "policy_weights", None)
-    if args.weights:     # the matcher the file was saved for, unless --matcher names one
-        from rdt_jax.api import weights_matcher
-        name = args.matcher or weights_matcher(args.weights)
-        if name is None and not Path(args.weights).is_file():
-            raise CLIError(f"weights file not found: {args.weights}")
-        if name is None:
-            raise CLIError(f"--weights {args.weights} does not say which matcher it is for: "
-                           "give --matcher")
-        variant = args.variant
-        if variant is None:      # a file with a policy is meant to be used: rdt, else ml
-            from rdt_jax.api import weights_has_policy
-            variant = "rdt" if weights_has_policy(args.weights) else "ml"
-        return Tracker(matcher=name, variant=variant,
-                       weights=args.weights, seed=args.seed, policy_weights=pw, **over)
+    if args.weights:     # the file's matcher; rdt for a file with a policy, else ml
+        return Tracker.from_weights(args.weights, matcher=args.matcher, variant=args.variant,
+                                    seed=args.seed, policy_weights=pw, **over)
     return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed,
                                    policy_weights=pw, **over)
 
@@ -226,7 +215,7 @@ def cmd_eval(args) -> int:
     cache = benchmark.ResultCache(args.output_dir)     # OUTPUT_DIR/NAME/PROTOCOL/SEQ.npz
     key = trk.fingerprint()
     seqs, results, n_cached = [], [], 0
-    failed = {}
+    failed, where = {}, {}
     from rdt_jax.datasets import DatasetError, FrameError
     from rdt_jax.errors import InputError
     from tqdm import tqdm
@@ -240,11 +229,17 @@ def cmd_eval(args) -> int:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", datasets.DatasetWarning)
                     seq = datasets.load_sequence(p)
+                if seq.name in where:     # results, boxes and the summary are keyed by name
+                    raise DatasetError(f"{seq.name}: a second sequence of this name ({p}; the "
+                                       f"first: {where[seq.name]}); evaluate it apart")
+                where[seq.name] = p
                 bar.set_postfix_str(seq.name)
                 res, cached = benchmark.cached_run(cache, lambda: trk, seq, protocol, name, key,
                                                    args.force, use_gt=variant == "oracle")
             except (DatasetError, FrameError, InputError, benchmark.BenchmarkError) as e:   # this one only
-                failed[Path(p).name] = str(e)
+                label = Path(p).name
+                clash = where.get(label, p) != p or label in failed     # a second of the name
+                failed[str(p) if clash else label] = str(e)
                 msg = str(e) if str(e).startswith(f"{Path(p).name}:") else f"{Path(p).name}: {e}"
                 print(f"rdt: error: {msg} (skipped)", file=sys.stderr, flush=True)
                 continue

@@ -368,10 +368,22 @@ def load_otb(seq_dir: PathLike) -> Sequence:
     return _assemble(d.name, frames, parse_boxes(gt_file), "otb", d)
 
 
+def _init_only(name: str, gt: np.ndarray, n_frames: int) -> np.ndarray:
+    """A one-line annotation over more frames (an init-only test split, such as GOT-10k's
+    without its label files) keeps every frame: the rest are NaN (invalid), warned."""
+    if len(gt) == 1 and n_frames > 1:
+        warnings.warn(f"{name}: init-only annotation (1 line, {n_frames} frames); "
+                      "frames after the first are unannotated (invalid)", DatasetWarning,
+                      stacklevel=3)
+        gt = np.concatenate([gt, np.full((n_frames - 1, 4), np.nan)])
+    return gt
+
+
 def load_vot(seq_dir: PathLike) -> Sequence:
     """VOT layout: ``seq_dir/*.jpg`` (or ``seq_dir/color/*.jpg``) and ``groundtruth.txt``
     with 8-value polygons (-> axis-aligned bounding box of the 4 corners, pixels) or
-    4-value ``x, y, w, h`` rectangles.
+    4-value ``x, y, w, h`` rectangles. A one-line ``groundtruth.txt`` with more frames is
+    an init-only annotation (as ``load_got10k``): every frame is kept.
     """
     d = _require_dir(seq_dir)
     gt_file = d / "groundtruth.txt"
@@ -380,7 +392,8 @@ def load_vot(seq_dir: PathLike) -> Sequence:
     frames = _list_images(d) or _list_images(d / "color")
     if not frames:
         raise DatasetError(f"no frames (*.jpg or color/*.jpg) in {d}")
-    return _assemble(d.name, frames, parse_boxes(gt_file), "vot", d)
+    gt = _init_only(d.name, parse_boxes(gt_file), len(frames))
+    return _assemble(d.name, frames, gt, "vot", d)
 
 
 def load_got10k(seq_dir: PathLike) -> Sequence:
@@ -397,12 +410,7 @@ def load_got10k(seq_dir: PathLike) -> Sequence:
     frames = _list_images(d)
     if not frames:
         raise DatasetError(f"no frames (*.jpg) in {d}")
-    gt = parse_boxes(gt_file)
-    if len(gt) == 1 and len(frames) > 1:
-        warnings.warn(f"{d.name}: init-only annotation (1 line, {len(frames)} frames); "
-                      "frames after the first are unannotated (invalid)", DatasetWarning,
-                      stacklevel=2)
-        gt = np.concatenate([gt, np.full((len(frames) - 1, 4), np.nan)])
+    gt = _init_only(d.name, parse_boxes(gt_file), len(frames))
     absent = _read_flags(d / "absence.label", len(gt))
     return _assemble(d.name, frames, gt, "got10k", d, absent=absent)
 
@@ -547,9 +555,12 @@ class VideoSequence(_FirstFrameSize):
         self._size: Optional[tuple[int, int]] = None
         cap = cv2.VideoCapture(str(self.path))
         ok = cap.isOpened()
+        first = cap.read()[0] if ok else False
         cap.release()
         if not ok:
             raise DatasetError(f"cannot open video {self.path}")
+        if not first:
+            raise DatasetError(f"no decodable frames in video {self.path}")
 
     def _open(self):
         if self._cap is not None:

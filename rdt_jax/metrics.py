@@ -16,10 +16,13 @@ and ``got10k/experiments/otb.py`` (``ExperimentOTB.report`` / ``_calc_curves``):
 
 Absent targets: frames whose ground truth is invalid (NaN, w <= 0 or h <= 0, or flagged
 by the dataset) are left out of both numerator and denominator. This is what got10k's
-``ExperimentUAV123._calc_metrics`` does (it keeps rows without NaN) and what the OTB
-MATLAB toolkit does for boxes with non-positive size; got10k's plain ``ExperimentOTB``
-scores every frame, which is the same on OTB, whose annotations are all valid. A NaN
-prediction on a valid frame scores as a failure (NaN compares false), as in got10k.
+``ExperimentUAV123._calc_metrics`` does (it keeps rows without NaN); got10k's plain
+``ExperimentOTB`` scores every frame. The OTB MATLAB toolkit (``calcSeqErrRobust.m``)
+keeps such frames in the denominator, as overlap failures and precision successes (both
+errors set to -1), and replaces a NaN or non-positive predicted box by the previous one.
+All of these agree on OTB's sequences, whose annotations are all valid, for a tracker
+that never outputs NaN (ours does not). A NaN prediction on a valid frame scores as a
+failure (NaN compares false), as in got10k.
 """
 from __future__ import annotations
 

@@ -69,8 +69,8 @@ class TrackerRDT:
             from rdt_jax.errors import InputError
             raise InputError("variant 'oracle' needs ground truth; not available in TrackerRDT")
         if kw.get("weights"):
-            self.tracker = Tracker(matcher=matcher, variant=variant or "ml",
-                                   color=color, **kw)
+            self.tracker = Tracker.from_weights(kw.pop("weights"), matcher=matcher,
+                                                variant=variant, color=color, **kw)
         else:
             self.tracker = Tracker.from_pretrained(matcher=matcher, variant=variant,
                                                    color=color, **kw)

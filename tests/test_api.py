@@ -233,6 +233,25 @@ def test_a_policy_file_loads_into_the_shipped_matcher_it_was_trained_on():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_from_weights_takes_the_files_matcher_and_rdt_for_a_policy(tmp_path):
+    from pathlib import Path
+    w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
+    t = Tracker.from_weights(str(w / "policy_ncc.npz"))
+    assert t.matcher.name == "ncc" and t.config.variant == "rdt"
+    t = Tracker.from_weights(str(w / "xcorr.npz"))
+    assert t.matcher.name == "xcorr" and t.config.variant == "ml"
+    t = Tracker.from_weights(str(w / "xcorr.npz"), variant="single", interval=20)
+    assert t.config.variant == "single" and t.config.interval == 20
+    with pytest.raises(InputError, match="weights file not found"):
+        Tracker.from_weights(str(tmp_path / "missing.npz"))
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a weights file")
+    with pytest.raises(InputError, match="does not say which matcher"):
+        Tracker.from_weights(str(junk))
+    with pytest.raises(InputError, match="for matcher 'xcorr', not 'ycnn'"):
+        Tracker.from_weights(str(w / "xcorr.npz"), matcher="ycnn")
+
+
 def test_weights_has_policy(tmp_path):
     from pathlib import Path
     from rdt_jax import api

@@ -107,6 +107,16 @@ def test_attributes(tmp_path):
     bad.write_text("name,IV\nA,1\n")
     with pytest.raises(bm.BenchmarkError):
         bm.load_attributes(bad)
+    bom = tmp_path / "bom.csv"                      # as a spreadsheet saves it
+    bom.write_bytes("sequence,IV,OCC\r\nA,1,0\r\n".encode("utf-8-sig"))
+    assert bm.load_attributes(bom) == {"A": {"IV"}}
+    for flags in ("inf,0", "2,0", "x,0", "nan,1"):
+        bad.write_text(f"sequence,IV,OCC\nA,{flags}\n")
+        with pytest.raises(bm.BenchmarkError, match="must be 0 or 1"):
+            bm.load_attributes(bad)
+    bad.write_bytes(b"sequence,IV\nA\xff\xfe,1\n")
+    with pytest.raises(bm.BenchmarkError, match="not a UTF-8 CSV"):
+        bm.load_attributes(bad)
     with pytest.raises(bm.BenchmarkError):
         bm.load_attributes(tmp_path / "missing.csv")
 
@@ -148,6 +158,24 @@ def test_cache_roundtrip_key_and_force(tmp_path):
     assert sc.auc == pytest.approx(20 / 21)
     assert cache.trackers() == ["gt"]
     assert cache.load("gt", "ope", s.name) is None
+
+
+def test_cache_tells_same_named_sequences_apart_and_survives_corrupt_files(tmp_path):
+    a, b = _seq(30), _seq(30)
+    b.gt = b.gt + 1.0                       # same name, another sequence
+    assert a.name == b.name and bm.sequence_digest(a) != bm.sequence_digest(b)
+    assert bm.sequence_digest(a) == bm.sequence_digest(_seq(30))
+    cache = bm.ResultCache(tmp_path)
+    ra, cached = bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k")
+    assert not cached
+    rb, cached = bm.cached_run(cache, lambda: _GTTracker(b), b, "ope", "gt", key="k")
+    assert not cached                       # not a's boxes
+    np.testing.assert_allclose(rb.boxes[0][1:], b.gt[1:])
+    p = cache.path("gt", "ope", a.name)
+    for junk in (b"", p.read_bytes()[:40]):     # empty (a crash before the write), truncated
+        p.write_bytes(junk)
+        assert cache.load("gt", "ope", a.name) is None
+        assert bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k")[1] is False
 
 
 def test_external_otb_results(tmp_path):

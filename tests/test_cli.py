@@ -211,6 +211,24 @@ def test_interrupt_after_a_failure_and_a_result_exits_130_and_writes_the_summary
     assert list(s["sequences"]) == ["b_good"] and list(s["failed"]) == ["a_bad"]
 
 
+def test_eval_skips_a_second_sequence_of_the_same_name(seqdir, tmp_path, capsys):
+    """Results, boxes and the summary are keyed by sequence name: a second sequence of a
+    name already evaluated (another root) is reported and skipped, never scored with the
+    first one's cached boxes."""
+    import shutil
+    from rdt_jax import cli
+    shutil.copytree(seqdir / "syn1", tmp_path / "r1" / "syn1")
+    shutil.copytree(seqdir / "syn2", tmp_path / "r2" / "syn1")
+    rc = cli.main(["eval", str(tmp_path / "r1"), str(tmp_path / "r2"), "--matcher", "ncc",
+                   "--variant", "ml", "--output-dir", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "rdt: error: syn1: a second sequence of this name" in err and "Traceback" not in err
+    s = json.loads((tmp_path / "o" / "ml" / "summary.json").read_text())
+    assert list(s["sequences"]) == ["syn1"]
+    assert list(s["failed"]) == [str(tmp_path / "r2" / "syn1")]
+
+
 def test_nanotrack_takes_its_converted_file_as_weights():
     from rdt_jax import Tracker
     w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights" / "nanotrack_v2.npz"

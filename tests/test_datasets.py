@@ -174,6 +174,11 @@ def test_got10k_absence_and_init_only(tmp_path):
     with pytest.warns(D.DatasetWarning, match="init-only"):
         s = D.load_got10k(d)
     assert len(s) == 4 and s.valid.tolist() == [True, False, False, False]
+    # a test-split folder without label files is detected as VOT: every frame is kept too
+    assert D.detect_layout(d) == "vot"
+    with pytest.warns(D.DatasetWarning, match="init-only"):
+        s = D.load_sequence(d)
+    assert len(s) == 4 and s.valid.tolist() == [True, False, False, False]
 
 
 def test_lasot_flags(tmp_path):
@@ -375,6 +380,18 @@ def test_frames_only_video(tmp_path):
     s.close()
     with pytest.raises(D.DatasetError):
         D.load_sequence(path)
+
+
+def test_video_without_frames_is_a_dataset_error(tmp_path):
+    path = tmp_path / "empty.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 24))
+    if not vw.isOpened():
+        pytest.skip("no MJPG writer in this OpenCV build")
+    vw.release()
+    if not cv2.VideoCapture(str(path)).isOpened():
+        pytest.skip("this OpenCV build does not open a frameless container")
+    with pytest.raises(D.DatasetError, match="no decodable frames"):
+        D.load_frames_only(path)
 
 
 # ------------------------------------------------------------------ the real sequences

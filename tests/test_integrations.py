@@ -120,6 +120,40 @@ def test_opencv_style_bad_input_is_input_error(video):
         trk.update(np.zeros((120, 160, 3), np.uint8))
 
 
+WEIGHTS = REPO / "rdt_jax" / "weights"
+
+
+def test_every_interface_reads_the_matcher_and_variant_from_a_weights_file(monkeypatch):
+    """As ``rdt --weights``: the file's matcher, and ``rdt`` for a file holding a policy."""
+    from rdt_jax.integrations import vot
+    t = TrackerRDT.create(weights=str(WEIGHTS / "policy_ncc.npz")).tracker
+    assert (t.matcher.name, t.config.variant, t.color) == ("ncc", "rdt", "bgr")
+    t = TrackerRDT.create(weights=str(WEIGHTS / "xcorr.npz")).tracker
+    assert (t.matcher.name, t.config.variant) == ("xcorr", "ml")
+    monkeypatch.setenv("RDT_WEIGHTS", str(WEIGHTS / "xcorr.npz"))
+    monkeypatch.delenv("RDT_MATCHER", raising=False)
+    monkeypatch.delenv("RDT_VARIANT", raising=False)
+    t = vot._make_tracker()
+    assert (t.matcher.name, t.config.variant) == ("xcorr", "ml")
+    monkeypatch.setenv("RDT_WEIGHTS", str(WEIGHTS / "policy_ncc.npz"))
+    assert vot._make_tracker().config.variant == "rdt"
+    if importlib.util.find_spec("got10k") is not None:
+        from rdt_jax.integrations.got10k import RDTTracker
+        t = RDTTracker(weights=str(WEIGHTS / "xcorr.npz")).tracker
+        assert (t.matcher.name, t.config.variant) == ("xcorr", "ml")
+
+
+def test_vot_server_bad_settings_are_a_one_line_error(monkeypatch, capsys):
+    """A bad RDT_WEIGHTS surfaces when the first object is initialised, inside the TraX
+    loop: main reports it on one line and exits 2 (serve stubbed: no trax needed)."""
+    from rdt_jax.integrations import vot
+    monkeypatch.setenv("RDT_WEIGHTS", "/nonexistent/w.npz")
+    monkeypatch.setattr(vot, "serve", lambda log=False: vot._make_tracker() and 0)
+    assert vot.main() == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rdt: error: weights file not found") and err.count("\n") == 1
+
+
 def test_int_box_rounding():
     assert TrackerRDT.int_box((10.4, 20.6, 30.2, 0.1)) == (10, 21, 31, 1)
     assert TrackerRDT.int_box((-3.5, 0.0, 2.0, 2.0)) == (-4, 0, 2, 2)

@@ -45,14 +45,16 @@ class RDTTracker(_Got10kTracker):
 
     Args:
       name: the tracker name (result folder) the toolkit records under.
-      matcher, variant: as for ``Tracker.from_pretrained`` (None: the best shipped ones).
+      matcher, variant: as for ``Tracker.from_pretrained`` (None: the best shipped ones), or
+        with ``weights`` as for ``Tracker.from_weights`` (None: the file's matcher; ``rdt``
+        for a file holding a policy, else ``ml``).
       **kw: passed to ``Tracker`` (``weights``, ``seed``, ``TrackerConfig`` fields).
     """
 
     def __init__(self, name: str = "RDT", matcher: Optional[str] = None,
                  variant: Optional[str] = None, **kw):
         if kw.get("weights"):
-            trk = Tracker(matcher=matcher or "ycnn", variant=variant or "ml", **kw)
+            trk = Tracker.from_weights(kw.pop("weights"), matcher=matcher, variant=variant, **kw)
         else:
             trk = Tracker.from_pretrained(matcher=matcher, variant=variant, **kw)
         super().__init__(name=name, is_deterministic=trk.config.variant != "rand")

@@ -66,8 +66,7 @@ def _make_tracker(params=None):
     variant = os.environ.get("RDT_VARIANT") or None
     weights = os.environ.get("RDT_WEIGHTS") or None
     if weights:
-        return Tracker(matcher=matcher or "ycnn", variant=variant or "ml", weights=weights,
-                       params=params)
+        return Tracker.from_weights(weights, matcher=matcher, variant=variant, params=params)
     return Tracker.from_pretrained(matcher=matcher, variant=variant, params=params)
 
 
@@ -138,9 +137,10 @@ def serve(log: bool = False) -> int:
 
 
 def main(argv=None) -> int:
+    from rdt_jax.errors import InputError
     try:
         return serve(log=os.environ.get("RDT_TRAX_LOG") == "1")
-    except ImportError as e:
+    except (ImportError, InputError) as e:     # no trax; a bad RDT_MATCHER / RDT_WEIGHTS
         print(f"rdt: error: {e}", file=sys.stderr)
         return 2
 
