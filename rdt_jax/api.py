@@ -190,6 +190,9 @@ class Tracker:
         if matcher is None:
             matcher = weights_matcher(weights) or "ncc"
         self.matcher = matcher if isinstance(matcher, matchers.Matcher) else matcher_for(matcher, weights)
+        if not cfg.keep_initial and getattr(self.matcher, "ref_quality", False):
+            raise InputError(f"{self.matcher.name}'s reference head scores templates against the "
+                             "initial one, which keep_initial=False lets the pool discard")
         if not isinstance(color, str) or color.lower() not in ("rgb", "bgr"):
             raise InputError(f"color must be 'rgb' or 'bgr', got {color!r}")
         self.color = color.lower()

@@ -67,6 +67,12 @@ class TrackerConfig:
             raise InputError(f"unknown admit_from {self.admit_from!r}; choose from {', '.join(ADMIT_FROM)}")
         if not 0.0 <= self.template_mix <= 1.0:
             raise InputError(f"template_mix must be in [0, 1], not {self.template_mix}")
+        anchored = [f"{k}={v!r}" for k, v, paper in (("scale_from", self.scale_from, "chosen"),
+                    ("admit_from", self.admit_from, "box"), ("template_mix", self.template_mix, 0.0))
+                    if v != paper]
+        if not self.keep_initial and anchored:   # slot 0 is the initial template only if kept
+            raise InputError(f"{', '.join(anchored)} uses the initial template, which "
+                             "keep_initial=False lets the pool discard")
         if self.pool_size < 1:
             raise InputError("pool_size must be >= 1")
         if self.interval < 1:

@@ -19,8 +19,9 @@ from rdt_jax import datasets
 
 @dataclass
 class RunResult:
-    """One tracked sequence: ``boxes`` ``(N, 4)`` x, y, w, h; ``times`` ``(N - 1,)`` seconds
-    of tracker time per update (image decoding excluded); ``bad_frames`` unreadable ones."""
+    """One tracked sequence: ``boxes`` ``(N, 4)`` x, y, w, h; ``times`` seconds of tracker
+    time per update (image decoding excluded), one per decoded frame after the first (so
+    fewer than ``N - 1`` when frames were unreadable); ``bad_frames`` the unreadable ones."""
 
     name: str
     boxes: np.ndarray

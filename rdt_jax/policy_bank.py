@@ -74,23 +74,29 @@ def decisions(ro: reinforce.Rollout, name: str, min_spread: float = 1e-3) -> Ban
                 np.array([name] * int(keep.sum())), boxes[keep].astype(np.float32))
 
 
+CHUNKS = "bank_[0-9][0-9][0-9][0-9][0-9].npz"      # a chunk's name: bank_00003.npz
+
+
 def save_chunk(path: Path, b: Bank) -> None:
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, maps=b.maps, valid=b.valid, extra=b.extra, tiou=b.tiou, seq=b.seq,
-                        boxes=b.boxes)
-    tmp.rename(path)
+    """Write ``b`` to ``path`` atomically (a temporary ``*.npz.tmp`` that no chunk glob
+    matches, then a rename)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez_compressed(f, maps=b.maps, valid=b.valid, extra=b.extra, tiou=b.tiou,
+                            seq=b.seq, boxes=b.boxes)
+    tmp.replace(path)
 
 
 def load(dirs: Sequence[str]) -> Bank:
     """All ``bank_*.npz`` chunks under the given folders, as one ``Bank``."""
     parts = []
     for d in dirs:
-        files = sorted(Path(d).glob("bank_[0-9]*.npz"))
+        files = sorted(Path(d).glob(CHUNKS))
         if not files:
             raise FileNotFoundError(f"no bank chunks in {d}")
         for f in files:
-            z = np.load(f)
-            parts.append(Bank(z["maps"], z["valid"], z["extra"], z["tiou"], z["seq"], z["boxes"]))
+            with np.load(f) as z:
+                parts.append(Bank(z["maps"], z["valid"], z["extra"], z["tiou"], z["seq"], z["boxes"]))
     pools = sorted({b.maps.shape[1] for b in parts})
     if len(pools) > 1:
         raise ValueError(f"bank chunks hold different pool sizes {pools}: one bank per tracker config")
@@ -112,17 +118,19 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
 
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
-    done = len(list(work.glob("bank_[0-9]*.npz")))
+    have = {f.name for f in work.glob(CHUNKS)}
+    todo = [i for i in range(rollouts) if f"bank_{i:05d}.npz" not in have]
+    done = rollouts - len(todo)
     config = json.loads(cfg.to_json())
     mode = str(config.pop("rollout_mode", "auto"))     # not part of the bank: same decisions either way
     info = {"config": config, "behaviour": behaviour or "init"}
     meta = work / "bank.json"
-    if done and meta.is_file() and json.loads(meta.read_text()) != info:
+    if have and meta.is_file() and json.loads(meta.read_text()) != info:
         raise InputError(f"{work} holds a bank collected with another config or behaviour "
                          f"(see {meta}): use a new --workdir")
     meta.write_text(json.dumps(info, indent=2))
-    if done >= rollouts:
-        return {"chunks": done, "new": 0}
+    if not todo:
+        return {"chunks": len(have), "new": 0}
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
     net = policy_net(cfg)
@@ -136,7 +144,7 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     n_dec = 0
     with tqdm(total=rollouts, initial=done, desc=f"bank/{m.name}", unit="rollout",
               disable=not progress) as bar:
-        for i in range(done, rollouts):
+        for i in todo:          # the chunks still missing (a killed run leaves no partial one)
             rs = np.random.RandomState(cfg.seed * 100003 + i)
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7), i)

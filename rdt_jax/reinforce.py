@@ -56,16 +56,19 @@ _NAN_WHEN_PADDED = ("ious", "template_ious")   # Rollout fields that are NaN off
 
 def success_of(ious: jax.Array, mask: jax.Array, last_n: int = LAST_N,
                threshold: float = SUCCESS_IOU) -> jax.Array:
-    """Success of one episode: mean IoU of its last ``last_n`` decisions >= ``threshold``.
+    """Success of one episode: mean IoU of its last ``last_n`` boxes with ground truth
+    >= ``threshold``.
 
-    ``ious`` ``(T,)`` (NaN where the ground truth is invalid, excluded), ``mask`` ``(T,)``.
+    ``ious`` ``(T,)`` (NaN where the ground truth is invalid: those decisions are skipped,
+    so an episode that ends while the target is out of view is judged on the last
+    ``last_n`` annotated frames before), ``mask`` ``(T,)``. An episode without any
+    annotated decision is a failure.
     """
-    n = mask.sum()
-    t = jnp.arange(ious.shape[0])
-    last = mask & (t >= n - last_n)
-    ok = last & jnp.isfinite(ious)
-    mean = jnp.where(ok, jnp.nan_to_num(ious), 0.0).sum() / jnp.maximum(ok.sum(), 1)
-    return mean >= threshold
+    ok = mask & jnp.isfinite(ious)
+    after = jnp.cumsum(ok[::-1])[::-1]            # annotated decisions at or after t
+    last = ok & (after <= last_n)
+    mean = jnp.where(last, jnp.nan_to_num(ious), 0.0).sum() / jnp.maximum(last.sum(), 1)
+    return (mean >= threshold) & (last.sum() > 0)
 
 
 def episode_weights(mask: jax.Array, success: jax.Array, beta: float) -> jax.Array:
@@ -189,6 +192,8 @@ def memory_add(mem: Memory, maps, valid, action, weight, keep, extra=None, tiou=
     ``tiou`` (``(K, N)``, reward="iou"): each template's IoU, kept where the memory has room."""
     cap = mem.action.shape[0]
     keep = keep.astype(jnp.int32)
+    # more than ``cap`` at once: only the newest ``cap`` are kept (each slot written once)
+    keep = keep * (keep.sum() - jnp.cumsum(keep) < cap)
     pos = (mem.ptr + jnp.cumsum(keep) - 1) % cap
     pos = jnp.where(keep > 0, pos, cap)          # out of range: dropped by mode="drop"
     n = keep.sum()
@@ -271,8 +276,9 @@ class PolicyTrainState:
 def update(ts: PolicyTrainState, ro: Rollout, optimizer, beta: float = 0.95,
            replay_samples: int = 40, policy_net: policy.PolicyNet = policy.PolicyNet(),
            dropout: bool = True):
-    """Store the rollout's decisions in the memories, then one Adagrad step on
-    ``sum over batch decisions + replay_samples from each memory`` of ``reinforce_loss``.
+    """One Adagrad step on ``sum over batch decisions + replay_samples from each memory``
+    of ``reinforce_loss``, the replay drawn from earlier episodes' decisions (the paper's
+    memory "gained from previous episodes"); then the batch's decisions are stored.
 
     Returns ``(new_state, metrics)``.
     """
@@ -285,10 +291,10 @@ def update(ts: PolicyTrainState, ro: Rollout, optimizer, beta: float = 0.95,
     fail_dec = flat(jnp.broadcast_to(~ro.success[:, None], (B, T))) & flat(ro.mask)
     # a decision only counts when the choice was real (more than one template)
     real = valid.sum(-1) > 1
+    sm, sv, sa, sw, se = memory_sample(ts.replay.success, k_s, replay_samples)
+    fm, fv, fa, fw, fe = memory_sample(ts.replay.failure, k_f, replay_samples)
     replay = Replay(memory_add(ts.replay.success, maps, valid, acts, jnp.abs(wf), succ_dec & real, ex),
                     memory_add(ts.replay.failure, maps, valid, acts, jnp.abs(wf), fail_dec & real, ex))
-    sm, sv, sa, sw, se = memory_sample(replay.success, k_s, replay_samples)
-    fm, fv, fa, fw, fe = memory_sample(replay.failure, k_f, replay_samples)
     all_maps = jnp.concatenate([maps, sm, fm])
     all_valid = jnp.concatenate([valid, sv, fv])
     all_act = jnp.concatenate([acts, sa, fa])

@@ -264,6 +264,49 @@ def load_canvases(cfg, data_root: str, progress: bool = True) -> List[Canvas]:
     return seqs
 
 
+def _save_host_rng(work: Path, step: int, rs: np.random.RandomState, keep=()) -> None:
+    """``rs``'s state at checkpoint ``step``, in ``work/host_rng/<step>.json`` (atomic);
+    the states of steps other than ``step`` and ``keep`` (the kept checkpoints) go."""
+    kind, keys, pos, has_gauss, gauss = rs.get_state()
+    d = work / "host_rng"
+    d.mkdir(exist_ok=True)
+    tmp = d / f"{step}.json.tmp"
+    tmp.write_text(json.dumps({"kind": kind, "keys": keys.tolist(), "pos": int(pos),
+                               "has_gauss": int(has_gauss), "gauss": float(gauss)}))
+    tmp.replace(d / f"{step}.json")
+    for old in d.glob("*.json"):
+        if old.stem.isdigit() and int(old.stem) != step and int(old.stem) not in keep:
+            old.unlink()
+
+
+def _restore_host_rng(work: Path, step: int, rs: np.random.RandomState) -> bool:
+    """Set ``rs`` to its state at checkpoint ``step``; False when none was saved."""
+    f = work / "host_rng" / f"{step}.json"
+    try:
+        s = json.loads(f.read_text())
+        rs.set_state((s["kind"], np.asarray(s["keys"], np.uint32), s["pos"], s["has_gauss"],
+                      s["gauss"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return True
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop the log records of updates after ``step`` (written after the checkpoint a run
+    resumes from, by a run killed before its next one)."""
+    if not path.is_file():
+        return
+    keep = []
+    for ln in path.read_text().splitlines():
+        try:
+            if int(json.loads(ln).get("update", 0)) > step:
+                continue
+        except (ValueError, AttributeError, TypeError):
+            pass
+        keep.append(ln)
+    path.write_text("".join(k + "\n" for k in keep))
+
+
 def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     """Train (or resume) a policy; returns the final metrics. ``cfg``: a ConfigDict."""
     import orbax.checkpoint as ocp
@@ -291,8 +334,20 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
 
     seqs = load_canvases(cfg, data_root, progress)
     gts = {c.name: jnp.asarray(c.gt) for c in seqs}
-    rs = np.random.RandomState(cfg.seed * 100003 + int(ts.step))   # resumes deterministically
+    # the host stream (sequences, starts, lengths, drift) is checkpointed beside the state,
+    # so a resumed run draws what the uninterrupted one would have
+    rs = np.random.RandomState(cfg.seed * 100003 + int(ts.step))
+    if mgr.latest_step() is not None:
+        if not _restore_host_rng(work, int(mgr.latest_step()), rs):
+            print("warning: no host random state saved with this checkpoint; the resumed run "
+                  "draws other episodes than an uninterrupted one would")
+        _truncate_log(work / "log.jsonl", int(ts.step))
     stop = {"flag": False}
+
+    def save(force=False):
+        mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}),
+                 force=force)
+        _save_host_rng(work, int(ts.step), rs, keep=set(mgr.all_steps()))
 
     def handler(signum, frame):
         stop["flag"] = True
@@ -346,15 +401,14 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
             n_ro = episodes // cfg.batch          # rollouts so far (= updates, unless iou_steps > 1)
             if n_ro % cfg.ckpt_every == 0:
-                mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}))
+                save()
             if snap and n_ro % snap == 0:   # weights files along the way (curves)
                 export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
                        episodes, cfg)
     finally:
         bar.close()
         if int(ts.step) not in mgr.all_steps():
-            mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}),
-                     force=True)
+            save(force=True)
         mgr.wait_until_finished()
         log.close()
         for s, h in old.items():

@@ -107,6 +107,8 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path, monkeypatch, capsy
     assert r["chunks"] == 1 and (work / "bank_00000.npz").is_file()
     first = (work / "bank_00000.npz").read_bytes()
     cfg.rollout_mode = "map"                       # same decisions: resumes under the other mode
+    (work / "bank_00001.npz.tmp").write_bytes(b"PK\x03\x04 cut")   # a killed write's leftovers,
+    (work / "bank_00001.tmp.npz").write_bytes(b"PK\x03\x04 cut")   # in both naming styles
     r = policy_bank.collect(cfg, str(work), str(data), 2, progress=False)
     assert (work / "bank_00001.npz").is_file() and (work / "bank_00000.npz").read_bytes() == first
     cfg.seed = 5                                   # another config: refused, not mixed in

@@ -24,6 +24,44 @@ def test_success_criterion_last_20():
     assert not bool(reinforce.success_of(jnp.full(60, 0.19), mask))
 
 
+def test_success_skips_frames_without_ground_truth():
+    # an episode that ends out of view is judged on the last 20 annotated boxes before
+    ious = jnp.concatenate([jnp.full(40, 0.9), jnp.full(20, jnp.nan)])
+    assert bool(reinforce.success_of(ious, jnp.ones(60, bool)))
+    ious = jnp.concatenate([jnp.zeros(30), jnp.full(10, 0.5), jnp.full(5, jnp.nan), jnp.full(10, 0.0)])
+    mask = jnp.ones(55, bool)       # last 20 annotated: 10 x 0.5 and 10 x 0.0 -> 0.25
+    assert bool(reinforce.success_of(ious, mask))
+    assert not bool(reinforce.success_of(ious.at[37:40].set(0.0), mask))       # 7 x 0.5: 0.175
+    assert not bool(reinforce.success_of(jnp.full(30, jnp.nan), jnp.ones(30, bool)))
+
+
+def test_memory_keeps_the_newest_when_one_add_overfills_it():
+    mem = reinforce.empty_memory(3, 2)
+    mem = reinforce.memory_add(mem, jnp.zeros((6, 2, 31, 31)), jnp.ones((6, 2), bool),
+                               jnp.arange(6), jnp.ones(6), jnp.array([1, 1, 0, 1, 1, 1], bool))
+    assert int(mem.size) == 3 and sorted(np.asarray(mem.action).tolist()) == [3, 4, 5]
+
+
+def test_replay_is_drawn_from_earlier_episodes_only():
+    """The batch's own decisions are stored after the replay draw: on empty memories an
+    update with replay equals one without (before, the one new decision was drawn 40 more
+    times), and the decision is in the memory afterwards."""
+    opt = reinforce.make_optimizer(0.05)
+    fresh = lambda: reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4,
+                                               capacity_success=8, capacity_failure=8)
+    copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)       # update donates its state
+    ro = _one_decision_rollout(True)
+    a, _ = reinforce.update(fresh(), ro, opt, 0.95, 40, dropout=False)
+    b, _ = reinforce.update(fresh(), ro, opt, 0.95, 0, dropout=False)
+    for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-8)    # zero-weight terms: round-off
+    assert int(a.replay.success.size) == 1
+    c, _ = reinforce.update(copy(a), ro, opt, 0.95, 40, dropout=False)    # now it is replayed
+    d, _ = reinforce.update(copy(a), ro, opt, 0.95, 0, dropout=False)
+    assert any(not np.allclose(x, y, rtol=1e-3) for x, y in zip(jax.tree_util.tree_leaves(c.params),
+                                                                 jax.tree_util.tree_leaves(d.params)))
+
+
 def test_replay_wraps_around():
     mem = reinforce.empty_memory(5, 2)
     for k in range(3):

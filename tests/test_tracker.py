@@ -523,3 +523,34 @@ def test_step_with_lazy_padding_equals_step_with_the_mean_everywhere(monkeypatch
     for a, b in zip(lazy, eager):
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
+
+
+def test_options_that_use_the_initial_template_need_keep_initial():
+    from rdt_jax import InputError, Tracker
+    for kw in ({"scale_from": "blend"}, {"admit_from": "initial"}, {"template_mix": 0.5}):
+        with pytest.raises(InputError, match="keep_initial=False lets the pool discard"):
+            TrackerConfig(keep_initial=False, **kw)
+        TrackerConfig(**kw)                                 # with the initial template kept
+    TrackerConfig(keep_initial=False)                       # the paper's rules need no anchor
+    with pytest.raises(InputError, match="reference head"):
+        Tracker(matcher="xcorr_nano", variant="ml", keep_initial=False)   # shipped: ref_quality
+
+
+def test_a_map_that_says_nothing_moves_nothing():
+    """Flat maps (a blank frame: NCC gives 0.5 everywhere, up to round-off) tie at every
+    cell and every scale: the box stays, it neither walks to the top-left nor grows."""
+    from rdt_jax import Tracker
+    f = np.full((120, 160, 3), 128, np.uint8)
+    for v in ("ml", "single"):
+        t = Tracker(matcher="ncc", variant=v)
+        t.init(f, (60, 40, 20, 20))
+        for _ in range(4):
+            b = t.update(f)
+        np.testing.assert_allclose(b, (60, 40, 20, 20), atol=1e-3)
+    m = matchers.get("ncc")
+    off, peak = m.peak_offset(jnp.full((31, 31), 0.5).at[0, 0].add(1e-7).at[30, 30].add(-1e-7))
+    np.testing.assert_allclose(off, 0.0, atol=1e-7)
+    off, _ = m.peak_offset(jnp.zeros((31, 31)).at[3, 28].set(1.0))       # a real peak still wins
+    np.testing.assert_allclose(off, ((28 / 30 - 0.5) * m.map_span, (3 / 30 - 0.5) * m.map_span), atol=1e-6)
+    off, _ = m.peak_offset(jnp.zeros((31, 31)).at[0, 15].set(1.0), subcell=True)  # on the border
+    np.testing.assert_allclose(off, (0.0, -0.5 * m.map_span), atol=1e-6)

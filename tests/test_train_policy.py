@@ -31,6 +31,16 @@ def test_smoke_run_and_resume(tmp_path):
     snaps = sorted(p.name for p in (tmp_path / "run" / "snapshots").glob("*.npz"))
     assert snaps == ["policy_ncc_ep00002.npz", "policy_ncc_ep00004.npz"]   # one per update
     assert weights.load(tmp_path / "run" / "snapshots" / snaps[0])[0]["episodes"] == 2
+    # the same 4 episodes in one go: the resumed run drew the same episodes, and ends with
+    # the same policy (the host random stream is checkpointed with the state)
+    r3 = train_policy.train(cfg, str(tmp_path / "one"), str(data), progress=False)
+    one = (tmp_path / "one" / "log.jsonl").read_text().strip().splitlines()
+    import json
+    assert [json.loads(a)["seq"] for a in one] == [json.loads(a)["seq"] for a in log]
+    import jax
+    for a, b in zip(jax.tree_util.tree_leaves(weights.load(r2["weights"])[2]),
+                    jax.tree_util.tree_leaves(weights.load(r3["weights"])[2])):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_letterbox_keeps_boxes_on_the_target():

@@ -19,6 +19,7 @@ from typing import Any, NamedTuple, Tuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from rdt_jax import crops
 
@@ -140,16 +141,21 @@ class Matcher:
         """Peak of a map as an offset from the search-crop centre.
 
         Returns ``(offset, peak)``: ``offset`` is ``(dx, dy)`` in units of the search
-        crop's side (so -0.5..0.5 spans the crop), ``peak`` the map's maximum.
+        crop's side (so -0.5..0.5 spans the crop), ``peak`` the map's maximum. Of cells
+        tied at the maximum (within ``TIE``: a flat or saturated map, float round-off)
+        the one nearest the centre wins, so a map that says nothing moves nothing (a
+        first-index argmax would pick the top-left one and walk the box up and left).
         """
         n = conf.shape[-1]
-        idx = jnp.argmax(conf.reshape(-1))
+        flat = conf.reshape(-1)
+        top = flat.max()
+        idx = jnp.argmin(jnp.where(flat >= top - TIE, _centre_dist2(n), jnp.inf))
         iy, ix = idx // n, idx % n
         pos = jnp.stack([ix, iy]).astype(jnp.float32)
         if subcell:
             pos = pos + _parabolic(conf, iy, ix)
         off = (pos / (n - 1) - 0.5) * self.map_span
-        return off, conf.reshape(-1)[idx]
+        return off, top
 
     def _search_windows(self, box: Array, cfg: Any) -> Tuple[Array, Array]:
         """``evaluate_pool``'s crop windows around ``box``: one per scale ``(S, 4)``, and
@@ -213,7 +219,9 @@ class Matcher:
         peaks_s = maps.reshape(maps.shape[0], n_s, -1).max(-1)                 # (N, S)
         unit = jnp.argmin(jnp.abs(scales - 1.0))
         pen = jnp.where(jnp.arange(n_s) == unit, 1.0, cfg.scale_penalty)
-        best = jnp.argmax(peaks_s * pen[None], axis=1)                          # (N,)
+        score = peaks_s * pen[None]
+        # another scale must beat the unit one by more than TIE: a tie keeps the size
+        best = jnp.where(score[:, unit] >= score.max(1) - TIE, unit, jnp.argmax(score, axis=1))
         best_scale = scales[best]
 
         # Shifted crops around the previous centre, at each template's best scale. A
@@ -240,6 +248,17 @@ class Matcher:
         return PoolOut(jax.vmap(self.policy_map)(unit_maps), boxes, peaks_s[:, unit])
 
 
+# Map values closer than this to the maximum are ties (round-off of a flat map is ~1e-7).
+TIE = 1e-6
+
+
+def _centre_dist2(n: int) -> np.ndarray:
+    """``(n*n,)`` squared distance of each cell of an ``n×n`` map from its centre."""
+    c = (n - 1) / 2.0
+    yy, xx = np.mgrid[0:n, 0:n]
+    return ((xx - c) ** 2 + (yy - c) ** 2).reshape(-1).astype(np.float32)
+
+
 def _parabolic(conf: Array, iy: Array, ix: Array) -> Array:
     """Sub-cell ``(dx, dy)`` from a parabola through the peak and its neighbours."""
     n = conf.shape[-1]
@@ -252,4 +271,7 @@ def _parabolic(conf: Array, iy: Array, ix: Array) -> Array:
     ym, yp = jnp.clip(iy - 1, 0, n - 1), jnp.clip(iy + 1, 0, n - 1)
     dx = fit(conf[iy, xm], conf[iy, ix], conf[iy, xp])
     dy = fit(conf[ym, ix], conf[iy, ix], conf[yp, ix])
+    # on the border one neighbour is the peak itself: no fit (it would give a full -/+0.5)
+    dx = jnp.where((ix == 0) | (ix == n - 1), 0.0, dx)
+    dy = jnp.where((iy == 0) | (iy == n - 1), 0.0, dy)
     return jnp.clip(jnp.stack([dx, dy]), -0.5, 0.5)
