@@ -221,14 +221,19 @@ class Tracker:
         """A weights file's tracker: the matcher the file was saved for (unless ``matcher``
         names one) and variant ``rdt`` for a file holding a policy, else ``ml`` (unless
         ``variant`` names one). The rule of ``rdt --weights``, got10k and VOT."""
-        name = matcher or weights_matcher(weights)
+        from rdt_jax import weights as weights_io      # the argument shadows the module
+        try:        # one read for both defaults (the rules of weights_matcher, weights_has_policy)
+            meta, _, policy_params = weights_io.load(weights)
+        except InputError:
+            meta, policy_params = {}, None
+        name = matcher or meta.get("matcher")
         if name is None:
             if not Path(weights).is_file():
                 raise InputError(f"weights file not found: {weights}")
             raise InputError(f"weights file {weights} does not say which matcher it is for: "
                              "name the matcher")
         if variant is None:
-            variant = "rdt" if weights_has_policy(weights) else "ml"
+            variant = "rdt" if policy_params is not None else "ml"
         return cls(matcher=name, variant=variant, weights=weights, **kw)
 
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:

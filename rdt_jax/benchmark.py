@@ -226,8 +226,8 @@ def load_attributes(path) -> Dict[str, set]:
         try:
             flags = [float(v) for v in row[1:]]
         except ValueError:
-            flags = [None]
-        if any(v not in (0.0, 1.0) for v in flags):
+            flags = None
+        if flags is None or any(v not in (0.0, 1.0) for v in flags):
             raise BenchmarkError(f"{path}:{k}: attribute flags must be 0 or 1")
         out[row[0].strip()] = {a for a, v in zip(head[1:], flags) if v}
     return out
