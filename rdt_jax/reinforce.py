@@ -27,8 +27,9 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
+from jax.sharding import Mesh, PartitionSpec as P
 
-from rdt_jax import policy, tracker
+from rdt_jax import parallel, policy, tracker
 from rdt_jax.config import TrackerConfig
 from rdt_jax.matchers.base import Matcher
 
@@ -97,11 +98,13 @@ def rollout_mode(mode: str = "auto") -> str:
     return mode
 
 
-@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "horizon", "policy_net", "mode"))
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "horizon", "policy_net", "mode",
+                                             "mesh"))
 def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: jax.Array,
             lengths: jax.Array, rng: jax.Array, matcher: Matcher, cfg: TrackerConfig,
             horizon: int, policy_net: policy.PolicyNet = policy.PolicyNet(),
-            mode: str = "vmap", template_starts: jax.Array | None = None) -> Rollout:
+            mode: str = "vmap", template_starts: jax.Array | None = None,
+            mesh: Mesh | None = None) -> Rollout:
     """Track B episodes of one sequence with actions sampled from pi.
 
     Args:
@@ -119,48 +122,68 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
       template_starts: ``(B,)`` optional frame each episode's initial template is cut from
         (at its ground truth; default ``starts``). An earlier frame than the start gives an
         episode whose initial template is as old as it would be deep into a long sequence.
+      mesh: optional ``parallel.mesh``: the episodes split over its devices (B must divide
+        by their number), each device running ``mode`` over its share; the params, frames
+        and ground truth are copied to every device. Episode b draws the same key with or
+        without a mesh, so the decisions are the same.
     """
     mode = rollout_mode(mode)
+    split = mesh is not None and mesh.devices.size > 1
+    if split:
+        parallel.check_divisible(starts.shape[0], mesh, "episodes per batch")
     cfg = cfg.replace(variant="rdt", sample=True)
     n_frames = frames.shape[0]
 
     tpl_starts = starts if template_starts is None else template_starts
 
-    def one(start, length, key, tpl):
-        k0, k1 = jax.random.split(key)
-        st = tracker.init_state(params, frames[tpl], gt[tpl], k0, matcher, cfg)
-        if template_starts is not None:     # the pool from frame tpl, the first box from frame start
-            b = tracker.xywh_to_cxcywh(jnp.asarray(gt[start], jnp.float32))
-            st = st.replace(box=tracker.sanitize_box(b, b, frames.shape[1:3], cfg.min_size))
+    def episodes_of(params, frames, gt):
+        """The B episodes on the given copies of params, frames and ground truth."""
+        def one(start, length, key, tpl):
+            k0, k1 = jax.random.split(key)
+            st = tracker.init_state(params, frames[tpl], gt[tpl], k0, matcher, cfg)
+            if template_starts is not None:     # the pool from frame tpl, the first box from frame start
+                b = tracker.xywh_to_cxcywh(jnp.asarray(gt[start], jnp.float32))
+                st = st.replace(box=tracker.sanitize_box(b, b, frames.shape[1:3], cfg.min_size))
 
-        def body(st, t):
-            idx = jnp.minimum(start + t, n_frames - 1)
-            st, box, info = tracker.step(params, st, frames[idx], matcher, cfg, None, policy_net)
-            g = gt[idx]
-            g_ok = jnp.all(jnp.isfinite(g)) & (g[2] > 0) & (g[3] > 0)
-            g_c = tracker.xywh_to_cxcywh(jnp.nan_to_num(g))
-            iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), g_c)
-            t_iou = tracker.box_iou(info.boxes, g_c[None])           # every template's box
-            out = Rollout(info.maps, info.valid, info.chosen, t < length, info.extra, box,
-                          jnp.where(g_ok, iou, jnp.nan), None,          # success: per episode, below
-                          jnp.where(g_ok & info.valid, t_iou, jnp.nan), info.boxes)
-            return st, out
+            def body(st, t):
+                idx = jnp.minimum(start + t, n_frames - 1)
+                st, box, info = tracker.step(params, st, frames[idx], matcher, cfg, None, policy_net)
+                g = gt[idx]
+                g_ok = jnp.all(jnp.isfinite(g)) & (g[2] > 0) & (g[3] > 0)
+                g_c = tracker.xywh_to_cxcywh(jnp.nan_to_num(g))
+                iou = tracker.box_iou(tracker.xywh_to_cxcywh(box), g_c)
+                t_iou = tracker.box_iou(info.boxes, g_c[None])           # every template's box
+                out = Rollout(info.maps, info.valid, info.chosen, t < length, info.extra, box,
+                              jnp.where(g_ok, iou, jnp.nan), None,          # success: per episode, below
+                              jnp.where(g_ok & info.valid, t_iou, jnp.nan), info.boxes)
+                return st, out
 
-        if mode == "map":       # a real branch here (not under vmap): padded steps are skipped
-            shapes = jax.eval_shape(body, st, jnp.int32(1))[1]
-            # padded decisions: zeros, masked out (mask False), with NaN IoUs as for no ground truth
-            pad = shapes._replace(**{f: jnp.full(a.shape, jnp.nan if f in _NAN_WHEN_PADDED else 0, a.dtype)
-                                     for f, a in shapes._asdict().items() if a is not None})
-            run = body
-            body = lambda st, t: jax.lax.cond(t < length, run, lambda s, _: (s, pad), st, t)
-        _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
-        return outs
+            if mode == "map":       # a real branch here (not under vmap): padded steps are skipped
+                shapes = jax.eval_shape(body, st, jnp.int32(1))[1]
+                # padded decisions: zeros, masked out (mask False), with NaN IoUs as for no ground truth
+                pad = shapes._replace(**{f: jnp.full(a.shape, jnp.nan if f in _NAN_WHEN_PADDED else 0, a.dtype)
+                                         for f, a in shapes._asdict().items() if a is not None})
+                run = body
+                body = lambda st, t: jax.lax.cond(t < length, run, lambda s, _: (s, pad), st, t)
+            _, outs = jax.lax.scan(body, st, jnp.arange(1, horizon + 1))
+            return outs
+
+        def episodes(starts, lengths, keys, tpl):
+            if mode == "vmap":
+                return jax.vmap(one)(starts, lengths, keys, tpl)
+            return jax.lax.map(lambda a: one(*a), (starts, lengths, keys, tpl))
+
+        return episodes
 
     keys = jax.random.split(rng, starts.shape[0])
-    if mode == "vmap":
-        outs = jax.vmap(one)(starts, lengths, keys, tpl_starts)
+    if split:
+        ep = P(parallel.AXIS)
+        sharded = jax.shard_map(
+            lambda p, f, g, *a: episodes_of(p, f, g)(*a), mesh=mesh,
+            in_specs=(P(), P(), P(), ep, ep, ep, ep), out_specs=ep, check_vma=False)
+        outs = sharded(params, frames, gt, starts, lengths, keys, tpl_starts)
     else:
-        outs = jax.lax.map(lambda a: one(*a), (starts, lengths, keys, tpl_starts))
+        outs = episodes_of(params, frames, gt)(starts, lengths, keys, tpl_starts)
     return outs._replace(success=jax.vmap(success_of)(outs.ious, outs.mask))
 
 

@@ -41,7 +41,7 @@ import numpy as np
 import optax
 from flax.training import train_state
 
-from rdt_jax import datasets, matchers, pairs, weights
+from rdt_jax import datasets, matchers, pairs, parallel, weights
 from rdt_jax.errors import InputError
 
 Array = jax.Array
@@ -520,6 +520,10 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
         start = int(restored["step"])
     elif cfg.get("init_from"):
         state = state.replace(params=init_from_file(state.params, cfg.init_from))
+    # devices > 1 (0: all): each batch of pairs split over them, the state on every one
+    mesh = parallel.mesh(int(cfg.get("devices", 1)))
+    parallel.check_divisible(int(cfg.batch_size), mesh, "batch_size")
+    state = parallel.replicate(state, mesh)
     log.write(kind="info", step=start, time=time.time(),
               event="resume" if start else "start", matcher=matcher.name,
               n_params=int(sum(x.size for x in jax.tree_util.tree_leaves(state.params))))
@@ -602,7 +606,7 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
         with stopper:
             while step < end:
                 _, batch = pf.get()
-                state, m = step_fn(state, batch.arrays())
+                state, m = step_fn(state, parallel.shard(batch.arrays(), mesh))
                 step += 1
                 loss_acc += float(m["loss"])
                 n_acc += 1

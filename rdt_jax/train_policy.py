@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rdt_jax import datasets, policy, reinforce, tracker, weights
+from rdt_jax import datasets, parallel, policy, reinforce, tracker, weights
 from rdt_jax.api import matcher_for   # the matcher as its weights file was trained
 from rdt_jax.config import TrackerConfig
 from rdt_jax.errors import InputError
@@ -253,14 +253,14 @@ def policy_net(cfg) -> policy.PolicyNet:
                             init_gain=float(cfg.get("policy_init_gain", 0.0)))
 
 
-def load_canvases(cfg, data_root: str, progress: bool = True) -> List[Canvas]:
+def load_canvases(cfg, data_root: str, progress: bool = True, mesh=None) -> List[Canvas]:
     """The config's training sequences letterboxed to its canvas, frames on the device
-    (once per sequence, not once per rollout)."""
+    (once per sequence, not once per rollout; on every device of ``mesh``)."""
     from tqdm import tqdm
     seqs = []
     for name in tqdm(list(cfg.train_sequences), desc="loading", disable=not progress, leave=False):
         c = letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas))
-        seqs.append(Canvas(c.name, jnp.asarray(c.frames), c.gt))
+        seqs.append(Canvas(c.name, parallel.replicate(jnp.asarray(c.frames), mesh), c.gt))
     return seqs
 
 
@@ -317,7 +317,11 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     (work / "config.json").write_text(cfg.to_json(indent=2))
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
-    mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
+    # devices > 1 (0: all): each batch's episodes split over them (parallel.py)
+    mesh = parallel.mesh(int(cfg.get("devices", 1)))
+    parallel.check_divisible(int(cfg.batch), mesh, "batch (episodes per update)")
+    mparams = parallel.replicate(jax.tree_util.tree_map(
+        jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None)), mesh)
     net = policy_net(cfg)
     opt = reinforce.make_optimizer(cfg.lr)
     mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
@@ -331,8 +335,9 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             {"ts": ts, "episodes": 0}))
         ts, episodes = restored["ts"], int(restored["episodes"])
         print(f"resumed from update {int(ts.step)} ({episodes} episodes)")
+    ts = parallel.replicate(ts, mesh)
 
-    seqs = load_canvases(cfg, data_root, progress)
+    seqs = load_canvases(cfg, data_root, progress, mesh)
     gts = {c.name: jnp.asarray(c.gt) for c in seqs}
     # the host stream (sequences, starts, lengths, drift) is checkpointed beside the state,
     # so a resumed run draws what the uninterrupted one would have
@@ -383,7 +388,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             t0 = time.time()
             ro = reinforce.rollout(params._replace(policy=ts.params), frames,
                                    gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
-                                   rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl)
+                                   rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl,
+                                   mesh=mesh)
             if reward == "iou":      # exact per-state objective: several steps on one rollout
                 for k in range(iou_steps):
                     ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,

@@ -1,4 +1,6 @@
-"""The command line: outputs, exit codes, one-line errors (run in a subprocess)."""
+"""The command line: outputs, exit codes, one-line errors. A few runs go through a
+subprocess end to end; the rest call ``rdt_jax.cli.main`` in this process (``run_in``): the
+same code path without the ~5 s JAX import per run, and compiled steps shared."""
 import json
 import subprocess
 import sys
@@ -16,6 +18,28 @@ RDT = [sys.executable, "-m", "rdt_jax.cli"]
 def run(*args, cwd=None):
     return subprocess.run(RDT + [str(a) for a in args], capture_output=True, text=True, cwd=cwd,
                           timeout=300)
+
+
+def run_in(*args, cwd=None):
+    """``rdt ARGS`` in this process: stdout and stderr captured, a usage error's
+    ``SystemExit`` as the exit code (what the subprocess would return)."""
+    import contextlib
+    import io
+    import os
+    from rdt_jax import cli
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                rc = cli.main([str(a) for a in args])
+            except SystemExit as e:
+                rc = e.code if isinstance(e.code, int) else 1
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(list(args), rc, out.getvalue(), err.getvalue())
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +64,7 @@ def test_track_writes_boxes(seqdir, tmp_path):
 
 
 def test_eval_writes_results_and_summary(seqdir, tmp_path):
-    r = run("eval", seqdir, "--matcher", "ncc", "--variant", "single", "--output-dir", tmp_path)
+    r = run_in("eval", seqdir, "--matcher", "ncc", "--variant", "single", "--output-dir", tmp_path)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "single" / "syn1.txt").is_file() and (tmp_path / "single" / "syn2.txt").is_file()
     s = json.loads((tmp_path / "single" / "summary.json").read_text())
@@ -59,13 +83,13 @@ def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
     from rdt_jax import benchmark
     args = ("eval", seqdir / "syn1", "--matcher", "ncc", "--variant", "ml", "--protocol", "tre",
             "--output-dir", tmp_path)
-    r = run(*args)
+    r = run_in(*args)
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "ml" / "summary_tre.json").read_text())
     gt = datasets.load_sequence(seqdir / "syn1").gt
     assert s["protocol"] == "tre" and s["sequences"]["syn1"]["runs"] == len(benchmark.tre_starts(gt))
     assert (tmp_path / "ml" / "tre" / "syn1.npz").is_file()
-    r2 = run(*args)                   # --force is checked in test_benchmark (cached_run)
+    r2 = run_in(*args)                   # --force is checked in test_benchmark (cached_run)
     assert r2.returncode == 0 and "from the cache" in r2.stdout
     assert "rdt eval: 1/1 syn1 (cached)" in r2.stderr
     assert json.loads((tmp_path / "ml" / "summary_tre.json").read_text())["auc"] == s["auc"]
@@ -78,10 +102,10 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     for i in range(10):
         vw.write(seq.frame(i)[:, :, ::-1])
     vw.release()
-    r = run("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc")
+    r = run_in("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc")
     assert r.returncode == 2 and "--init" in r.stderr and "Traceback" not in r.stderr
     x, y, w, h = seq.gt[0]
-    r = run("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc", "--variant", "ml",
+    r = run_in("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc", "--variant", "ml",
             "--init", f"{x},{y},{w},{h}", "--save-video", tmp_path / "o.mp4")
     assert r.returncode == 0, r.stderr
     assert np.loadtxt(tmp_path / "v.txt", delimiter=",").shape == (10, 4)
@@ -114,7 +138,7 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
     args = [a.replace("{seq}", str(seqdir / "syn1")) for a in args]
-    r = run(*args, cwd=tmp_path)
+    r = run_in(*args, cwd=tmp_path)
     assert r.returncode == 2, (r.stdout, r.stderr)
     lines = r.stderr.strip().splitlines()     # the error is the only line: no usage block,
     assert len(lines) == 1 and lines[0].startswith("rdt: error: "), r.stderr   # no info line
@@ -129,7 +153,7 @@ def test_version():
 
 def test_empty_folder_is_a_clear_error(tmp_path):
     (tmp_path / "empty").mkdir()
-    r = run("track", tmp_path / "empty", "--output", tmp_path / "x.txt", "--init", "1,1,5,5")
+    r = run_in("track", tmp_path / "empty", "--output", tmp_path / "x.txt", "--init", "1,1,5,5")
     assert r.returncode == 2 and "Traceback" not in r.stderr and "rdt: error" in r.stderr
 
 
@@ -152,10 +176,10 @@ def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path, capsys):
     """``--weights`` takes any shipped file: the matcher it was saved for (no --matcher
     needed; variant ml), a policy file with the policy network it was trained with
     (variant rdt unless --variant says otherwise); a file for another matcher is one error
-    line. One run end to end, the others through the parser and ``main`` in-process."""
+    line. Through ``main`` and the parser in this process."""
     from rdt_jax import cli
     w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
-    r = run("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--weights", w / "policy_ncc.npz")
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--weights", w / "policy_ncc.npz")
     assert r.returncode == 0, r.stderr
     assert "matcher=ncc variant=rdt" in r.stderr and "policy_ncc.npz" in r.stderr   # a policy file: rdt
 
@@ -243,7 +267,7 @@ def test_eval_reports_a_bad_sequence_and_scores_the_others(seqdir, tmp_path):
     shutil.copytree(seqdir / "syn1", root / "syn1")
     shutil.copytree(seqdir / "syn1", root / "bad")
     (root / "bad" / "groundtruth_rect.txt").write_text("nan,nan,nan,nan\n" * 25)
-    r = run("eval", root, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o")
+    r = run_in("eval", root, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o")
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert "Traceback" not in r.stderr
     assert any(ln.startswith("rdt: error: bad:") and ln.endswith("(skipped)") for ln in r.stderr.splitlines()), r.stderr
@@ -286,10 +310,10 @@ def test_demo_on_a_video_with_init(seqdir, tmp_path):
     for i in range(8):
         vw.write(seq.frame(i)[:, :, ::-1])
     vw.release()
-    r = run("demo", "--seq", vid, "--output-dir", tmp_path / "d", "--matcher", "ncc", "--variant", "ml")
+    r = run_in("demo", "--seq", vid, "--output-dir", tmp_path / "d", "--matcher", "ncc", "--variant", "ml")
     assert r.returncode == 2 and "--init" in r.stderr, r.stderr
     x, y, w, h = seq.gt[0]
-    r = run("demo", "--seq", vid, "--output-dir", tmp_path / "d", "--matcher", "ncc", "--variant", "ml",
+    r = run_in("demo", "--seq", vid, "--output-dir", tmp_path / "d", "--matcher", "ncc", "--variant", "ml",
             "--init", f"{x},{y},{w},{h}")
     assert r.returncode == 0, r.stderr
     assert "no ground truth" in r.stdout

@@ -1,17 +1,15 @@
 """experiments/internal_comparison.py: one table per run, one-line errors on bad input."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
-from conftest import synthetic_sequences
+from conftest import run_script, synthetic_sequences
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = str(ROOT / "experiments/internal_comparison.py")
 
 
 def _run(*args):
-    return subprocess.run([sys.executable, SCRIPT, *args], capture_output=True, text=True, cwd=ROOT)
+    return run_script(SCRIPT, *args, cwd=ROOT)
 
 
 def test_table_for_the_variants_and_one_line_errors(tmp_path):

@@ -1,5 +1,4 @@
 """Offline state bank: collection (resumable), the choice rules' IoU, and fitting."""
-import subprocess
 import sys
 from pathlib import Path
 
@@ -12,7 +11,7 @@ from rdt_jax.errors import InputError
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from common import load_config  # noqa: E402
-from conftest import synthetic_sequences  # noqa: E402
+from conftest import run_script, synthetic_sequences  # noqa: E402
 
 
 def _bank(k=6, n=3, seq="a"):
@@ -118,9 +117,9 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path, monkeypatch, capsy
     policy_bank.save_chunk(work / "bank_00002.npz", _bank(k=40, n=4))
     policy_bank.save_chunk(work / "bank_00003.npz", _bank(k=20, n=4, seq="b"))
     out = tmp_path / "p.npz"
-    p = subprocess.run([sys.executable, str(ROOT / "experiments/policy_bank.py"), "fit",
-                        "--bank", str(work), "--out", str(out), "--steps", "4", "--batch", "8",
-                        "--holdout", "b", "policy_softmax=True", "policy_extra=6"], capture_output=True, text=True, cwd=ROOT)
+    p = run_script(ROOT / "experiments/policy_bank.py", "fit", "--bank", work, "--out", out,
+                   "--steps", "4", "--batch", "8", "--holdout", "b", "policy_softmax=True",
+                   "policy_extra=6", cwd=ROOT)
     assert p.returncode == 0, p.stderr
     meta, m, pp = weights.load(out)
     assert pp is not None and meta["policy_kwargs"] == {"n_extra": 6, "softmax": True}

@@ -11,7 +11,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from conftest import synthetic_sequences
+from conftest import run_script, synthetic_sequences
 from rdt_jax import policy, weights
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,14 +49,14 @@ def _policy_files(tmp_path, n, prefix="p"):
 def test_run_on_a_synthetic_sequence_and_errors(tmp_path):
     data = synthetic_sequences(tmp_path / "data", seeds=(1,), n_frames=12)
     files = _policy_files(tmp_path, 2, prefix="m")
-    common = [sys.executable, SCRIPT, "--matcher", "ncc", "--data", str(data), "--sequences", "syn1",
+    common = ["--matcher", "ncc", "--data", str(data), "--sequences", "syn1",
               "--out", str(tmp_path / "out"), "--interval", "3"]
-    p = subprocess.run(common + files, capture_output=True, text=True, cwd=ROOT)
+    p = run_script(SCRIPT, *common, *files, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     res = json.loads((tmp_path / "out/agreement_ncc.json").read_text())
     assert res["members"] == ["m0.npz", "m1.npz"] and set(res["all"]["jaccard"]) == {"0-1"}
     assert len(res["all"]["leave_rate"]) == 2 and all(0.0 <= r <= 1.0 for r in res["all"]["leave_rate"])
-    p = subprocess.run(common + [files[0], str(tmp_path / "none.npz")], capture_output=True, text=True, cwd=ROOT)
+    p = run_script(SCRIPT, *common, files[0], tmp_path / "none.npz", cwd=ROOT)
     assert p.returncode == 2 and p.stderr.startswith("error:") and "none.npz" in p.stderr
     assert "Traceback" not in p.stderr
 
@@ -64,27 +64,24 @@ def test_run_on_a_synthetic_sequence_and_errors(tmp_path):
 def test_average_policy_script_averages_or_stacks(tmp_path):
     files = _policy_files(tmp_path, 2)
     script = str(ROOT / "experiments/average_policy.py")
-    p = subprocess.run([sys.executable, script, "--ensemble", "--out", str(tmp_path / "e.npz"), *files],
-                       capture_output=True, text=True, cwd=ROOT)
+    p = run_script(script, "--ensemble", "--out", tmp_path / "e.npz", *files, cwd=ROOT)
     assert p.returncode == 0 and "ensemble of 2" in p.stdout, p.stderr
     meta, _, pp = weights.load(tmp_path / "e.npz")
     assert meta["policy_kwargs"]["members"] == 2 and pp["Dense_0"]["kernel"].shape[0] == 2
-    p = subprocess.run([sys.executable, script, "--out", str(tmp_path / "a.npz"), *files],
-                       capture_output=True, text=True, cwd=ROOT)
+    p = run_script(script, "--out", tmp_path / "a.npz", *files, cwd=ROOT)
     assert p.returncode == 0 and "average of 2" in p.stdout, p.stderr
     _, _, pa = weights.load(tmp_path / "a.npz")
     np.testing.assert_allclose(pa["Dense_0"]["kernel"], pp["Dense_0"]["kernel"].mean(0), rtol=1e-6)
-    p = subprocess.run([sys.executable, script, "--out", str(tmp_path / "x.npz"), str(tmp_path / "none.npz")],
-                       capture_output=True, text=True, cwd=ROOT)
+    p = run_script(script, "--out", tmp_path / "x.npz", tmp_path / "none.npz", cwd=ROOT)
     assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
 
 
 def test_choice_accuracy_script_judges_rules_on_one_trajectory(tmp_path):
     data = synthetic_sequences(tmp_path / "data", seeds=(2,), n_frames=70)   # the pool fills at K = 50
     files = _policy_files(tmp_path, 1)
-    p = subprocess.run([sys.executable, str(ROOT / "experiments/choice_accuracy.py"), "--matcher", "ncc",
-                        "--policy-weights", files[0], "--data", str(data), "--sequences", "syn2",
-                        "--margin", "0.0", "--out", str(tmp_path / "out")], capture_output=True, text=True, cwd=ROOT)
+    p = run_script(ROOT / "experiments/choice_accuracy.py", "--matcher", "ncc",
+                   "--policy-weights", files[0], "--data", data, "--sequences", "syn2",
+                   "--margin", "0.0", "--out", tmp_path / "out", cwd=ROOT)
     assert p.returncode == 0, p.stderr
     r = json.loads((tmp_path / "out/choices_ncc.json").read_text())[files[0]]
     assert r["decisive_frames"] > 0                      # frames 51-69 hold two templates

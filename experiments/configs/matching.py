@@ -75,6 +75,7 @@ def get_config(matcher: str = "xcorr") -> ml_collections.ConfigDict:
 
     # optimisation (SPEC.md: Adam 1e-4, batch 64; dropout keep 0.8 is the matchers' default)
     c.batch_size = 64
+    c.devices = 1                        # local devices each batch is split over (0: all)
     c.learning_rate = 1e-4
     c.num_steps = 100_000                # runs are usually bounded by max_minutes
     c.max_minutes = 0.0                  # stop (and checkpoint) after this many minutes

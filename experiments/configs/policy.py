@@ -43,6 +43,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.drift_kind = "colour"     # appearance_drift > 0: "colour" (drift_frames) or "rotation" (rotate_frames)
     c.iou_replay = 0            # reward="iou": past decisions drawn from each memory per step (0: none)
     c.rollout_mode = "auto"     # reinforce.rollout_mode: "map" on a CPU, "vmap" (lockstep) on an accelerator
+    c.devices = 1               # local devices the batch's episodes are split over (0: all; batch must divide)
     c.ckpt_every = 5            # rollouts (= updates unless reward="iou" with iou_steps > 1)
     c.snapshot_every = 10       # rollouts: a policy weights file in WORKDIR/snapshots (0: off)
     c.train_sequences = splits.TRAIN
