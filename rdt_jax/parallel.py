@@ -18,6 +18,8 @@ from typing import Any, Optional
 import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from rdt_jax.errors import InputError
+
 AXIS = "batch"
 
 
@@ -26,7 +28,7 @@ def device_count(devices: int = 1) -> int:
     have = jax.local_device_count()
     n = have if int(devices) == 0 else int(devices)
     if n < 1 or n > have:
-        raise ValueError(f"devices={devices}: this machine has {have} "
+        raise InputError(f"devices={devices}: this machine has {have} "
                          f"{jax.default_backend()} device(s) (0 uses all)")
     return n
 
@@ -45,7 +47,7 @@ def size(m: Optional[Mesh]) -> int:
 
 def check_divisible(n: int, m: Optional[Mesh], what: str = "batch") -> None:
     if n % size(m):
-        raise ValueError(f"{what} {n} does not split over {size(m)} devices; "
+        raise InputError(f"{what} {n} does not split over {size(m)} devices; "
                          f"use a multiple of {size(m)}")
 
 

@@ -500,6 +500,9 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
     import orbax.checkpoint as ocp
     from tqdm import tqdm
 
+    # devices > 1 (0: all): each batch of pairs split over them, the state on every one
+    mesh = parallel.mesh(int(cfg.get("devices", 1)))
+    parallel.check_divisible(int(cfg.batch_size), mesh, "batch_size")
     workdir = Path(workdir).absolute()
     workdir.mkdir(parents=True, exist_ok=True)
     log = _Log(workdir / "metrics.jsonl")
@@ -520,9 +523,6 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
         start = int(restored["step"])
     elif cfg.get("init_from"):
         state = state.replace(params=init_from_file(state.params, cfg.init_from))
-    # devices > 1 (0: all): each batch of pairs split over them, the state on every one
-    mesh = parallel.mesh(int(cfg.get("devices", 1)))
-    parallel.check_divisible(int(cfg.batch_size), mesh, "batch_size")
     state = parallel.replicate(state, mesh)
     log.write(kind="info", step=start, time=time.time(),
               event="resume" if start else "start", matcher=matcher.name,

@@ -312,14 +312,14 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     import orbax.checkpoint as ocp
     from tqdm import tqdm
 
+    # devices > 1 (0: all): each batch's episodes split over them (parallel.py)
+    mesh = parallel.mesh(int(cfg.get("devices", 1)))
+    parallel.check_divisible(int(cfg.batch), mesh, "batch (episodes per update)")
     work = Path(workdir).resolve()
     work.mkdir(parents=True, exist_ok=True)
     (work / "config.json").write_text(cfg.to_json(indent=2))
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
-    # devices > 1 (0: all): each batch's episodes split over them (parallel.py)
-    mesh = parallel.mesh(int(cfg.get("devices", 1)))
-    parallel.check_divisible(int(cfg.batch), mesh, "batch (episodes per update)")
     mparams = parallel.replicate(jax.tree_util.tree_map(
         jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None)), mesh)
     net = policy_net(cfg)

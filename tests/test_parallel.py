@@ -48,3 +48,23 @@ def test_split_over_simulated_devices_matches_one_device():
     # matching: 3 steps of 8 pairs, 2 per device
     assert out["matching_steps_1"] == out["matching_steps_4"] == 3
     assert out["matching_diff"] < 1e-5 * max(1.0, out["matching_scale"])
+
+
+def test_training_loops_refuse_a_device_count_before_writing_anything(tmp_path):
+    import importlib.util
+    sys.path.insert(0, str(ROOT / "experiments"))
+    from common import load_config
+    from rdt_jax import train_matching, train_policy
+    from rdt_jax.errors import InputError
+    too_many = jax.local_device_count() + 1
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), [f"devices={too_many}"])
+    with pytest.raises(InputError, match=f"devices={too_many}: this machine has"):
+        train_policy.train(cfg, str(tmp_path / "policy"), str(tmp_path), progress=False)
+    spec = importlib.util.spec_from_file_location("matching_smoke", ROOT / "experiments/configs/matching_smoke.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mcfg = mod.get_config()
+    mcfg.devices = too_many
+    with pytest.raises(InputError, match="devices="):
+        train_matching.train(mcfg, tmp_path / "matching", progress=False)
+    assert not (tmp_path / "policy").exists() and not (tmp_path / "matching").exists()
