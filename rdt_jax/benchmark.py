@@ -467,13 +467,3 @@ def external_result(tracker: str, seq_name: str, boxes: np.ndarray) -> SeqResult
     b = np.asarray(boxes, np.float64).reshape(-1, 4)
     return SeqResult(tracker, "ope", seq_name, [Run(0, tuple(b[0]), "ope")], [b], [], "external")
 
-
-def file_digest(*paths) -> str:
-    """Short sha1 of files' contents (missing files hash as their name)."""
-    h = hashlib.sha1()
-    for p in paths:
-        if p and Path(p).is_file():
-            h.update(Path(p).read_bytes())
-        else:
-            h.update(str(p).encode())
-    return h.hexdigest()[:10]

@@ -6,7 +6,6 @@ of matcher and variant is checked on a subclass that records its constructor arg
 plus one real construction with the cheap ``ncc`` matcher.
 """
 import dataclasses
-import hashlib
 import json
 import math
 import types
@@ -338,25 +337,6 @@ def test_fps_of_through_run_protocol_excludes_compilation(monkeypatch):
     assert r.n_updates == 3                    # frames 2..4 (frame 1's update compiles)
     # updates after the first, per second: 3 / 0.3 s = 10 (not 4 / 1.3 s)
     assert benchmark.fps_of([r]) == pytest.approx(10.0)
-
-
-def test_file_digest(tmp_path):
-    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
-    a.write_bytes(b"hello")
-    b.write_bytes(b"world")
-    sha = lambda data: hashlib.sha1(data).hexdigest()[:10]
-    d = benchmark.file_digest(a)
-    assert d == sha(b"hello") and len(d) == 10
-    assert benchmark.file_digest(a, b) == sha(b"helloworld")
-    assert benchmark.file_digest(b, a) != benchmark.file_digest(a, b)      # order matters
-    c = tmp_path / "sub" / "c.txt"
-    c.parent.mkdir()
-    c.write_bytes(b"hello")
-    assert benchmark.file_digest(c) == d                                    # contents, not names
-    missing = tmp_path / "missing.txt"
-    assert benchmark.file_digest(missing) == sha(str(missing).encode())     # the name
-    assert benchmark.file_digest(None) == sha(b"None")
-    assert benchmark.file_digest() == sha(b"")
 
 
 # =============================================================================== config
