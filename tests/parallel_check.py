@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 from common import load_config  # noqa: E402
 from conftest import synthetic_sequences  # noqa: E402
 from rdt_jax import parallel, reinforce, train_matching, train_policy, weights  # noqa: E402
+from rdt_jax.errors import InputError  # noqa: E402
 
 
 def max_diff(a, b):
@@ -40,12 +41,12 @@ def matching_config():
 def main():
     t0 = time.time()
     out = {"devices": jax.local_device_count()}
-    spread = []                       # devices each rollout's maps lie on
+    seen = []                         # every rollout the training loops make
     rollout = reinforce.rollout
 
     def spy(*a, **k):
         r = rollout(*a, **k)
-        spread.append(len(r.maps.sharding.device_set))
+        seen.append(r)
         return r
 
     train_policy.reinforce.rollout = spy
@@ -66,7 +67,26 @@ def main():
             r = train_policy.train(cfg, str(tmp / f"policy{n}"), str(data), progress=False)
             out[f"policy_updates_{n}"] = r["updates"]
             params[n] = weights.load(r["weights"])[2]
-        out["policy_spread"] = spread
+        out["policy_spread"] = [len(r.maps.sharding.device_set) for r in seen]
+        # the same episodes, tracked on one device and split over four: the same rollout
+        out["rollout_identical"] = len(seen) == 2 and all(
+            np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+            for x, y in zip(jax.tree_util.tree_leaves(seen[0]), jax.tree_util.tree_leaves(seen[1])))
+        # a batch that does not split: refused before the run writes anything
+        errors = []
+        cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["devices=4", "batch=6"])
+        try:
+            train_policy.train(cfg, str(tmp / "odd_policy"), str(data), progress=False)
+        except InputError as e:
+            errors.append(str(e))
+        mcfg = matching_config()
+        mcfg.devices, mcfg.batch_size = 4, 6
+        try:
+            train_matching.train(mcfg, tmp / "odd_matching", progress=False)
+        except InputError as e:
+            errors.append(str(e))
+        out["odd_batch_errors"] = errors
+        out["odd_batch_wrote"] = [(tmp / d).exists() for d in ("odd_policy", "odd_matching")]
         out["policy_diff"] = max_diff(params[1], params[4])
         fresh = reinforce.init_train_state(jax.random.PRNGKey(cfg.seed), reinforce.make_optimizer(),
                                            cfg.pool_size, 1, 1, train_policy.policy_net(cfg)).params

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import call_main
 from rdt_jax import synthetic, datasets
 
 RDT = [sys.executable, "-m", "rdt_jax.cli"]
@@ -21,25 +22,9 @@ def run(*args, cwd=None):
 
 
 def run_in(*args, cwd=None):
-    """``rdt ARGS`` in this process: stdout and stderr captured, a usage error's
-    ``SystemExit`` as the exit code (what the subprocess would return)."""
-    import contextlib
-    import io
-    import os
+    """``rdt ARGS`` in this process (``conftest.call_main``): what the subprocess returns."""
     from rdt_jax import cli
-    out, err = io.StringIO(), io.StringIO()
-    here = os.getcwd()
-    try:
-        if cwd is not None:
-            os.chdir(cwd)
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                rc = cli.main([str(a) for a in args])
-            except SystemExit as e:
-                rc = e.code if isinstance(e.code, int) else 1
-    finally:
-        os.chdir(here)
-    return subprocess.CompletedProcess(list(args), rc, out.getvalue(), err.getvalue())
+    return call_main(lambda: cli.main(sys.argv[1:]), ["rdt", *args], cwd)
 
 
 @pytest.fixture(scope="module")
@@ -137,8 +122,21 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["demo", "--seq", "/no/such/clip.mp4"], "no such"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
+    _check_one_line_error(run_in, seqdir, tmp_path, args, needle)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "/proc/no/v.mp4"], "--save-video"),
+    (["track", "{seq}"], "required: --output"),
+])
+def test_errors_are_one_line_exit_2_in_a_real_process(seqdir, tmp_path, args, needle):
+    """As above through a subprocess: also nothing that C code writes to fd 2."""
+    _check_one_line_error(run, seqdir, tmp_path, args, needle)
+
+
+def _check_one_line_error(runner, seqdir, tmp_path, args, needle):
     args = [a.replace("{seq}", str(seqdir / "syn1")) for a in args]
-    r = run_in(*args, cwd=tmp_path)
+    r = runner(*args, cwd=tmp_path)
     assert r.returncode == 2, (r.stdout, r.stderr)
     lines = r.stderr.strip().splitlines()     # the error is the only line: no usage block,
     assert len(lines) == 1 and lines[0].startswith("rdt: error: "), r.stderr   # no info line
@@ -176,10 +174,10 @@ def test_weights_files_name_their_matcher_and_policy(seqdir, tmp_path, capsys):
     """``--weights`` takes any shipped file: the matcher it was saved for (no --matcher
     needed; variant ml), a policy file with the policy network it was trained with
     (variant rdt unless --variant says otherwise); a file for another matcher is one error
-    line. Through ``main`` and the parser in this process."""
+    line. One run end to end, the others through the parser and ``main`` in-process."""
     from rdt_jax import cli
     w = Path(__file__).resolve().parents[1] / "rdt_jax" / "weights"
-    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--weights", w / "policy_ncc.npz")
+    r = run("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--weights", w / "policy_ncc.npz")
     assert r.returncode == 0, r.stderr
     assert "matcher=ncc variant=rdt" in r.stderr and "policy_ncc.npz" in r.stderr   # a policy file: rdt
 

@@ -24,8 +24,12 @@ def test_table_for_the_variants_and_one_line_errors(tmp_path):
     p = _run(*common, "--variants", "rdt", "--policy-weights", str(tmp_path / "none.npz"), "--force")
     assert p.returncode == 2 and p.stderr.startswith("error:") and "none.npz" in p.stderr
     assert "Traceback" not in p.stderr
-    p = _run("--matcher", "ncc", "--data", str(data), "--sequences", "nope")
-    assert p.returncode == 2 and "missing sequences" in p.stderr and "Traceback" not in p.stderr
+    import subprocess
+    import sys
+    p = subprocess.run([sys.executable, SCRIPT, "--matcher", "ncc", "--data", str(data), "--sequences", "nope"],
+                       capture_output=True, text=True, cwd=ROOT)    # a real process: its whole stderr
+    assert p.returncode == 2 and p.stderr.startswith("error:") and len(p.stderr.strip().splitlines()) == 1
+    assert "missing sequences" in p.stderr and "Traceback" not in p.stderr
     p = _run("--matcher", "ncc", "--data", str(tmp_path / "empty"), "--sequences", "TRAIN")
     assert p.returncode == 2 and "missing sequences" in p.stderr      # the split's names, resolved
     assert "Bird1" in p.stderr and "Couple" not in p.stderr and "TRAIN" not in p.stderr

@@ -30,8 +30,9 @@ def test_more_devices_than_the_machine_has_is_a_clear_error(n):
 
 def test_split_over_simulated_devices_matches_one_device():
     """Four CPU devices in a fresh process: policy training with its episodes split over
-    them, and matching training with its pairs split, end with the parameters one device
-    gives (to float round-off)."""
+    them tracks the same rollout as one device, bit for bit, and ends with its parameters
+    (to float round-off, far below the step); matching training with its pairs split ends
+    with one device's parameters to round-off; a batch that does not split is refused."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("XLA_FLAGS", None)
     r = subprocess.run([sys.executable, str(ROOT / "tests" / "parallel_check.py")],
@@ -43,6 +44,9 @@ def test_split_over_simulated_devices_matches_one_device():
     # policy: one update of 4 episodes; the 4-device rollout's maps lie on all 4 devices
     assert out["policy_updates_1"] == out["policy_updates_4"] == 1
     assert out["policy_spread"] == [1, 4]
+    assert out["rollout_identical"]                          # bit for bit (map mode, a CPU)
+    assert len(out["odd_batch_errors"]) == 2 and not any(out["odd_batch_wrote"])
+    assert all("does not split over 4 devices" in e for e in out["odd_batch_errors"])
     assert out["policy_moved"] > 1e-5                        # the update moved the weights
     assert out["policy_diff"] < 1e-3 * out["policy_moved"]   # ... and the same way on both
     # matching: 3 steps of 8 pairs, 2 per device
