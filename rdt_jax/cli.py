@@ -193,6 +193,53 @@ def machine_string() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {platform.system()}"
 
 
+_WORKER = {}
+
+
+def _eval_worker_init(args) -> None:
+    """A ``rdt eval --jobs`` worker process: its own tracker, built once."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C is the parent's to handle
+    _WORKER["tracker"] = _make_tracker(args)
+
+
+def _eval_worker(path, protocol, name, key, force, use_gt, output_dir):
+    """One sequence in a worker: ``(SeqResult, cached, None)``, or ``(None, False, message)``
+    for an error of this sequence (the parent reports it as ``rdt eval`` does)."""
+    from rdt_jax import benchmark, datasets
+    from rdt_jax.errors import InputError
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", datasets.DatasetWarning)
+            seq = datasets.load_sequence(path)
+        res, cached = benchmark.cached_run(benchmark.ResultCache(output_dir), lambda: _WORKER["tracker"],
+                                           seq, protocol, name, key, force, use_gt=use_gt)
+        return res, cached, None
+    except (datasets.DatasetError, datasets.FrameError, InputError, benchmark.BenchmarkError) as e:
+        return None, False, str(e)
+
+
+def _result(fut):
+    """``fut.result()``, waited for in short slices so that Ctrl-C interrupts the wait."""
+    from concurrent.futures import TimeoutError as Pending
+    while True:
+        try:
+            return fut.result(timeout=0.2)
+        except Pending:
+            continue
+
+
+def _stop_workers(pool) -> None:
+    """Terminate a process pool's workers (``terminate_workers`` from Python 3.14 on)."""
+    if hasattr(pool, "terminate_workers"):
+        pool.terminate_workers()
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values())   # shutdown forgets them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.terminate()
+
+
 def cmd_eval(args) -> int:
     from rdt_jax import benchmark, datasets, evaluation, metrics
     protocol = benchmark.check_protocol(args.protocol)
@@ -207,6 +254,9 @@ def cmd_eval(args) -> int:
         if args.limit < 1:
             raise CLIError(f"--limit must be a positive number of sequences, got {args.limit}")
         paths = paths[: args.limit]
+    jobs = int(getattr(args, "jobs", 1))
+    if jobs < 1:
+        raise CLIError(f"--jobs must be a positive number of processes, got {jobs}")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     variant = trk.config.variant
@@ -219,29 +269,62 @@ def cmd_eval(args) -> int:
     from rdt_jax.datasets import DatasetError, FrameError
     from rdt_jax.errors import InputError
     from tqdm import tqdm
+    errors = (DatasetError, FrameError, InputError, benchmark.BenchmarkError)
     quiet = _bars_off()
-    bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
     t_start = time.time()
     interrupted = False
+
+    def load(p):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", datasets.DatasetWarning)
+            seq = datasets.load_sequence(p)
+        if seq.name in where:     # results, boxes and the summary are keyed by name
+            raise DatasetError(f"{seq.name}: a second sequence of this name ({p}; the "
+                               f"first: {where[seq.name]}); evaluate it apart")
+        where[seq.name] = p
+        return seq
+
+    def fail(p, e):     # this sequence only
+        label = Path(p).name
+        clash = where.get(label, p) != p or label in failed     # a second of the name
+        failed[str(p) if clash else label] = str(e)
+        msg = str(e) if str(e).startswith(f"{Path(p).name}:") else f"{Path(p).name}: {e}"
+        print(f"rdt: error: {msg} (skipped)", file=sys.stderr, flush=True)
+
+    pool, pending, todo = None, {}, paths
+    if jobs > 1 and len(paths) > 1:
+        # worker processes, each with its own tracker built from these arguments; results
+        # are collected in the sequences' order, and each worker writes its own cache files
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        pool = ProcessPoolExecutor(min(jobs, len(paths)), mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_eval_worker_init, initargs=(args,))
+        for p in paths:
+            try:
+                seq = load(p)
+            except errors as e:
+                fail(p, e)
+                continue
+            pending[p] = (seq, pool.submit(_eval_worker, str(p), protocol, name, key, args.force,
+                                           variant == "oracle", str(args.output_dir)))
+        todo = list(pending)
+    bar = tqdm(todo, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
     try:
         for p in bar:
             try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", datasets.DatasetWarning)
-                    seq = datasets.load_sequence(p)
-                if seq.name in where:     # results, boxes and the summary are keyed by name
-                    raise DatasetError(f"{seq.name}: a second sequence of this name ({p}; the "
-                                       f"first: {where[seq.name]}); evaluate it apart")
-                where[seq.name] = p
-                bar.set_postfix_str(seq.name)
-                res, cached = benchmark.cached_run(cache, lambda: trk, seq, protocol, name, key,
-                                                   args.force, use_gt=variant == "oracle")
-            except (DatasetError, FrameError, InputError, benchmark.BenchmarkError) as e:   # this one only
-                label = Path(p).name
-                clash = where.get(label, p) != p or label in failed     # a second of the name
-                failed[str(p) if clash else label] = str(e)
-                msg = str(e) if str(e).startswith(f"{Path(p).name}:") else f"{Path(p).name}: {e}"
-                print(f"rdt: error: {msg} (skipped)", file=sys.stderr, flush=True)
+                if pool is None:
+                    seq = load(p)
+                    bar.set_postfix_str(seq.name)
+                    res, cached = benchmark.cached_run(cache, lambda: trk, seq, protocol, name, key,
+                                                       args.force, use_gt=variant == "oracle")
+                else:
+                    seq, fut = pending[p]
+                    bar.set_postfix_str(seq.name)
+                    res, cached, err = _result(fut)
+                    if err is not None:
+                        raise benchmark.BenchmarkError(err)
+            except errors as e:
+                fail(p, e)
                 continue
             n_cached += cached
             if protocol == "ope":
@@ -262,6 +345,10 @@ def cmd_eval(args) -> int:
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
     finally:
         bar.close()
+        if pool is not None:
+            if interrupted:     # the workers ignore Ctrl-C: stop them (what they saved stays)
+                _stop_workers(pool)
+            pool.shutdown(wait=True, cancel_futures=True)
     if not results:
         raise CLIError(f"no sequence could be evaluated ({len(failed)} failed)")
     scores = [r.score(s) for r, s in zip(results, seqs)]
@@ -357,6 +444,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--protocol", default="ope", choices=("ope", "tre", "sre"),
                    help="OTB toolkit rules (default: ope)")
     e.add_argument("--force", action="store_true", help="recompute results found in the cache")
+    e.add_argument("--jobs", type=int, default=1,
+                   help="sequences tracked in parallel, one process each (default: 1)")
     _add_tracker_args(e)
     e.set_defaults(func=cmd_eval)
     d = sub.add_parser("demo", help="track the shipped clip (or --seq) and write a strip and video")

@@ -64,6 +64,33 @@ def test_eval_writes_results_and_summary(seqdir, tmp_path):
     assert all(ln.split()[4] == "done," for ln in lines)
 
 
+def test_eval_jobs_track_in_worker_processes_as_one_process_does(seqdir, tmp_path):
+    """``--jobs 2``: the sequences tracked by two worker processes give the boxes, summary,
+    progress order and failures of one process."""
+    import shutil
+    root = tmp_path / "data"
+    for n in ("syn1", "syn2"):
+        shutil.copytree(seqdir / n, root / n)
+    shutil.copytree(seqdir / "syn1", root / "bad")
+    (root / "bad" / "groundtruth_rect.txt").write_text("nan,nan,nan,nan\n" * 25)
+    args = ("eval", root, "--matcher", "ncc", "--variant", "ml", "--output-dir")
+    one = run_in(*args, tmp_path / "one")
+    two = run_in(*args, tmp_path / "two", "--jobs", "2")
+    assert one.returncode == two.returncode == 2, (one.stderr, two.stderr)
+    s1, s2 = (json.loads((tmp_path / d / "ml" / "summary.json").read_text()) for d in ("one", "two"))
+    assert list(s2["sequences"]) == list(s1["sequences"]) == ["syn1", "syn2"]
+    no_fps = lambda s: {n: {k: v for k, v in r.items() if k != "fps"} for n, r in s["sequences"].items()}
+    assert no_fps(s2) == no_fps(s1) and s2["auc"] == s1["auc"]
+    assert list(s2["failed"]) == list(s1["failed"]) == ["bad"]
+    for n in ("syn1", "syn2"):
+        assert (tmp_path / "two" / "ml" / f"{n}.txt").read_bytes() == (tmp_path / "one" / "ml" / f"{n}.txt").read_bytes()
+    order = lambda r: [ln.split()[3] for ln in r.stderr.splitlines() if ln.startswith("rdt eval: ")]
+    assert order(two) == order(one) == ["syn1", "syn2"]
+    assert any(ln.startswith("rdt: error: bad:") for ln in two.stderr.splitlines()), two.stderr
+    again = run_in(*args, tmp_path / "two")       # the workers' cache files, read by one process
+    assert "(cached)" in again.stderr and "from the cache" in again.stdout
+
+
 def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
     from rdt_jax import benchmark
     args = ("eval", seqdir / "syn1", "--matcher", "ncc", "--variant", "ml", "--protocol", "tre",
@@ -117,6 +144,7 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--scale-lr", "nan"], "scale_lr must be in [0, 1]"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--scale-penalty", "-1"], "scale_penalty must be"),
     (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--limit", "-1"], "--limit must be a positive"),
+    (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--jobs", "0"], "--jobs must be a positive"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "v.txt"], "writes an .mp4"),
     (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/groundtruth_rect.txt"], "does not say which matcher"),
     (["demo", "--seq", "/no/such/clip.mp4"], "no such"),
@@ -317,3 +345,25 @@ def test_demo_on_a_video_with_init(seqdir, tmp_path):
     assert "no ground truth" in r.stdout
     assert (tmp_path / "d" / "clip_strip.png").is_file() and (tmp_path / "d" / "clip.mp4").is_file()
     assert np.loadtxt(tmp_path / "d" / "clip_boxes.txt", delimiter=",").shape == (8, 4)
+
+
+def test_eval_workers_stop_at_once_on_an_interrupt():
+    """``rdt eval --jobs``: after Ctrl-C the parent terminates its workers (they ignore the
+    signal) instead of waiting for their sequences; its wait on a result is interruptible."""
+    import multiprocessing
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+    from rdt_jax import cli
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    assert cli._result(pool.submit(abs, -3)) == 3
+    busy = pool.submit(time.sleep, 60)
+    while not busy.running():
+        time.sleep(0.05)
+    procs = list(pool._processes.values())
+    t0 = time.time()
+    cli._stop_workers(pool)
+    pool.shutdown(wait=True)
+    for p in procs:
+        p.join(10)
+    assert time.time() - t0 < 10 and not any(p.is_alive() for p in procs)
+    assert not busy.done() or busy.exception() is not None     # the task never finished
