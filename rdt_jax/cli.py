@@ -297,6 +297,7 @@ def cmd_eval(args) -> int:
         # are collected in the sequences' order, and each worker writes its own cache files
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
         pool = ProcessPoolExecutor(min(jobs, len(paths)), mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_eval_worker_init, initargs=(args,))
         for p in paths:
@@ -320,7 +321,12 @@ def cmd_eval(args) -> int:
                 else:
                     seq, fut = pending[p]
                     bar.set_postfix_str(seq.name)
-                    res, cached, err = _result(fut)
+                    try:
+                        res, cached, err = _result(fut)
+                    except BrokenProcessPool:
+                        raise CLIError(f"a --jobs worker process died while tracking {seq.name} (out "
+                                       "of memory?); rerun with fewer jobs: finished sequences are "
+                                       "in the cache") from None
                     if err is not None:
                         raise benchmark.BenchmarkError(err)
             except errors as e:
