@@ -291,26 +291,26 @@ def cmd_eval(args) -> int:
         msg = str(e) if str(e).startswith(f"{Path(p).name}:") else f"{Path(p).name}: {e}"
         print(f"rdt: error: {msg} (skipped)", file=sys.stderr, flush=True)
 
-    pool, pending, todo = None, {}, paths
-    if jobs > 1 and len(paths) > 1:
-        # worker processes, each with its own tracker built from these arguments; results
-        # are collected in the sequences' order, and each worker writes its own cache files
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        from concurrent.futures.process import BrokenProcessPool
-        pool = ProcessPoolExecutor(min(jobs, len(paths)), mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_eval_worker_init, initargs=(args,))
-        for p in paths:
-            try:
-                seq = load(p)
-            except errors as e:
-                fail(p, e)
-                continue
-            pending[p] = (seq, pool.submit(_eval_worker, str(p), protocol, name, key, args.force,
-                                           variant == "oracle", str(args.output_dir)))
-        todo = list(pending)
-    bar = tqdm(todo, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
+    pool, pending, todo, bar, finished = None, {}, paths, None, False
     try:
+        if jobs > 1 and len(paths) > 1:
+            # worker processes, each with its own tracker built from these arguments; results
+            # are collected in the sequences' order, and each worker writes its own cache files
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+            from concurrent.futures.process import BrokenProcessPool
+            pool = ProcessPoolExecutor(min(jobs, len(paths)), mp_context=multiprocessing.get_context("spawn"),
+                                       initializer=_eval_worker_init, initargs=(args,))
+            for p in paths:
+                try:
+                    seq = load(p)
+                except errors as e:
+                    fail(p, e)
+                    continue
+                pending[p] = (seq, pool.submit(_eval_worker, str(p), protocol, name, key, args.force,
+                                               variant == "oracle", str(args.output_dir)))
+            todo = list(pending)
+        bar = tqdm(todo, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
         for p in bar:
             try:
                 if pool is None:
@@ -341,6 +341,7 @@ def cmd_eval(args) -> int:
                 print(f"rdt eval: {len(results) + len(failed)}/{len(paths)} {seq.name} "
                       f"{'(cached)' if cached else 'done'}, {time.time() - t_start:.0f} s",
                       file=sys.stderr, flush=True)
+        finished = True
     except KeyboardInterrupt:
         interrupted = True
         if not results:      # nothing finished: main reports the interrupt (exit 130)
@@ -350,10 +351,11 @@ def cmd_eval(args) -> int:
             raise
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         if pool is not None:
-            if interrupted:     # the workers ignore Ctrl-C: stop them (what they saved stays)
-                _stop_workers(pool)
+            if not finished:    # Ctrl-C (the workers ignore it) or an error: stop them now;
+                _stop_workers(pool)     # what they saved stays in the cache
             pool.shutdown(wait=True, cancel_futures=True)
     if not results:
         raise CLIError(f"no sequence could be evaluated ({len(failed)} failed)")
