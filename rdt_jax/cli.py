@@ -12,6 +12,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
+from concurrent.futures.process import BrokenProcessPool
 from typing import List, Optional
 
 from rdt_jax.config import ADMIT_FROM, SCALE_FROM
@@ -197,10 +198,24 @@ _WORKER = {}
 
 
 def _eval_worker_init(args) -> None:
-    """A ``rdt eval --jobs`` worker process: its own tracker, built once."""
+    """A ``rdt eval --jobs`` worker process: its own tracker, built once; Ctrl-C is left to
+    the parent, warnings read as the parent's, and the worker exits when the parent dies."""
+    import multiprocessing
     import signal
-    signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C is the parent's to handle
+    import threading
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warnings.formatwarning = _warning_format
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        def watch():
+            parent.join()       # returns when the parent process is gone
+            os._exit(1)
+        threading.Thread(target=watch, daemon=True).start()
     _WORKER["tracker"] = _make_tracker(args)
+
+
+def _warning_format(message, category, *a, **k) -> str:
+    return f"rdt: warning: {message}\n"
 
 
 def _eval_worker(path, protocol, name, key, force, use_gt, output_dir):
@@ -221,12 +236,10 @@ def _eval_worker(path, protocol, name, key, force, use_gt, output_dir):
 
 def _result(fut):
     """``fut.result()``, waited for in short slices so that Ctrl-C interrupts the wait."""
-    from concurrent.futures import TimeoutError as Pending
-    while True:
-        try:
-            return fut.result(timeout=0.2)
-        except Pending:
-            continue
+    from concurrent.futures import wait
+    while not fut.done():
+        wait([fut], timeout=0.2)
+    return fut.result()
 
 
 def _stop_workers(pool) -> None:
@@ -284,33 +297,51 @@ def cmd_eval(args) -> int:
         where[seq.name] = p
         return seq
 
-    def fail(p, e):     # this sequence only
+    taken = set()       # the keys of ``failed``, known before they are reported (--jobs)
+
+    def failure(p, e):  # this sequence only: its key in ``failed``, the error, the line
         label = Path(p).name
-        clash = where.get(label, p) != p or label in failed     # a second of the name
-        failed[str(p) if clash else label] = str(e)
-        msg = str(e) if str(e).startswith(f"{Path(p).name}:") else f"{Path(p).name}: {e}"
+        clash = where.get(label, p) != p or label in taken      # a second of the name
+        k = str(p) if clash else label
+        taken.add(k)
+        msg = str(e) if str(e).startswith(f"{label}:") else f"{label}: {e}"
+        return k, str(e), msg
+
+    def report(k, err, msg):
+        failed[k] = err
         print(f"rdt: error: {msg} (skipped)", file=sys.stderr, flush=True)
 
-    pool, pending, todo, bar, finished = None, {}, paths, None, False
+    def fail(p, e):
+        report(*failure(p, e))
+
+    pool, pending, bar, finished = None, {}, None, False
+    import signal
+    sigint, sigterm = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    parallel = jobs > 1 and len(paths) > 1
     try:
-        if jobs > 1 and len(paths) > 1:
+        if parallel:
             # worker processes, each with its own tracker built from these arguments; results
             # are collected in the sequences' order, and each worker writes its own cache files
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
-            from concurrent.futures.process import BrokenProcessPool
+            os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")   # GPUs: N processes
+            signal.signal(signal.SIGTERM, signal.default_int_handler)       # kill: clean up too
             pool = ProcessPoolExecutor(min(jobs, len(paths)), mp_context=multiprocessing.get_context("spawn"),
                                        initializer=_eval_worker_init, initargs=(args,))
-            for p in paths:
-                try:
-                    seq = load(p)
-                except errors as e:
-                    fail(p, e)
-                    continue
-                pending[p] = (seq, pool.submit(_eval_worker, str(p), protocol, name, key, args.force,
-                                               variant == "oracle", str(args.output_dir)))
-            todo = list(pending)
-        bar = tqdm(todo, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
+            # the workers start blocked for Ctrl-C (they ignore it once they run)
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                for p in paths:
+                    try:
+                        seq = load(p)
+                    except errors as e:
+                        pending[p] = (None, failure(p, e))      # reported in its turn
+                        continue
+                    pending[p] = (seq, pool.submit(_eval_worker, str(p), protocol, name, key, args.force,
+                                                   variant == "oracle", str(args.output_dir)))
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
         for p in bar:
             try:
                 if pool is None:
@@ -320,13 +351,11 @@ def cmd_eval(args) -> int:
                                                        args.force, use_gt=variant == "oracle")
                 else:
                     seq, fut = pending[p]
+                    if seq is None:
+                        report(*fut)
+                        continue
                     bar.set_postfix_str(seq.name)
-                    try:
-                        res, cached, err = _result(fut)
-                    except BrokenProcessPool:
-                        raise CLIError(f"a --jobs worker process died while tracking {seq.name} (out "
-                                       "of memory?); rerun with fewer jobs: finished sequences are "
-                                       "in the cache") from None
+                    res, cached, err = _result(fut)
                     if err is not None:
                         raise benchmark.BenchmarkError(err)
             except errors as e:
@@ -350,13 +379,22 @@ def cmd_eval(args) -> int:
                       f"{', '.join(failed)}", file=sys.stderr)
             raise
         print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
+    except BrokenProcessPool:
+        raise CLIError("a --jobs worker process died (out of memory?); rerun with fewer jobs: "
+                       "finished sequences are in the cache") from None
     finally:
+        if parallel:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)     # a second Ctrl-C: clean up anyway
+            try:
+                if pool is not None and not finished:    # Ctrl-C (the workers ignore it) or an
+                    _stop_workers(pool)                  # error: stop them; what they saved stays
+                if pool is not None:
+                    pool.shutdown(wait=True, cancel_futures=True)
+            finally:
+                signal.signal(signal.SIGINT, sigint)
+                signal.signal(signal.SIGTERM, sigterm)
         if bar is not None:
             bar.close()
-        if pool is not None:
-            if not finished:    # Ctrl-C (the workers ignore it) or an error: stop them now;
-                _stop_workers(pool)     # what they saved stays in the cache
-            pool.shutdown(wait=True, cancel_futures=True)
     if not results:
         raise CLIError(f"no sequence could be evaluated ({len(failed)} failed)")
     scores = [r.score(s) for r, s in zip(results, seqs)]
@@ -473,7 +511,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             for k, a in enumerate(argv) if not (k > 0 and argv[k - 1] == "--init")]
     args = ap.parse_args(argv)
     saved_format = warnings.formatwarning
-    warnings.formatwarning = lambda message, category, *a, **k: f"rdt: warning: {message}\n"
+    warnings.formatwarning = _warning_format
     try:
         from rdt_jax.datasets import DatasetError, FrameError
         from rdt_jax.errors import InputError

@@ -64,29 +64,39 @@ def test_eval_writes_results_and_summary(seqdir, tmp_path):
     assert all(ln.split()[4] == "done," for ln in lines)
 
 
-def test_eval_jobs_track_in_worker_processes_as_one_process_does(seqdir, tmp_path):
+def test_eval_jobs_track_in_worker_processes_as_one_process_does(seqdir, tmp_path, monkeypatch):
     """``--jobs 2``: the sequences tracked by two worker processes give the boxes, summary,
-    progress order and failures of one process."""
+    progress lines and failures (in order) of one process; nothing is tracked in this one."""
+    import re
     import shutil
+    from rdt_jax import benchmark
     root = tmp_path / "data"
-    for n in ("syn1", "syn2"):
-        shutil.copytree(seqdir / n, root / n)
-    shutil.copytree(seqdir / "syn1", root / "bad")
-    (root / "bad" / "groundtruth_rect.txt").write_text("nan,nan,nan,nan\n" * 25)
-    args = ("eval", root, "--matcher", "ncc", "--variant", "ml", "--output-dir")
+    shutil.copytree(seqdir / "syn1", root / "r1" / "syn1")
+    shutil.copytree(seqdir / "syn1", root / "r1" / "bad")            # loads, fails in the tracker
+    (root / "r1" / "bad" / "img" / "0001.jpg").write_bytes(b"\xff\xd8 not a jpeg")
+    shutil.copytree(seqdir / "syn2", root / "r2" / "syn1")            # fails to load: a second syn1
+    shutil.copytree(seqdir / "syn2", root / "r2" / "syn2")
+    args = ("eval", root / "r1", root / "r2", "--matcher", "ncc", "--variant", "ml", "--output-dir")
     one = run_in(*args, tmp_path / "one")
+
+    def tracked_here(*a, **k):
+        raise AssertionError("tracked in the parent process")
+    monkeypatch.setattr(benchmark, "run_protocol", tracked_here)    # the workers import their own
     two = run_in(*args, tmp_path / "two", "--jobs", "2")
     assert one.returncode == two.returncode == 2, (one.stderr, two.stderr)
     s1, s2 = (json.loads((tmp_path / d / "ml" / "summary.json").read_text()) for d in ("one", "two"))
     assert list(s2["sequences"]) == list(s1["sequences"]) == ["syn1", "syn2"]
     no_fps = lambda s: {n: {k: v for k, v in r.items() if k != "fps"} for n, r in s["sequences"].items()}
     assert no_fps(s2) == no_fps(s1) and s2["auc"] == s1["auc"]
-    assert list(s2["failed"]) == list(s1["failed"]) == ["bad"]
+    assert list(s2["failed"]) == list(s1["failed"]) == ["bad", str(root / "r2" / "syn1")]
     for n in ("syn1", "syn2"):
         assert (tmp_path / "two" / "ml" / f"{n}.txt").read_bytes() == (tmp_path / "one" / "ml" / f"{n}.txt").read_bytes()
-    order = lambda r: [ln.split()[3] for ln in r.stderr.splitlines() if ln.startswith("rdt eval: ")]
-    assert order(two) == order(one) == ["syn1", "syn2"]
-    assert any(ln.startswith("rdt: error: bad:") for ln in two.stderr.splitlines()), two.stderr
+    lines = lambda r: [re.sub(r", \d+ s$", "", ln) for ln in r.stderr.splitlines()
+                       if ln.startswith(("rdt eval: ", "rdt: error: "))]
+    assert lines(two) == lines(one) and len(lines(one)) == 5, (one.stderr, two.stderr)
+    assert lines(one)[0].startswith("rdt: error: bad:") and "0001.jpg" in lines(one)[0]
+    assert lines(one)[1] == "rdt eval: 2/4 syn1 done" and lines(one)[3] == "rdt eval: 4/4 syn2 done"
+    monkeypatch.undo()
     again = run_in(*args, tmp_path / "two")       # the workers' cache files, read by one process
     assert "(cached)" in again.stderr and "from the cache" in again.stdout
 
@@ -357,8 +367,10 @@ def test_eval_workers_stop_at_once_on_an_interrupt():
     pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
     assert cli._result(pool.submit(abs, -3)) == 3
     busy = pool.submit(time.sleep, 60)
-    while not busy.running():
+    deadline = time.time() + 60
+    while not busy.running() and time.time() < deadline:
         time.sleep(0.05)
+    assert busy.running()
     procs = list(pool._processes.values())
     t0 = time.time()
     cli._stop_workers(pool)
