@@ -29,11 +29,12 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(RDT) demo $(if $(SEQ),--seq $(SEQ)) --output-dir $(OUT)/demo
 
-## make eval [VARIANT=ml MATCHER=ncc]: one-pass evaluation on ../shared/data
+## make eval [VARIANT=ml MATCHER=ncc JOBS=2]: one-pass evaluation on ../shared/data (JOBS: worker processes)
 VARIANT ?=
 MATCHER ?=
+JOBS ?=
 eval: $(STAMP)
-	$(RDT) eval $(DATA) --output-dir $(OUT)/eval $(if $(VARIANT),--variant $(VARIANT)) $(if $(MATCHER),--matcher $(MATCHER))
+	$(RDT) eval $(DATA) --output-dir $(OUT)/eval $(if $(VARIANT),--variant $(VARIANT)) $(if $(MATCHER),--matcher $(MATCHER)) $(if $(JOBS),--jobs $(JOBS))
 
 ## make convert-nanotrack: regenerate rdt_jax/weights/nanotrack_v2.npz from the ONNX files
 convert-nanotrack: $(STAMP)
