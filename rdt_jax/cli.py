@@ -11,8 +11,8 @@ import platform
 import sys
 import time
 import warnings
-from pathlib import Path
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 from typing import List, Optional
 
 from rdt_jax.config import ADMIT_FROM, SCALE_FROM
@@ -218,19 +218,29 @@ def _warning_format(message, category, *a, **k) -> str:
     return f"rdt: warning: {message}\n"
 
 
+def _sequence_errors() -> tuple:
+    """The errors ``rdt eval`` reports for one sequence and skips it."""
+    from rdt_jax import benchmark, datasets
+    from rdt_jax.errors import InputError
+    return datasets.DatasetError, datasets.FrameError, InputError, benchmark.BenchmarkError
+
+
+def _load_for_eval(path):
+    from rdt_jax import datasets
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", datasets.DatasetWarning)
+        return datasets.load_sequence(path)
+
+
 def _eval_worker(path, protocol, name, key, force, use_gt, output_dir):
     """One sequence in a worker: ``(SeqResult, cached, None)``, or ``(None, False, message)``
     for an error of this sequence (the parent reports it as ``rdt eval`` does)."""
-    from rdt_jax import benchmark, datasets
-    from rdt_jax.errors import InputError
+    from rdt_jax import benchmark
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", datasets.DatasetWarning)
-            seq = datasets.load_sequence(path)
         res, cached = benchmark.cached_run(benchmark.ResultCache(output_dir), lambda: _WORKER["tracker"],
-                                           seq, protocol, name, key, force, use_gt=use_gt)
+                                           _load_for_eval(path), protocol, name, key, force, use_gt=use_gt)
         return res, cached, None
-    except (datasets.DatasetError, datasets.FrameError, InputError, benchmark.BenchmarkError) as e:
+    except _sequence_errors() as e:
         return None, False, str(e)
 
 
@@ -279,18 +289,15 @@ def cmd_eval(args) -> int:
     key = trk.fingerprint()
     seqs, results, n_cached = [], [], 0
     failed, where = {}, {}
-    from rdt_jax.datasets import DatasetError, FrameError
-    from rdt_jax.errors import InputError
+    from rdt_jax.datasets import DatasetError
     from tqdm import tqdm
-    errors = (DatasetError, FrameError, InputError, benchmark.BenchmarkError)
+    errors = _sequence_errors()
     quiet = _bars_off()
     t_start = time.time()
     interrupted = False
 
     def load(p):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", datasets.DatasetWarning)
-            seq = datasets.load_sequence(p)
+        seq = _load_for_eval(p)
         if seq.name in where:     # results, boxes and the summary are keyed by name
             raise DatasetError(f"{seq.name}: a second sequence of this name ({p}; the "
                                f"first: {where[seq.name]}); evaluate it apart")

@@ -128,7 +128,7 @@ def rollout(params: tracker.Params, frames: jax.Array, gt: jax.Array, starts: ja
         without a mesh, so the decisions are the same.
     """
     mode = rollout_mode(mode)
-    split = mesh is not None and mesh.devices.size > 1
+    split = parallel.size(mesh) > 1
     if split:
         parallel.check_divisible(starts.shape[0], mesh, "episodes per batch")
     cfg = cfg.replace(variant="rdt", sample=True)
