@@ -2,8 +2,9 @@
 
     python experiments/lookahead.py collect --workdir runs/lookahead-M [--matcher xcorr_nano]
         [--sequences TRAIN] [--horizon 20] [--stride 4] [--max-frames 300] [--min-spread 0.05]
-    python experiments/lookahead.py bank --workdir runs/lookahead-M [--horizon H]
-    python experiments/lookahead.py analyse --workdir runs/lookahead-M [--horizon H] [--out F.json]
+        [--phase P]
+    python experiments/lookahead.py bank --workdir runs/lookahead-M [--also DIR ...] [--horizon H]
+    python experiments/lookahead.py analyse --workdir runs/lookahead-M [--also DIR ...] [--horizon H] [--out F.json]
 
 The per-frame IoU reward (``reward="iou"``) scores a choice by its own frame only, but
 a choice also moves the next search window, and every later frame with it. ``collect``
@@ -15,7 +16,9 @@ each of those boxes is kept. The branch of ``ml``'s own choice is ``ml``'s traje
 each stored state carries ``Q(s, i)``, the mean IoU over the next H frames of choosing i
 now and ``ml`` after, beside ``IoU(s, i)``, the frame's own IoU. ``argmax_i Q`` is one step
 of policy improvement over ``ml``. One file per sequence in ``WORK/raw`` (resumable: a
-rerun skips the sequences done).
+rerun skips the sequences done). ``--phase P`` branches at the frames ``k % stride == P``
+instead of 0, so that a second folder adds other states of the same trajectories
+(``--also`` joins them).
 
 ``bank`` writes two state banks of the same states in ``rdt_jax.policy_bank``'s format,
 ``WORK/bank_q`` (reward: the H-frame mean, ``--horizon`` at most the collected one) and
@@ -52,10 +55,11 @@ def future_ious(t, frames, gt, start_state, k: int, box_i, horizon: int, ml_cfg,
     return out
 
 
-def collect_sequence(t, seq, horizon: int, stride: int, max_frames: int, min_spread: float) -> dict:
-    """Track ``seq`` (its first ``max_frames`` frames) with ``t`` (an ``ml`` tracker) and
-    branch at every ``stride``-th frame whose templates' IoUs spread by more than
-    ``min_spread`` (and that has ``horizon`` frames left). Returns per stored state:
+def collect_sequence(t, seq, horizon: int, stride: int, max_frames: int, min_spread: float,
+                     phase: int = 0) -> dict:
+    """Track ``seq`` (its first ``max_frames`` frames; 0: all) with ``t`` (an ``ml``
+    tracker) and branch at every frame k with ``k % stride == phase`` whose templates'
+    IoUs spread by more than ``min_spread`` (and that has ``horizon`` frames left). Returns per stored state:
     ``t`` (frame index), ``maps`` ``(K, N, 31, 31)``, ``valid``, ``extra`` ``(K, N, 3)``,
     ``boxes`` ``(K, N, 4)`` (cx, cy, w, h), ``chosen`` (``ml``'s pick) and ``future``
     ``(K, N, horizon)`` (NaN for an empty slot), and ``track_iou`` ``(F,)`` of the
@@ -78,7 +82,7 @@ def collect_sequence(t, seq, horizon: int, stride: int, max_frames: int, min_spr
         track[k] = metrics.iou(box[None], gt[k][None])[0]
         info = t.info
         valid = np.asarray(info.valid)
-        if k % stride or valid.sum() < 2 or not np.isfinite(gt[k]).all() or k + horizon > n:
+        if k % stride != phase or valid.sum() < 2 or not np.isfinite(gt[k]).all() or k + horizon > n:
             continue
         bx = np.asarray(tracker.cxcywh_to_xywh(info.boxes), np.float64)
         iou = metrics.iou(bx, np.repeat(gt[k][None], len(bx), 0))
@@ -191,15 +195,28 @@ def write_banks(work: Path, raws: dict, horizon: int, matcher: str) -> dict:
     return counts
 
 
-def load_raws(work: Path) -> dict:
+STATE_KEYS = ("t", "maps", "valid", "extra", "boxes", "chosen", "future")
+
+
+def load_raws(works) -> dict:
+    """Every collected sequence of the folders ``works``; a sequence collected in several
+    (other phases, the same ``ml`` trajectory) has their states concatenated."""
     from rdt_jax.errors import InputError
-    files = sorted((work / "raw").glob("*.npz"))
-    if not files:
-        raise InputError(f"no collected sequences in {work / 'raw'}: run collect first")
     out = {}
-    for f in files:
-        with np.load(f, allow_pickle=False) as z:
-            out[f.stem] = {k: z[k] for k in z.files}
+    for work in works:
+        files = sorted((Path(work) / "raw").glob("*.npz"))
+        if not files:
+            raise InputError(f"no collected sequences in {Path(work) / 'raw'}: run collect first")
+        for f in files:
+            with np.load(f, allow_pickle=False) as z:
+                r = {k: z[k] for k in z.files}
+            if f.stem in out:
+                old = out[f.stem]
+                if old["future"].shape[-1] != r["future"].shape[-1]:
+                    raise InputError(f"{f}: collected with another horizon than {work}'s siblings")
+                r = {**{k: np.concatenate([old[k], r[k]]) for k in STATE_KEYS},
+                     "track_iou": max(old["track_iou"], r["track_iou"], key=len)}
+            out[f.stem] = r
     return out
 
 
@@ -210,6 +227,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("command", choices=("collect", "bank", "analyse"))
     ap.add_argument("--workdir", required=True)
+    ap.add_argument("--also", nargs="*", default=[],
+                    help="bank, analyse: more collect folders (other phases) whose states join WORK's")
     ap.add_argument("--matcher", default="xcorr_nano")
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
     ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
@@ -217,10 +236,11 @@ def main(argv=None):
     ap.add_argument("--stride", type=int, default=4)
     ap.add_argument("--max-frames", type=int, default=300)
     ap.add_argument("--min-spread", type=float, default=0.05)
+    ap.add_argument("--phase", type=int, default=0, help="collect: branch at frames k with k %% stride == phase")
     ap.add_argument("--out", default=None, help="analyse: JSON report (default WORK/analysis_H.json)")
     a = ap.parse_args(argv)
-    if a.horizon < 1 or a.stride < 1 or a.max_frames < 0:
-        raise InputError("--horizon and --stride must be >= 1, --max-frames >= 0")
+    if a.horizon < 1 or a.stride < 1 or a.max_frames < 0 or not 0 <= a.phase < a.stride:
+        raise InputError("--horizon and --stride must be >= 1, --max-frames >= 0, 0 <= --phase < --stride")
     work = Path(a.workdir)
     meta_path = work / "lookahead.json"
     if a.command == "collect":
@@ -229,6 +249,8 @@ def main(argv=None):
         from rdt_jax.api import Tracker
         meta = {"matcher": a.matcher, "horizon": a.horizon, "stride": a.stride,
                 "max_frames": a.max_frames, "min_spread": a.min_spread, "behaviour": "ml"}
+        if a.phase:
+            meta["phase"] = a.phase
         if meta_path.is_file() and json.loads(meta_path.read_text()) != meta:
             raise InputError(f"{work} was collected with other settings (see {meta_path}): use a new --workdir")
         (work / "raw").mkdir(parents=True, exist_ok=True)
@@ -240,13 +262,13 @@ def main(argv=None):
                    total=len(paths))
         for p in bar:
             seq = load_quietly(p)
-            raw = collect_sequence(t, seq, a.horizon, a.stride, a.max_frames, a.min_spread)
+            raw = collect_sequence(t, seq, a.horizon, a.stride, a.max_frames, a.min_spread, a.phase)
             tmp = work / "raw" / f"{seq.name}.tmp.npz"
             np.savez(tmp, **raw)
             tmp.replace(work / "raw" / f"{seq.name}.npz")      # a killed run leaves no partial file
             bar.set_postfix(states=len(raw["t"]), seq=seq.name)
         return 0
-    raws = load_raws(work)
+    raws = load_raws([work, *a.also])
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {"matcher": a.matcher}
     try:
         if a.command == "bank":

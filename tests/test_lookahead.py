@@ -101,3 +101,17 @@ def test_banks_load_as_policy_banks_and_cli(raw, tmp_path, capsys):
     assert la.main(["analyse", "--workdir", str(tmp_path / "none")]) == 2
     assert la.main(["bank", "--workdir", str(work), "--horizon", "9"]) == 2
     assert "exceeds" in capsys.readouterr().err
+
+
+def test_phase_and_joined_folders(raw, tmp_path):
+    seq, _, r = raw
+    r1 = la.collect_sequence(Tracker(matcher="ncc", variant="ml", interval=5), seq, 4, 2, 0, 0.0, phase=1)
+    assert len(r1["t"]) and np.all(r1["t"] % 2 == 1)
+    np.testing.assert_array_equal(r1["track_iou"], r["track_iou"])      # the same trajectory
+    for d, x in (("a", r), ("b", r1)):
+        (tmp_path / d / "raw").mkdir(parents=True)
+        np.savez(tmp_path / d / "raw" / "s.npz", **x)
+    both = la.load_raws([tmp_path / "a", tmp_path / "b"])["s"]
+    assert len(both["t"]) == len(r["t"]) + len(r1["t"])
+    np.testing.assert_array_equal(both["future"][len(r["t"]):], r1["future"])
+    assert la.main(["collect", "--workdir", str(tmp_path / "c"), "--phase", "4"]) == 2
