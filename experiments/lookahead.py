@@ -39,20 +39,26 @@ RULES = ("single", "ml", "best_frame", "best_q")
 
 
 def future_ious(t, frames, gt, start_state, k: int, box_i, horizon: int, ml_cfg, oracle_cfg):
-    """``(horizon,)`` IoU with ``gt`` of the boxes of frames ``k .. k + horizon - 1`` when
-    frame ``k`` takes the template whose box is ``box_i`` (x, y, w, h; the ``oracle`` rule
-    given that box as its ground truth picks it) and the later frames ``ml``; NaN where the
-    ground truth is missing. ``frames``: device arrays, ``gt`` ``(F, 4)`` x, y, w, h."""
+    """``((horizon,), picked)``: the IoU with ``gt`` of the boxes of frames ``k .. k +
+    horizon - 1`` when frame ``k`` takes the template whose box is ``box_i`` (x, y, w, h;
+    the ``oracle`` rule given that box as its ground truth picks it) and the later frames
+    ``ml`` (NaN where the ground truth is missing), and the template index frame ``k``
+    actually took. ``frames``: uint8 images, ``gt`` ``(F, 4)`` x, y, w, h."""
+    import jax
     import jax.numpy as jnp
 
     from rdt_jax import metrics, tracker
     st = start_state
     out = np.full(horizon, np.nan)
+    picked = -1
     for h in range(horizon):
         cfg, g = (oracle_cfg, jnp.asarray(box_i, jnp.float32)) if h == 0 else (ml_cfg, None)
-        st, box, _ = tracker.step(t.params, st, frames[k + h], t.matcher, cfg, g, t.policy_net)
+        st, box, info = tracker.step(t.params, st, jax.device_put(frames[k + h]), t.matcher, cfg, g,
+                                     t.policy_net)
+        if h == 0:
+            picked = int(info.chosen)
         out[h] = metrics.iou(np.asarray(box, np.float64)[None], gt[k + h][None])[0]
-    return out
+    return out, picked
 
 
 def collect_sequence(t, seq, horizon: int, stride: int, max_frames: int, min_spread: float,
@@ -64,12 +70,9 @@ def collect_sequence(t, seq, horizon: int, stride: int, max_frames: int, min_spr
     ``boxes`` ``(K, N, 4)`` (cx, cy, w, h), ``chosen`` (``ml``'s pick) and ``future``
     ``(K, N, horizon)`` (NaN for an empty slot), and ``track_iou`` ``(F,)`` of the
     ``ml`` trajectory."""
-    import jax
-
     from rdt_jax import metrics, tracker
     n = min(len(seq), max_frames) if max_frames else len(seq)
     images = [seq.frame(i) for i in range(n)]
-    frames = [jax.device_put(im) for im in images]        # the branches' steps read these
     gt = np.where(seq.valid[:n, None], np.asarray(seq.gt[:n], np.float64), np.nan)
     ml_cfg, oracle_cfg = t.config, t.config.replace(variant="oracle")
     t.init(images[0], seq.gt[0])
@@ -85,11 +88,18 @@ def collect_sequence(t, seq, horizon: int, stride: int, max_frames: int, min_spr
         if k % stride != phase or valid.sum() < 2 or not np.isfinite(gt[k]).all() or k + horizon > n:
             continue
         bx = np.asarray(tracker.cxcywh_to_xywh(info.boxes), np.float64)
-        iou = metrics.iou(bx, np.repeat(gt[k][None], len(bx), 0))
-        if np.ptp(iou[valid]) <= min_spread:
+        if not np.isfinite(bx[valid]).all():
             continue
-        rows["branches"].append({i: future_ious(t, frames, gt, before, k, bx[i], horizon, ml_cfg, oracle_cfg)
-                                 for i in np.flatnonzero(valid) if i != int(info.chosen)})
+        iou = metrics.iou(bx, np.repeat(gt[k][None], len(bx), 0))
+        if not np.ptp(iou[valid]) > min_spread:
+            continue
+        branches = {i: future_ious(t, images, gt, before, k, bx[i], horizon, ml_cfg, oracle_cfg)
+                    for i in np.flatnonzero(valid) if i != int(info.chosen)}
+        if any(np.abs(bx[picked] - bx[i]).max() > 1e-3 for i, (_, picked) in branches.items()):
+            continue        # the branch took another template (another box): no label for i
+        # (a template whose box equals another's may be taken for it: the state after the
+        # step depends on the box only, so the branch is the same)
+        rows["branches"].append({i: f for i, (f, _) in branches.items()})
         for key, v in (("t", k), ("maps", np.asarray(info.maps, np.float16)), ("valid", valid),
                        ("extra", np.asarray(info.extra, np.float32)),
                        ("boxes", np.asarray(info.boxes, np.float32)), ("chosen", int(info.chosen))):
@@ -171,6 +181,7 @@ def write_banks(work: Path, raws: dict, horizon: int, matcher: str) -> dict:
     """``work/bank_q`` and ``work/bank_frame``: one chunk per sequence, states whose labels
     spread by more than 1e-3 (``policy_bank.decisions``' rule)."""
     from rdt_jax import policy_bank
+    labelled = {name: labels(raw, horizon) for name, raw in raws.items()}   # raises before deleting
     counts = {}
     for kind in ("q", "frame"):
         d = work / f"bank_{kind}"
@@ -179,7 +190,7 @@ def write_banks(work: Path, raws: dict, horizon: int, matcher: str) -> dict:
             old.unlink()
         n = 0
         for i, (name, raw) in enumerate(sorted(raws.items())):
-            frame, q = labels(raw, horizon)
+            frame, q = labelled[name]
             lab = q if kind == "q" else frame
             ok = raw["valid"] & np.isfinite(lab)
             spread = (np.where(ok, lab, -np.inf).max(-1) - np.where(ok, lab, np.inf).min(-1)) if len(lab) else lab[:, 0]
@@ -196,25 +207,41 @@ def write_banks(work: Path, raws: dict, horizon: int, matcher: str) -> dict:
 
 
 STATE_KEYS = ("t", "maps", "valid", "extra", "boxes", "chosen", "future")
+JOINABLE = ("phase", "max_frames")      # settings in which joined folders may differ
 
 
 def load_raws(works) -> dict:
     """Every collected sequence of the folders ``works``; a sequence collected in several
-    (other phases, the same ``ml`` trajectory) has their states concatenated."""
+    (other phases of the same ``ml`` trajectory) has their states joined, a state
+    collected twice kept once. Folders collected with other settings (matcher, tracker,
+    horizon, stride, spread) are refused."""
+    import zipfile
+
     from rdt_jax.errors import InputError
-    out = {}
-    for work in works:
-        files = sorted((Path(work) / "raw").glob("*.npz"))
+    out, ref = {}, None
+    for work in dict.fromkeys(Path(w) for w in works):        # a folder named twice: once
+        meta = work / "lookahead.json"
+        if not meta.is_file():
+            raise InputError(f"{work} holds no lookahead.json: not a collect folder")
+        m = {k: v for k, v in json.loads(meta.read_text()).items() if k not in JOINABLE}
+        if ref is None:
+            ref = (work, m)
+        elif m != ref[1]:
+            raise InputError(f"{work} was collected with other settings than {ref[0]} "
+                             f"(see their lookahead.json)")
+        files = sorted((work / "raw").glob("*.npz"))
         if not files:
-            raise InputError(f"no collected sequences in {Path(work) / 'raw'}: run collect first")
+            raise InputError(f"no collected sequences in {work / 'raw'}: run collect first")
         for f in files:
-            with np.load(f, allow_pickle=False) as z:
-                r = {k: z[k] for k in z.files}
+            try:
+                with np.load(f, allow_pickle=False) as z:
+                    r = {k: z[k] for k in (*STATE_KEYS, "track_iou")}
+            except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
+                raise InputError(f"{f} is not a collected sequence ({e})") from None
             if f.stem in out:
                 old = out[f.stem]
-                if old["future"].shape[-1] != r["future"].shape[-1]:
-                    raise InputError(f"{f}: collected with another horizon than {work}'s siblings")
-                r = {**{k: np.concatenate([old[k], r[k]]) for k in STATE_KEYS},
+                new = ~np.isin(r["t"], old["t"])
+                r = {**{k: np.concatenate([old[k], r[k][new]]) for k in STATE_KEYS},
                      "track_iou": max(old["track_iou"], r["track_iou"], key=len)}
             out[f.stem] = r
     return out
@@ -247,25 +274,32 @@ def main(argv=None):
         from tqdm import tqdm
 
         from rdt_jax.api import Tracker
-        meta = {"matcher": a.matcher, "horizon": a.horizon, "stride": a.stride,
-                "max_frames": a.max_frames, "min_spread": a.min_spread, "behaviour": "ml"}
+        try:
+            names = splits.resolve(a.sequences)
+        except (KeyError, ValueError) as e:
+            raise InputError(f"--sequences: {e}")
+        paths = sequence_paths(a.data, names)
+        t = Tracker.from_pretrained(matcher=a.matcher, variant="ml")
+        meta = {"matcher": a.matcher, "tracker": t.fingerprint(), "horizon": a.horizon,
+                "stride": a.stride, "max_frames": a.max_frames, "min_spread": a.min_spread,
+                "behaviour": "ml"}
         if a.phase:
             meta["phase"] = a.phase
         if meta_path.is_file() and json.loads(meta_path.read_text()) != meta:
-            raise InputError(f"{work} was collected with other settings (see {meta_path}): use a new --workdir")
+            raise InputError(f"{work} was collected with other settings or another tracker "
+                             f"(see {meta_path}): use a new --workdir")
         (work / "raw").mkdir(parents=True, exist_ok=True)
         meta_path.write_text(json.dumps(meta, indent=2))
-        paths = sequence_paths(a.data, splits.resolve(a.sequences))
-        t = Tracker.from_pretrained(matcher=a.matcher, variant="ml")
         todo = [p for p in paths if not (work / "raw" / f"{p.name}.npz").is_file()]
         bar = tqdm(todo, desc=f"lookahead/{a.matcher}", unit="seq", initial=len(paths) - len(todo),
                    total=len(paths))
         for p in bar:
             seq = load_quietly(p)
             raw = collect_sequence(t, seq, a.horizon, a.stride, a.max_frames, a.min_spread, a.phase)
-            tmp = work / "raw" / f"{seq.name}.tmp.npz"
-            np.savez(tmp, **raw)
-            tmp.replace(work / "raw" / f"{seq.name}.npz")      # a killed run leaves no partial file
+            tmp = work / "raw" / f"{seq.name}.npz.tmp"
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **raw)
+            tmp.replace(work / "raw" / f"{seq.name}.npz")      # a killed run leaves no partial .npz
             bar.set_postfix(states=len(raw["t"]), seq=seq.name)
         return 0
     raws = load_raws([work, *a.also])
