@@ -422,8 +422,9 @@ def test_rollout_template_starts_cut_the_initial_template_elsewhere():
     # the pool is the one init_state cuts at frame 0; the search starts at frame 20's box
     st = tracker.init_state(params, frames[0], gt[0], jax.random.PRNGKey(0), m, cfg)
     st20 = tracker.init_state(params, frames[20], gt[20], jax.random.PRNGKey(0), m, cfg)
-    out = m.evaluate_pool(params.matcher, tracker.to_float_frame(frames[21]), st20.box, st.pool,
-                          crops.mean_colour(tracker.to_float_frame(frames[21])), cfg)
+    run = jax.jit(m.evaluate_pool, static_argnums=(5,))      # eager, it took 13-16 s here
+    out = run(params.matcher, tracker.to_float_frame(frames[21]), st20.box, st.pool,
+              crops.mean_colour(tracker.to_float_frame(frames[21])), cfg)
     np.testing.assert_allclose(m0, np.asarray(out.maps[0]), rtol=1e-4, atol=1e-4)
 
 
