@@ -29,6 +29,7 @@ best) on both labels, and counts how often each label's best template is the ini
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 from common import ROOT, load_quietly, one_line_errors, sequence_paths, write_json
@@ -126,8 +127,8 @@ def labels(raw: dict, horizon: int):
     f = raw["future"]
     if horizon > f.shape[-1]:
         raise ValueError(f"--horizon {horizon} exceeds the collected horizon {f.shape[-1]}")
-    with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
-        __import__("warnings").simplefilter("ignore", RuntimeWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # an all-NaN slot: NaN
         q = np.nanmean(f[..., :horizon], -1)
     q = np.where(raw["valid"], q, np.nan)
     return np.where(raw["valid"], f[..., 0], np.nan), q
@@ -141,6 +142,14 @@ def rule_choices(raw: dict, frame: np.ndarray, q: np.ndarray) -> dict:
             "best_frame": best(frame), "best_q": best(q)}
 
 
+def _scores(frame: np.ndarray, q: np.ndarray, picks: dict) -> dict:
+    """Per rule: the mean frame label and H-frame label of the templates it picks, and the
+    share of states where it picks the initial one."""
+    take = lambda x, c: float(np.nanmean(np.take_along_axis(x, c[:, None], 1)[:, 0]))
+    return {r: {"frame": take(frame, c), "q": take(q, c), "initial": float(np.mean(c == 0))}
+            for r, c in picks.items()}
+
+
 def analyse(raws: dict, horizon: int) -> dict:
     """Per rule, the mean frame label and H-frame label its picks take over every stored
     state (and per sequence), and the share of states where each label's best template is
@@ -152,9 +161,7 @@ def analyse(raws: dict, horizon: int) -> dict:
         if not len(frame):
             continue
         ch = rule_choices(raw, frame, q)
-        take = lambda x, c: np.take_along_axis(x, c[:, None], 1)[:, 0]
-        per[name] = {r: {"frame": float(np.nanmean(take(frame, c))), "q": float(np.nanmean(take(q, c)))}
-                     for r, c in ch.items()}
+        per[name] = {r: {k: v[k] for k in ("frame", "q")} for r, v in _scores(frame, q, ch).items()}
         per[name]["states"] = len(frame)
         allf.append(frame)
         allq.append(q)
@@ -164,10 +171,8 @@ def analyse(raws: dict, horizon: int) -> dict:
         return {**out, "rules": {}, "per_sequence": per}
     frame, q = np.concatenate(allf), np.concatenate(allq)
     picks = {r: np.concatenate(v) for r, v in picks.items()}
-    take = lambda x, c: np.take_along_axis(x, c[:, None], 1)[:, 0]
     out["states"] = int(len(frame))
-    out["rules"] = {r: {"frame": float(np.nanmean(take(frame, c))), "q": float(np.nanmean(take(q, c))),
-                        "initial": float(np.mean(c == 0))} for r, c in picks.items()}
+    out["rules"] = _scores(frame, q, picks)
     out["agree_best_frame_best_q"] = float(np.mean(picks["best_frame"] == picks["best_q"]))
     # of the states where the frame's best template is not the initial one, how often is
     # it the initial one over H frames?
@@ -179,7 +184,7 @@ def analyse(raws: dict, horizon: int) -> dict:
 
 def write_banks(work: Path, raws: dict, horizon: int, matcher: str) -> dict:
     """``work/bank_q`` and ``work/bank_frame``: one chunk per sequence, states whose labels
-    spread by more than 1e-3 (``policy_bank.decisions``' rule)."""
+    spread by more than 1e-3 (``policy_bank.informative``, the rule of its banks)."""
     from rdt_jax import policy_bank
     labelled = {name: labels(raw, horizon) for name, raw in raws.items()}   # raises before deleting
     counts = {}
@@ -192,9 +197,7 @@ def write_banks(work: Path, raws: dict, horizon: int, matcher: str) -> dict:
         for i, (name, raw) in enumerate(sorted(raws.items())):
             frame, q = labelled[name]
             lab = q if kind == "q" else frame
-            ok = raw["valid"] & np.isfinite(lab)
-            spread = (np.where(ok, lab, -np.inf).max(-1) - np.where(ok, lab, np.inf).min(-1)) if len(lab) else lab[:, 0]
-            keep = (ok.sum(-1) > 1) & (spread > 1e-3)
+            keep = policy_bank.informative(lab, raw["valid"])
             b = policy_bank.Bank(raw["maps"][keep], raw["valid"][keep], raw["extra"][keep],
                                  lab[keep].astype(np.float32), np.array([name] * int(keep.sum())),
                                  raw["boxes"][keep])

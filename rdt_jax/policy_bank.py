@@ -65,13 +65,20 @@ def decisions(ro: reinforce.Rollout, name: str, min_spread: float = 1e-3) -> Ban
     maps, valid, extra, tiou = flat(ro.maps), flat(ro.valid), flat(ro.extra), flat(ro.template_ious)
     boxes = (flat(ro.template_boxes) if ro.template_boxes is not None
              else np.full(valid.shape + (4,), np.nan, np.float32))
-    ok = valid & np.isfinite(tiou)
-    hi = np.where(ok, np.nan_to_num(tiou), -np.inf).max(-1)
-    lo = np.where(ok, np.nan_to_num(tiou), np.inf).min(-1)
-    keep = flat(ro.mask) & (ok.sum(-1) > 1) & (hi - lo > min_spread)      # ok implies valid
+    keep = flat(ro.mask) & informative(tiou, valid, min_spread)
     return Bank(maps[keep].astype(np.float16), valid[keep], extra[keep].astype(np.float32),
                 np.where(valid[keep], tiou[keep], np.nan).astype(np.float32),
                 np.array([name] * int(keep.sum())), boxes[keep].astype(np.float32))
+
+
+def informative(tiou: np.ndarray, valid: np.ndarray, min_spread: float = 1e-3) -> np.ndarray:
+    """``(K,)`` bool: decisions with two or more valid templates of finite reward whose
+    rewards (``tiou`` ``(K, N)``) spread by more than ``min_spread`` (the others carry no
+    gradient)."""
+    ok = valid & np.isfinite(tiou)
+    hi = np.where(ok, np.nan_to_num(tiou), -np.inf).max(-1)
+    lo = np.where(ok, np.nan_to_num(tiou), np.inf).min(-1)
+    return (ok.sum(-1) > 1) & (hi - lo > min_spread)
 
 
 CHUNKS = "bank_[0-9][0-9][0-9][0-9][0-9].npz"      # a chunk's name: bank_00003.npz

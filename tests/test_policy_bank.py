@@ -139,3 +139,14 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path, monkeypatch, capsy
     fit_error("--bank", tmp_path / "nothing", "--out", out)
     assert "nope" in fit_error("--bank", work, "--out", out, "--holdout", "a,nope")
     assert "matcher=ncc" in fit_error("--bank", work, "--out", out, "matcher=xcorr")
+
+
+def test_informative_keeps_decisions_whose_rewards_spread():
+    tiou = np.array([[0.5, 0.7, np.nan],      # spread 0.2: kept
+                     [0.5, 0.5, 0.9],         # slot 2 empty: spread 0, dropped
+                     [0.5, np.nan, 0.9],      # one finite valid reward: dropped
+                     [0.3, 0.3005, 0.0]])     # spread 5e-4 < 1e-3 (slot 2 empty): dropped
+    valid = np.array([[1, 1, 0], [1, 1, 0], [1, 1, 0], [1, 1, 0]], bool)
+    np.testing.assert_array_equal(policy_bank.informative(tiou, valid), [True, False, False, False])
+    np.testing.assert_array_equal(policy_bank.informative(tiou, valid, 1e-4), [True, False, False, True])
+    assert policy_bank.informative(np.zeros((0, 3)), np.zeros((0, 3), bool)).shape == (0,)
