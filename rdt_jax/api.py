@@ -29,6 +29,9 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 # 2: the padding colour's float32 sum runs down the rows first (crops.mean_colour), which
 # moves boxes by about 0.002 px where a crop leaves the frame, and trajectories with them.
 BOXES_REVISION = 2
+# Revision of the random stream of ``rand`` and ``sample`` (2: every ``init`` starts from
+# the same key; 1: the stream went on from one sequence to the next).
+RNG_REVISION = 2
 
 
 def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
@@ -172,7 +175,9 @@ class Tracker:
       config: a ``TrackerConfig``; keyword overrides go to ``config.replace``.
       weights: path of a weights file (matcher and/or policy parameters).
       color: channel order of the images you pass: ``rgb`` (default) or ``bgr`` (OpenCV).
-      seed: PRNG seed (random init of unshipped networks, ``rand``/``sample``).
+      seed: PRNG seed (random init of unshipped networks, ``rand``/``sample``). Every
+        ``init`` starts the random choices from the same key, so a sequence's boxes do not
+        depend on which sequences this tracker tracked before it.
     """
 
     def __init__(self, matcher=None, variant: Optional[str] = None,
@@ -305,7 +310,7 @@ class Tracker:
         """Start tracking ``box`` = ``(x, y, w, h)`` (pixels, top-left) in ``image``."""
         img = as_rgb_uint8(image, self.color)
         b = check_box(box, img.shape[:2])
-        self._rng, k = jax.random.split(self._rng)
+        k = jax.random.split(self._rng)[1]   # the same key at every init: order-independent
         self.state = tracker.init_state(self.params, self._on_device(img), jnp.asarray(b), k,
                                         self.matcher, self.config)
         jax.block_until_ready(self.state)   # the frame's memory may be the caller's (_on_device)
@@ -366,9 +371,11 @@ class Tracker:
             mkey = m.name if m == type(m)() else repr(m)
         except Exception:   # noqa: BLE001 - a matcher class without defaults
             mkey = repr(m)
-        h = hashlib.sha1(json.dumps({"matcher": mkey, "config": self.config.to_dict(),
-                                     "policy": repr(self.policy_net), "seed": self.seed,
-                                     "revision": BOXES_REVISION}, sort_keys=True).encode())
+        key = {"matcher": mkey, "config": self.config.to_dict(), "policy": repr(self.policy_net),
+               "seed": self.seed, "revision": BOXES_REVISION}
+        if self.config.variant == "rand" or self.config.sample:
+            key["rng_revision"] = RNG_REVISION   # keeps the deterministic variants' keys
+        h = hashlib.sha1(json.dumps(key, sort_keys=True).encode())
         for leaf in jax.tree_util.tree_leaves(self.params):
             a = np.asarray(leaf)
             h.update(str((a.shape, a.dtype)).encode())

@@ -36,6 +36,56 @@ def test_every_variant_tracks(seq, variant):
     assert auc > 0.4
 
 
+def test_rand_boxes_do_not_depend_on_the_sequences_tracked_before(seq):
+    """Each ``init`` starts ``rand``'s choices from the same key: a sequence tracked second
+    gives the boxes it gives first (as ``rdt eval --jobs`` and subsets rely on), a tracker
+    with another seed gives other choices, and only the random variants' cache keys carry
+    the stream's revision."""
+    frames = [seq.frame(i) for i in range(40)]
+    other = synthetic.make_sequence(3, n_frames=25, size=(240, 180), motion="walk", speed=3.0,
+                                    target_size=(32, 32))
+    fresh = Tracker(matcher="ncc", variant="rand", interval=5)
+    first = fresh.track(frames, seq.gt[0])
+    chosen_first = []
+    fresh.init(frames[0], seq.gt[0])
+    for f in frames[1:]:
+        fresh.update(f)
+        chosen_first.append(int(fresh.info.chosen))
+    used = Tracker(matcher="ncc", variant="rand", interval=5)
+    used.track([other.frame(i) for i in range(len(other))], other.gt[0])
+    np.testing.assert_array_equal(used.track(frames, seq.gt[0]), first)
+    assert len(set(chosen_first[10:])) > 1        # the choices are random, not constant
+    reseeded = Tracker(matcher="ncc", variant="rand", interval=5, seed=1)
+    reseeded.init(frames[0], seq.gt[0])
+    chosen_other = []
+    for f in frames[1:]:
+        reseeded.update(f)
+        chosen_other.append(int(reseeded.info.chosen))
+    assert chosen_other != chosen_first
+    ml = Tracker(matcher="ncc", variant="ml")
+    assert ml.fingerprint() == _fingerprint(ml)                 # deterministic: keys kept
+    assert fresh.fingerprint() == _fingerprint(fresh, rng_revision=2)
+    assert fresh.fingerprint() != _fingerprint(fresh)
+
+
+def _fingerprint(t, **extra):
+    """``Tracker.fingerprint`` written out: the cache key of a deterministic variant is the
+    one it had before the random stream's revision existed."""
+    import hashlib
+    import json
+
+    import jax
+    from rdt_jax import api
+    key = {"matcher": t.matcher.name, "config": t.config.to_dict(), "policy": repr(t.policy_net),
+           "seed": t.seed, "revision": api.BOXES_REVISION, **extra}
+    h = hashlib.sha1(json.dumps(key, sort_keys=True).encode())
+    for leaf in jax.tree_util.tree_leaves(t.params):
+        a = np.asarray(leaf)
+        h.update(str((a.shape, a.dtype)).encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:12]
+
+
 def test_oracle_needs_ground_truth(seq):
     t = Tracker(matcher="ncc", variant="oracle")
     t.init(seq.frame(0), seq.gt[0])
