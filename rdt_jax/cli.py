@@ -252,6 +252,21 @@ def _result(fut):
     return fut.result()
 
 
+def _done_ahead(paths, pending) -> list:
+    """After an interrupt of ``rdt eval --jobs``: ``(seq, result, cached)`` of each of
+    ``paths`` (in order) whose worker had already finished it without an error; ``pending``
+    maps a path to ``(seq, future)`` (``seq`` None for a sequence that failed to load)."""
+    out = []
+    for p in paths:
+        seq, fut = pending.get(p, (None, None))
+        if seq is None or not fut.done() or fut.cancelled() or fut.exception() is not None:
+            continue
+        res, cached, err = fut.result()
+        if err is None:
+            out.append((seq, res, cached))
+    return out
+
+
 def _stop_workers(pool) -> None:
     """Terminate a process pool's workers (``terminate_workers`` from Python 3.14 on)."""
     if hasattr(pool, "terminate_workers"):
@@ -321,7 +336,14 @@ def cmd_eval(args) -> int:
     def fail(p, e):
         report(*failure(p, e))
 
+    def keep(seq, res):
+        if protocol == "ope":
+            evaluation.write_boxes(outdir / f"{seq.name}.txt", res.boxes[0])
+        seqs.append(seq)
+        results.append(res)
+
     pool, pending, bar, finished = None, {}, None, False
+    collected = set()   # the paths whose result (or error) was taken, in order
     import signal
     sigint, sigterm = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     parallel = jobs > 1 and len(paths) > 1
@@ -360,6 +382,7 @@ def cmd_eval(args) -> int:
                     seq, fut = pending[p]
                     if seq is None:
                         report(*fut)
+                        collected.add(p)
                         continue
                     bar.set_postfix_str(seq.name)
                     res, cached, err = _result(fut)
@@ -367,12 +390,11 @@ def cmd_eval(args) -> int:
                         raise benchmark.BenchmarkError(err)
             except errors as e:
                 fail(p, e)
+                collected.add(p)
                 continue
+            collected.add(p)
             n_cached += cached
-            if protocol == "ope":
-                evaluation.write_boxes(outdir / f"{seq.name}.txt", res.boxes[0])
-            seqs.append(seq)
-            results.append(res)
+            keep(seq, res)
             if quiet:     # a log, not a terminal: one line per sequence instead of a bar
                 print(f"rdt eval: {len(results) + len(failed)}/{len(paths)} {seq.name} "
                       f"{'(cached)' if cached else 'done'}, {time.time() - t_start:.0f} s",
@@ -380,6 +402,10 @@ def cmd_eval(args) -> int:
         finished = True
     except KeyboardInterrupt:
         interrupted = True
+        if pool is not None:      # --jobs: the sequences the workers finished ahead count too
+            for seq, res, cached in _done_ahead([p for p in paths if p not in collected], pending):
+                n_cached += cached
+                keep(seq, res)
         if not results:      # nothing finished: main reports the interrupt (exit 130)
             if failed:
                 print(f"rdt: error: {len(failed)} of {len(paths)} sequences failed: "

@@ -274,9 +274,11 @@ def track_auc(matcher, params, seqs, overrides: Optional[dict] = None,
         results.append(r)
         scores.append(metrics.evaluate_sequence(r.boxes, s.gt[: len(r.boxes)],
                                                 s.valid[: len(r.boxes)], name=s.name))
-    summ = evaluation.summarize(results, seqs)
-    return {"auc": summ["auc"], "precision20": summ["precision20"], "fps": summ["fps"],
-            "sequences": {k: round(v["auc"], 4) for k, v in summ["sequences"].items()}}
+    agg = metrics.aggregate(scores)       # each sequence weighs the same
+    t = np.concatenate([r.times[1:] for r in results] + [np.zeros(0)])   # compile excluded
+    return {"auc": float(agg["auc"]), "precision20": float(agg["precision20"]),
+            "fps": float(t.size / t.sum()) if t.size and t.sum() > 0 else float("nan"),
+            "sequences": {r.name: round(float(sc.auc), 4) for r, sc in zip(results, scores)}}
 
 
 # --------------------------------------------------------------------------- host side

@@ -70,7 +70,7 @@ def load(path):
     if not path.is_file():
         raise InputError(f"weights file not found: {path}")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with _open_npz(path) as z:
             flat = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
         raise InputError(f"weights file {path} is corrupt or not an .npz file ({e})") from None
@@ -89,10 +89,19 @@ def is_foreign_npz(path) -> bool:
     as a matcher's converted upstream weights, ``nanotrack_v2.npz``); False for anything
     else, including files ``load`` would reject for another reason."""
     try:
-        with np.load(Path(path), allow_pickle=False) as z:
+        with _open_npz(Path(path)) as z:
             return "__meta__" not in z.files
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, AttributeError):
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError):
         return False
+
+
+def _open_npz(path: Path):
+    """``np.load`` of an ``.npz`` archive; ``ValueError`` for a file ``np.load`` reads as
+    something else (a ``.npy`` array)."""
+    z = np.load(path, allow_pickle=False)
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError("a single .npy array, not an .npz archive")
+    return z
 
 
 def check_like(path, reference, loaded, what: str) -> None:

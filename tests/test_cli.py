@@ -379,3 +379,33 @@ def test_eval_workers_stop_at_once_on_an_interrupt():
         p.join(10)
     assert time.time() - t0 < 10 and not any(p.is_alive() for p in procs)
     assert not busy.done() or busy.exception() is not None     # the task never finished
+
+
+def test_an_interrupted_jobs_eval_keeps_the_sequences_its_workers_finished_ahead():
+    """``rdt eval --jobs`` collects results in order; after Ctrl-C the ones its workers had
+    already finished further on are kept too (in order), but not a failed, cancelled,
+    unfinished or unloadable one."""
+    from concurrent.futures import Future
+    from rdt_jax import cli
+
+    def fut(value=None, exc=None, done=True, cancel=False):
+        f = Future()
+        if cancel:
+            f.cancel()
+        elif exc is not None:
+            f.set_exception(exc)
+        elif done:
+            f.set_result(value)
+        return f
+    pending = {"a": ("A", fut(("ra", False, None))),
+               "b": ("B", fut(done=False)),
+               "c": ("C", fut(("rc", True, None))),
+               "d": ("D", fut((None, False, "d: bad frame"))),
+               "e": ("E", fut(exc=RuntimeError("boom"))),
+               "f": ("F", fut(cancel=True)),
+               "g": (None, ("g", "no frames", "g: no frames")),
+               "h": ("H", fut(("rh", False, None)))}
+    assert cli._done_ahead(["b", "c", "d", "e", "f", "g", "h", "zz"], pending) == [
+        ("C", "rc", True), ("H", "rh", False)]
+    assert cli._done_ahead(["a"], pending) == [("A", "ra", False)]
+    assert cli._done_ahead([], pending) == []

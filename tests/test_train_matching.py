@@ -287,6 +287,31 @@ def test_interrupted_run_resumes_to_identical_params(tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
+def test_validation_tracking_is_logged_and_exports_the_best(tmp_path):
+    """A run that tracks its validation sequences (as ``make train-matching`` does every
+    ``track_every`` steps and at the end) logs the tracking AUC and exports the best step
+    (the ncc baseline goes through the same ``track_auc``; off here to keep the test short)."""
+    import json
+
+    from conftest import synthetic_sequences
+    cfg = _config("matching_smoke")
+    cfg.num_steps, cfg.ckpt_every, cfg.val_every = 2, 2, 0
+    cfg.data_root = str(synthetic_sequences(tmp_path / "data", seeds=(5,), n_frames=6))
+    cfg.val_sequences = ("syn5",)
+    cfg.track_every, cfg.track_at_end, cfg.track_baseline = 100, True, False   # at the end
+    cfg.track_max_frames, cfg.track_use = 5, "paper"
+    out = train_matching.train(cfg, tmp_path / "run", progress=False)
+    assert out["step"] == 2
+    recs = [json.loads(ln) for ln in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    track = [r for r in recs if r["kind"] in ("track", "baseline")]
+    assert [r["kind"] for r in track] == ["track"]
+    for r in track:
+        assert 0.0 <= r["auc"] <= 1.0 and 0.0 <= r["precision20"] <= 1.0
+        assert list(r["sequences"]) == ["syn5"] and r["fps"] > 0
+    meta, _, _ = weights.load(tmp_path / "run" / "xcorr.npz")
+    assert meta["val_auc"] == max(r["auc"] for r in track if r["kind"] == "track")
+
+
 def test_misaligned_templates_peak_at_their_content_with_iou_height():
     m = matchers.get("xcorr")
     geo = pairs.Geometry.from_matcher(m)
