@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from importlib import resources
 from pathlib import Path
 from typing import Iterable, Optional, Sequence, Tuple
@@ -192,6 +193,9 @@ class Tracker:
         except (TypeError, ValueError) as e:
             raise InputError(str(e)) from None
         self.config = cfg
+        if policy_weights and cfg.variant != "rdt":
+            warnings.warn(f"policy weights {policy_weights} are read by variant rdt only; "
+                          f"variant {cfg.variant} ignores them")
         if matcher is None:
             matcher = weights_matcher(weights) or "ncc"
         self.matcher = matcher if isinstance(matcher, matchers.Matcher) else matcher_for(matcher, weights)
@@ -201,7 +205,9 @@ class Tracker:
         if not isinstance(color, str) or color.lower() not in ("rgb", "bgr"):
             raise InputError(f"color must be 'rgb' or 'bgr', got {color!r}")
         self.color = color.lower()
-        self.seed = seed
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2 ** 63:
+            raise InputError(f"seed must be an integer in [0, 2**63), not {seed!r}")
+        self.seed = int(seed)
         self.weights_note = ""
         rng = jax.random.PRNGKey(seed)
         self._rng, k_m, k_p = jax.random.split(rng, 3)
@@ -216,8 +222,8 @@ class Tracker:
                         **kw) -> "Tracker":
         """The shipped weights; the default matcher is the best validated one."""
         name = matcher or _default_matcher()
-        if variant is None:
-            variant = BEST_VARIANT.get(name, "ml")
+        if variant is None:     # a policy file asks for the variant that reads it
+            variant = "rdt" if kw.get("policy_weights") else BEST_VARIANT.get(name, "ml")
         return cls(matcher=name, variant=variant, **kw)
 
     @classmethod
@@ -227,18 +233,21 @@ class Tracker:
         names one) and variant ``rdt`` for a file holding a policy, else ``ml`` (unless
         ``variant`` names one). The rule of ``rdt --weights``, got10k and VOT."""
         from rdt_jax import weights as weights_io      # the argument shadows the module
+        unreadable = None
         try:        # one read for both defaults (the rules of weights_matcher, weights_has_policy)
             meta, _, policy_params = weights_io.load(weights)
-        except InputError:
-            meta, policy_params = {}, None
+        except InputError as e:
+            meta, policy_params, unreadable = {}, None, e
         name = matcher or meta.get("matcher")
         if name is None:
             if not Path(weights).is_file():
                 raise InputError(f"weights file not found: {weights}")
+            if unreadable is not None and not weights_io.is_foreign_npz(weights):
+                raise unreadable            # corrupt, or not an .npz file at all
             raise InputError(f"weights file {weights} does not say which matcher it is for: "
                              "name the matcher")
         if variant is None:
-            variant = "rdt" if policy_params is not None else "ml"
+            variant = "rdt" if policy_params is not None or kw.get("policy_weights") else "ml"
         return cls(matcher=name, variant=variant, weights=weights, **kw)
 
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:
@@ -310,6 +319,7 @@ class Tracker:
         """Start tracking ``box`` = ``(x, y, w, h)`` (pixels, top-left) in ``image``."""
         img = as_rgb_uint8(image, self.color)
         b = check_box(box, img.shape[:2])
+        self._size = img.shape[:2]
         k = jax.random.split(self._rng)[1]   # the same key at every init: order-independent
         self.state = tracker.init_state(self.params, self._on_device(img), jnp.asarray(b), k,
                                         self.matcher, self.config)
@@ -339,6 +349,11 @@ class Tracker:
         if self.state is None:
             raise RuntimeError("call init(image, box) before update(image)")
         img = as_rgb_uint8(image, self.color)
+        if img.shape[:2] != self._size:
+            warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} at init to "
+                          f"{img.shape[1]}x{img.shape[0]}; the box keeps its pixel coordinates "
+                          "(resize frames before tracking, or init again)")
+            self._size = img.shape[:2]
         gt = None
         if self.config.variant == "oracle":
             if gt_box is None:

@@ -17,6 +17,10 @@ from typing import List, Optional
 
 from rdt_jax.config import ADMIT_FROM, SCALE_FROM
 
+# FFmpeg (inside OpenCV) writes its own diagnostics to fd 2, such as "moov atom not found"
+# before the one error line for a broken video; the command's errors say what failed.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+
 DEMO_CLIP = Path(__file__).resolve().parent / "assets" / "demo" / "Crossing"
 
 
@@ -131,6 +135,21 @@ def _all_frames(src: Path):
     return seq
 
 
+def _check_writable_folder(folder: Path, what: str) -> None:
+    """Create ``folder`` and write (then remove) a file in it, before any tracking: a
+    permission test alone passes for root where the file system refuses the file."""
+    import tempfile
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CLIError(f"cannot create the folder of {what}: {e.strerror or e}") from None
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".rdt-write-test-"):
+            pass
+    except OSError as e:
+        raise CLIError(f"cannot write {what}: {e.strerror or e} in {folder}") from None
+
+
 def cmd_track(args) -> int:
     import numpy as np
     from rdt_jax import datasets, evaluation
@@ -156,12 +175,7 @@ def cmd_track(args) -> int:
         path = Path(path)
         if path.is_dir():
             raise CLIError(f"{flag} {path} is a folder; give a file name")
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise CLIError(f"cannot create the folder of {flag} {path}: {e}") from None
-        if not os.access(path.parent, os.W_OK):
-            raise CLIError(f"cannot write {flag} {path}: its folder is not writable")
+        _check_writable_folder(path.parent, f"{flag} {path}")
     if args.save_video and Path(args.save_video).suffix.lower() != ".mp4":
         raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
     trk = _make_tracker(args)
@@ -247,8 +261,10 @@ def _eval_worker(path, protocol, name, key, force, use_gt, output_dir):
 def _result(fut):
     """``fut.result()``, waited for in short slices so that Ctrl-C interrupts the wait."""
     from concurrent.futures import wait
+    from rdt_jax import interrupts
     while not fut.done():
         wait([fut], timeout=0.2)
+        interrupts.check()
     return fut.result()
 
 
@@ -295,6 +311,7 @@ def cmd_eval(args) -> int:
     jobs = int(getattr(args, "jobs", 1))
     if jobs < 1:
         raise CLIError(f"--jobs must be a positive number of processes, got {jobs}")
+    _check_writable_folder(Path(args.output_dir), f"--output-dir {args.output_dir}")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     variant = trk.config.variant
@@ -483,10 +500,11 @@ def cmd_demo(args) -> int:
         init = evaluation.first_valid_box(seq)
     from rdt_jax.api import check_box
     check_box(init, seq.size[::-1])
+    out = Path(args.output_dir)
+    _check_writable_folder(out, f"--output-dir {out}")
     trk = _make_tracker(args)
     print(f"rdt demo: tracking {seq.name} ({len(seq)} frames) with {trk.description}")
     res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init))
-    out = Path(args.output_dir)
     evaluation.write_boxes(out / f"{seq.name}_boxes.txt", res.boxes)
     strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.png", gt=seq.gt,
                                   label=trk.description)
@@ -507,7 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ap = _Parser(prog="rdt", description="RDT visual tracker (JAX)")
     ap.add_argument("--version", action="version", version=f"rdt-jax {__version__}")
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{track,eval,demo}",
+                            parser_class=_Parser)
     t = sub.add_parser("track", help="track one sequence, video file or image folder")
     t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")
     t.add_argument("--output", required=True, help="boxes file: one x,y,w,h line per frame")
@@ -517,7 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=cmd_track)
     e = sub.add_parser("eval", help="evaluate over sequences: OTB one-pass (OPE), TRE or SRE")
     e.add_argument("roots", nargs="+", help="dataset roots or sequence folders")
-    e.add_argument("--output-dir", required=True)
+    e.add_argument("--output-dir", required=True,
+                   help="results go to OUTPUT_DIR/NAME/ (boxes, summary, per-sequence cache)")
     e.add_argument("--name", default=None, help="results subfolder (default: the variant)")
     e.add_argument("--limit", type=int, default=None, help="only the first N sequences")
     e.add_argument("--protocol", default="ope", choices=("ope", "tre", "sre"),
@@ -529,7 +549,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_eval)
     d = sub.add_parser("demo", help="track the shipped clip (or --seq) and write a strip and video")
     d.add_argument("--seq", default=None, help="sequence folder or video (default: the shipped clip)")
-    d.add_argument("--output-dir", default="outputs/demo", help="where the strip, video and boxes go")
+    d.add_argument("--output-dir", default="outputs/demo",
+                   help="where the strip, video and boxes go (default outputs/demo)")
     d.add_argument("--init", default=None, help="first box x,y,w,h (needed without ground truth)")
     _add_tracker_args(d)
     d.set_defaults(func=cmd_demo)
@@ -537,6 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
+    as_program = argv is None       # the `rdt` command, not a call from Python
     ap = build_parser()
     # "--init -5,-5,30,30": argparse takes a value starting with "-" for an option
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -545,11 +567,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = ap.parse_args(argv)
     saved_format = warnings.formatwarning
     warnings.formatwarning = _warning_format
+    from rdt_jax import interrupts
     try:
         from rdt_jax.datasets import DatasetError, FrameError
         from rdt_jax.errors import InputError
         try:
-            return args.func(args)
+            with interrupts.deferred():      # Ctrl-C acted on between frames
+                return args.func(args)
         except (CLIError, InputError, DatasetError, FrameError, OSError) as e:
             print(f"rdt: error: {e}", file=sys.stderr)
             return 2
@@ -558,6 +582,10 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 2
     except KeyboardInterrupt:
         print("rdt: interrupted", file=sys.stderr)
+        if as_program:     # leave without the interpreter's teardown, which can crash while
+            sys.stdout.flush()      # XLA's threads are still up after an interrupt
+            sys.stderr.flush()
+            os._exit(130)
         return 130
     finally:
         warnings.formatwarning = saved_format

@@ -14,6 +14,10 @@ SCALE_FROM = ("chosen", "initial", "blend")      # TrackerConfig.scale_from
 ADMIT_FROM = ("box", "initial")                 # TrackerConfig.admit_from
 
 
+MAX_POOL_SIZE = 64           # templates (the paper's pool holds 4)
+MAX_INTERVAL = 10_000_000    # frames between template updates
+
+
 @dataclasses.dataclass(frozen=True)
 class TrackerConfig:
     """Every number of the paper's Algorithm 1, plus the options we add (documented).
@@ -73,10 +77,10 @@ class TrackerConfig:
         if not self.keep_initial and anchored:   # slot 0 is the initial template only if kept
             raise InputError(f"{', '.join(anchored)} uses the initial template, which "
                              "keep_initial=False lets the pool discard")
-        if self.pool_size < 1:
-            raise InputError("pool_size must be >= 1")
-        if self.interval < 1:
-            raise InputError("interval must be >= 1")
+        if not 1 <= self.pool_size <= MAX_POOL_SIZE:     # every template is searched each frame
+            raise InputError(f"pool_size must be in [1, {MAX_POOL_SIZE}], not {self.pool_size}")
+        if not 1 <= self.interval <= MAX_INTERVAL:       # ages are int32 on the device
+            raise InputError(f"interval must be in [1, {MAX_INTERVAL:,}] frames, not {self.interval}")
         if not self.scales:
             raise InputError("scales must not be empty")
         if not all(math.isfinite(float(s)) and float(s) > 0 for s in self.scales):

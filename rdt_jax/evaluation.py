@@ -14,7 +14,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
-from rdt_jax import datasets
+from rdt_jax import datasets, interrupts
 
 
 @dataclass
@@ -57,6 +57,7 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
     tracker.init(first, box)
     last = box
     for i in range(start + 1, n):
+        interrupts.check()      # a Ctrl-C under interrupts.deferred() stops here
         try:
             img = seq.frame(i)
         except datasets.FrameError as e:

@@ -7,6 +7,7 @@ from typing import Optional
 import cv2
 import numpy as np
 
+from rdt_jax import interrupts
 from rdt_jax.datasets import swap_red_blue
 
 PRED = (0, 0, 255)   # BGR red
@@ -57,6 +58,7 @@ def write_video(seq, boxes, path: Path, gt=None, fps: float = 25.0, label: str =
         raise OSError(f"cannot write the video {path} (an .mp4 name in a writable folder)")
     try:
         for i in range(len(boxes)):
+            interrupts.check()
             try:
                 f = seq.frame(i)
             except Exception:

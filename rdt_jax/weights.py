@@ -73,7 +73,8 @@ def load(path):
         with _open_npz(path) as z:
             flat = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-        raise InputError(f"weights file {path} is corrupt or not an .npz file ({e})") from None
+        why = "not a NumPy archive" if "allow_pickle" in str(e) else e   # numpy: "pickled data"
+        raise InputError(f"weights file {path} is corrupt or not an .npz file ({why})") from None
     if "__meta__" not in flat:
         raise InputError(f"weights file {path} has no __meta__ record (not an rdt-jax weights file)")
     meta = json.loads(str(flat.pop("__meta__")))

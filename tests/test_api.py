@@ -95,6 +95,12 @@ def test_oracle_needs_ground_truth(seq):
     assert len(box) == 4
 
 
+@pytest.mark.parametrize("seed", [-1, 2 ** 63, 1.5, "3", True, None])
+def test_bad_seeds(seed):
+    with pytest.raises(InputError, match="seed must be an integer"):
+        Tracker(matcher="ncc", seed=seed)
+
+
 def test_update_before_init():
     with pytest.raises(RuntimeError, match="init"):
         Tracker(matcher="ncc").update(np.zeros((10, 10, 3), np.uint8))
@@ -296,8 +302,11 @@ def test_from_weights_takes_the_files_matcher_and_rdt_for_a_policy(tmp_path):
         Tracker.from_weights(str(tmp_path / "missing.npz"))
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a weights file")
-    with pytest.raises(InputError, match="does not say which matcher"):
+    with pytest.raises(InputError, match="corrupt or not an .npz file"):
         Tracker.from_weights(str(junk))
+    np.savez(tmp_path / "foreign.npz", a=np.zeros(2))          # an .npz without our record
+    with pytest.raises(InputError, match="does not say which matcher"):
+        Tracker.from_weights(str(tmp_path / "foreign.npz"))
     with pytest.raises(InputError, match="for matcher 'xcorr', not 'ycnn'"):
         Tracker.from_weights(str(w / "xcorr.npz"), matcher="ycnn")
 
@@ -312,3 +321,23 @@ def test_weights_has_policy(tmp_path):
     with pytest.raises(InputError, match="holds no matcher parameters, and the shipped xcorr_nano"):
         Tracker(matcher=matchers.get("xcorr_nano"), variant="rdt",
                 weights=str(w / "policy_xcorr_nano.npz"))
+
+
+def test_a_frame_of_another_size_warns_once_and_tracks(seq, ncc):
+    ncc.init(seq.frame(0), seq.gt[0])
+    small = np.ascontiguousarray(seq.frame(1)[: 150, : 200])
+    with pytest.warns(UserWarning, match=r"frame size changed from 240x180 at init to 200x150"):
+        box = ncc.update(small)
+    assert np.all(np.isfinite(box))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ncc.update(small)                         # the same size again: no second warning
+
+
+def test_policy_weights_ask_for_rdt_and_warn_when_another_variant_ignores_them():
+    from rdt_jax.api import default_policy
+    pw = str(default_policy("ncc"))
+    assert Tracker.from_pretrained(matcher="ncc", policy_weights=pw).config.variant == "rdt"
+    with pytest.warns(UserWarning, match="read by variant rdt only; variant ml ignores them"):
+        Tracker(matcher="ncc", variant="ml", policy_weights=pw)

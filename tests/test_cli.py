@@ -34,6 +34,9 @@ def seqdir(tmp_path_factory):
         s = synthetic.make_sequence(seed, n_frames=25, size=(160, 120), target_size=(28, 28),
                                     name=f"syn{seed}")
         synthetic.write_sequence(s, root / f"syn{seed}")
+    (root / "broken.mp4").write_bytes(np.random.default_rng(0).bytes(20000))   # FFmpeg: "moov atom not found"
+    np.save(root / "plain.npy", np.zeros(3))               # weights files of the wrong kind
+    np.savez(root / "foreign.npz", a=np.zeros(2))
     return root
 
 
@@ -144,7 +147,13 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--template-mix", "1.5"], "template_mix"),
     (["eval", "/no/such", "--output-dir", "o"], "no such"),
     (["eval", "{seq}", "--output-dir", "o", "--protocol", "xyz", "--matcher", "ncc"], "invalid choice: 'xyz'"),
-    (["track", "{seq}", "--output", "x.txt", "--interval", "0", "--matcher", "ncc"], "interval must be >= 1"),
+    (["track", "{seq}", "--output", "x.txt", "--interval", "0", "--matcher", "ncc"], "interval must be in [1,"),
+    (["track", "{seq}", "--output", "x.txt", "--interval", "2147483648", "--matcher", "ncc"], "interval must be in [1,"),
+    (["track", "{seq}", "--output", "x.txt", "--pool-size", "100000", "--matcher", "ncc"], "pool_size must be in [1, 64]"),
+    (["track", "{seq}", "--output", "x.txt", "--seed", "99999999999999999999", "--matcher", "ncc"], "seed must be an integer"),
+    (["track", "{seq}", "--output", "/proc/x.txt", "--matcher", "ncc"], "cannot write --output /proc/x.txt"),
+    (["demo", "--seq", "{seq}", "--output-dir", "/proc/d"], "cannot create the folder of --output-dir"),
+    (["eval", "{seq}", "--output-dir", "/proc/d", "--matcher", "ncc"], "cannot create the folder of --output-dir"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ycnn", "--weights", "/no/w.npz"], "not found"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "/proc/no/v.mp4"], "--save-video"),
     (["track", "{seq}"], "required: --output"),                       # usage errors: one line too
@@ -156,7 +165,9 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--limit", "-1"], "--limit must be a positive"),
     (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--jobs", "0"], "--jobs must be a positive"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "v.txt"], "writes an .mp4"),
-    (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/groundtruth_rect.txt"], "does not say which matcher"),
+    (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/groundtruth_rect.txt"], "corrupt or not an .npz file (not a NumPy archive)"),
+    (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/../plain.npy"], "a single .npy array, not an .npz archive"),
+    (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/../foreign.npz"], "does not say which matcher"),
     (["demo", "--seq", "/no/such/clip.mp4"], "no such"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
@@ -166,6 +177,7 @@ def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
 @pytest.mark.parametrize("args,needle", [
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "/proc/no/v.mp4"], "--save-video"),
     (["track", "{seq}"], "required: --output"),
+    (["track", "{seq}/../broken.mp4", "--init", "1,1,5,5", "--output", "x.txt"], "cannot open video"),
 ])
 def test_errors_are_one_line_exit_2_in_a_real_process(seqdir, tmp_path, args, needle):
     """As above through a subprocess: also nothing that C code writes to fd 2."""

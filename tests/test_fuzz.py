@@ -388,9 +388,12 @@ def test_tiny_and_4k_frames(hw, box):
 def test_frame_size_changes_mid_sequence():
     t = Tracker(matcher="ncc", variant="ml")
     t.init(frame_img(1), BOX)
-    out = [t.update(frame_img(1)), t.update(frame_img(1, (32, 32)))]
+    out = [t.update(frame_img(1))]
+    with pytest.warns(UserWarning, match=f"frame size changed from {W}x{H} at init to 32x32"):
+        out.append(t.update(frame_img(1, (32, 32))))
     assert_valid_boxes(out[-1:], (32, 32))
-    out.append(t.update(frame_img(1)))
+    with pytest.warns(UserWarning, match=f"frame size changed from 32x32 at init to {W}x{H}"):
+        out.append(t.update(frame_img(1)))
     assert_valid_boxes(out, (H, W))
 
 

@@ -30,10 +30,14 @@ def test_paper_numbers():
 def test_bad_config():
     with pytest.raises(InputError, match="unknown variant"):
         TrackerConfig(variant="best")
-    with pytest.raises(InputError, match="interval must be >= 1"):
-        TrackerConfig(interval=0)
-    with pytest.raises(InputError, match="pool_size must be >= 1"):
-        TrackerConfig(pool_size=0)
+    from rdt_jax.config import MAX_INTERVAL, MAX_POOL_SIZE
+    for kw in ({"interval": 0}, {"interval": MAX_INTERVAL + 1}, {"interval": 2 ** 31}):
+        with pytest.raises(InputError, match=r"interval must be in \[1, 10,000,000\] frames"):
+            TrackerConfig(**kw)
+    for kw in ({"pool_size": 0}, {"pool_size": MAX_POOL_SIZE + 1}):
+        with pytest.raises(InputError, match=r"pool_size must be in \[1, 64\]"):
+            TrackerConfig(**kw)
+    assert TrackerConfig(interval=MAX_INTERVAL, pool_size=MAX_POOL_SIZE).pool_size == 64
     for kw, msg in [({"scale_lr": float("nan")}, "scale_lr"), ({"scale_lr": 1.5}, "scale_lr"),
                     ({"scale_penalty": 0.0}, "scale_penalty"), ({"scale_penalty": float("inf")}, "scale_penalty"),
                     ({"shift": -0.1}, "shift"), ({"min_size": 0.0}, "min_size"),

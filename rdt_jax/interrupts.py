@@ -1,0 +1,53 @@
+"""Ctrl-C at safe points.
+
+Python runs a signal handler between two bytecodes of the main thread, wherever it is. When
+that is inside a callback the interpreter calls itself (JAX's garbage-collection hook, for
+one), the ``KeyboardInterrupt`` the default handler raises is printed as "Exception
+ignored" and lost, and the program carries on. Inside ``deferred()`` the first Ctrl-C only
+sets a flag, which the tracking loops read once per frame (``check``) and turn into a
+``KeyboardInterrupt`` there; a second Ctrl-C raises at once, wherever the program is.
+Outside ``deferred()`` nothing changes: the flag is never set and ``check`` costs one test.
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+_requested = threading.Event()
+
+
+def requested() -> bool:
+    """Whether a Ctrl-C arrived inside ``deferred()`` and was not acted on yet."""
+    return _requested.is_set()
+
+
+def check() -> None:
+    """Raise ``KeyboardInterrupt`` if a Ctrl-C is pending (see ``deferred``)."""
+    if _requested.is_set():
+        _requested.clear()
+        raise KeyboardInterrupt
+
+
+def _on_sigint(signum, frame):
+    if _requested.is_set():      # the second Ctrl-C: do not wait for a safe point
+        _requested.clear()
+        raise KeyboardInterrupt
+    _requested.set()
+
+
+@contextlib.contextmanager
+def deferred():
+    """Within the block, the first SIGINT is acted on at the next ``check``; the handler
+    before it is restored on exit. In a thread other than the main one (where signal
+    handlers cannot be set) it changes nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, _on_sigint)
+    _requested.clear()
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        _requested.clear()
