@@ -465,6 +465,9 @@ def test_init_nanotrack_params_shapes():
     assert s["head/kernel/kernel"][0] == (2, 48, 48)            # (cls, reg) x 48 -> 48
     assert s["head/ca_fc1/kernel"][0] == (2, 64, 64)            # 8 x 8 template positions
     assert s["head/cls_pred/kernel"][0] == (96, 2) and s["head/reg_pred/kernel"][0] == (96, 4)
+    for size in (112, 129):                     # 7x7 and 9x9 template features
+        with pytest.raises(ValueError, match="takes 8x8"):
+            nanotrack.init_nanotrack_params(jax.random.PRNGKey(0), template_size=size)
 
 
 # =============================================================================== pairs

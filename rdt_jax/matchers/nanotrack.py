@@ -345,9 +345,12 @@ HEAD_NET = Head()
 
 def init_nanotrack_params(rng: Array, template_size: int = 127, search_size: int = 255):
     """Random parameters with the shipped file's tree: ``{"backbone": ..., "head": ...}``."""
+    side = -(-template_size // 16)
+    if side != 8:       # the head's template branch is built for 8x8 features
+        raise ValueError(f"template_size {template_size} gives {side}x{side} template features; "
+                         "NanoTrack's head takes 8x8 (template_size 113 to 128)")
     k1, k2 = jax.random.split(rng)
     bb = BACKBONE_NET.init(k1, jnp.zeros((search_size, search_size, 3)))["params"]
-    side = -(-template_size // 16)
     s_side = -(-search_size // 16)
     hd = HEAD_NET.init(k2, jnp.zeros((side, side, HEAD.channels)),
                        jnp.zeros((s_side, s_side, HEAD.channels)))["params"]
