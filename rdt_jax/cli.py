@@ -428,7 +428,8 @@ def cmd_eval(args) -> int:
                 print(f"rdt: error: {len(failed)} of {len(paths)} sequences failed: "
                       f"{', '.join(failed)}", file=sys.stderr)
             raise
-        print(f"rdt: interrupted after {len(results)} sequences; writing what finished", file=sys.stderr)
+        print(f"rdt: interrupted after {len(results)} sequence{'' if len(results) == 1 else 's'}; "
+              "writing what finished", file=sys.stderr)
     except BrokenProcessPool:
         raise CLIError("a --jobs worker process died (out of memory?); rerun with fewer jobs: "
                        "finished sequences are in the cache") from None

@@ -278,7 +278,7 @@ def test_interrupt_after_a_failure_and_a_result_exits_130_and_writes_the_summary
     rc = cli.main(["eval", str(root), "--matcher", "ncc", "--variant", "ml", "--output-dir", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 130, err
-    assert "interrupted after 1 sequences" in err and "rdt: error: a_bad: broken (skipped)" in err
+    assert "interrupted after 1 sequence;" in err and "rdt: error: a_bad: broken (skipped)" in err
     s = json.loads((tmp_path / "o" / "ml" / "summary.json").read_text())
     assert list(s["sequences"]) == ["b_good"] and list(s["failed"]) == ["a_bad"]
 
