@@ -48,8 +48,11 @@ class Bank(NamedTuple):
     def subset(self, idx) -> "Bank":
         return Bank(*(a[idx] for a in self))
 
-    def __len__(self):
-        return len(self.seq)
+    def __len__(self):           # decisions, not fields: the named tuple's own methods
+        return len(self.seq)         # that check its length are redefined below
+
+    def _replace(self, **kw) -> "Bank":
+        return Bank(**{**self._asdict(), **kw})
 
 
 def decisions(ro: reinforce.Rollout, name: str, min_spread: float = 1e-3) -> Bank:

@@ -50,6 +50,16 @@ def test_decisions_keep_only_real_choices():
     assert b.maps.shape == (1, N, 31, 31) and b.seq.tolist() == ["x"]
 
 
+def test_len_counts_decisions_and_replace_and_subset_keep_the_fields():
+    b = _bank(k=6)
+    assert len(b) == 6 and len(b._fields) == 6
+    r = b._replace(seq=np.array(["z"] * 6))
+    assert list(r.seq) == ["z"] * 6 and r.maps is b.maps and len(r) == 6
+    s = b.subset(np.array([4, 1]))
+    assert len(s) == 2 and s.tiou.shape == (2, 3)
+    np.testing.assert_array_equal(s.tiou, b.tiou[[4, 1]])
+
+
 def test_save_load_round_trip(tmp_path):
     b = _bank()
     policy_bank.save_chunk(tmp_path / "bank_00000.npz", b)
