@@ -32,12 +32,7 @@ from rdt_jax import policy, reinforce
 from rdt_jax.errors import InputError
 
 
-class Bank(NamedTuple):
-    """``K`` stored decisions: maps ``(K, N, 31, 31)``, valid ``(K, N)``, extra
-    ``(K, N, 3)``, tiou ``(K, N)`` (each template's IoU, NaN where invalid), seq ``(K,)``
-    (sequence names), boxes ``(K, N, 4)`` (each template's box, cx, cy, w, h; NaN when
-    the rollout did not record them)."""
-
+class _BankFields(NamedTuple):
     maps: np.ndarray
     valid: np.ndarray
     extra: np.ndarray
@@ -45,11 +40,20 @@ class Bank(NamedTuple):
     seq: np.ndarray
     boxes: np.ndarray
 
+
+class Bank(_BankFields):
+    """``K`` stored decisions: maps ``(K, N, 31, 31)``, valid ``(K, N)``, extra
+    ``(K, N, 3)``, tiou ``(K, N)`` (each template's IoU, NaN where invalid), seq ``(K,)``
+    (sequence names), boxes ``(K, N, 4)`` (each template's box, cx, cy, w, h; NaN when
+    the rollout did not record them). ``len`` is the number of decisions."""
+
+    __slots__ = ()
+
     def subset(self, idx) -> "Bank":
         return Bank(*(a[idx] for a in self))
 
-    def __len__(self):           # decisions, not fields: the named tuple's own methods
-        return len(self.seq)         # that check its length are redefined below
+    def __len__(self):           # decisions, not fields; the named tuple's own _replace
+        return len(self.seq)     # checks its length, so it is redefined here
 
     def _replace(self, **kw) -> "Bank":
         return Bank(**{**self._asdict(), **kw})
