@@ -193,9 +193,6 @@ class Tracker:
         except (TypeError, ValueError) as e:
             raise InputError(str(e)) from None
         self.config = cfg
-        if policy_weights and cfg.variant != "rdt":
-            warnings.warn(f"policy weights {policy_weights} are read by variant rdt only; "
-                          f"variant {cfg.variant} ignores them")
         if matcher is None:
             matcher = weights_matcher(weights) or "ncc"
         self.matcher = matcher if isinstance(matcher, matchers.Matcher) else matcher_for(matcher, weights)
@@ -205,8 +202,9 @@ class Tracker:
         if not isinstance(color, str) or color.lower() not in ("rgb", "bgr"):
             raise InputError(f"color must be 'rgb' or 'bgr', got {color!r}")
         self.color = color.lower()
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2 ** 63:
-            raise InputError(f"seed must be an integer in [0, 2**63), not {seed!r}")
+        # jax.random.PRNGKey keeps 32 bits (without x64): larger seeds would repeat smaller ones
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2 ** 32:
+            raise InputError(f"seed must be an integer in [0, 2**32), not {seed!r}")
         self.seed = int(seed)
         self.weights_note = ""
         rng = jax.random.PRNGKey(seed)

@@ -87,10 +87,13 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    help="PRNG seed: random init of unshipped networks, the template draws of rand (default 0)")
 
 
-def _make_tracker(args):
+def _make_tracker(args, worker: bool = False):
     from rdt_jax.api import Tracker
     over = config_overrides(args)
     pw = getattr(args, "policy_weights", None)
+    if pw and args.variant not in (None, "rdt") and not worker:
+        warnings.warn(f"--policy-weights {pw} is read by variant rdt only; "
+                      f"--variant {args.variant} ignores it")
     if args.weights:     # the file's matcher; rdt for a file with a policy, else ml
         return Tracker.from_weights(args.weights, matcher=args.matcher, variant=args.variant,
                                     seed=args.seed, policy_weights=pw, **over)
@@ -136,18 +139,21 @@ def _all_frames(src: Path):
 
 
 def _check_writable_folder(folder: Path, what: str) -> None:
-    """Create ``folder`` and write (then remove) a file in it, before any tracking: a
-    permission test alone passes for root where the file system refuses the file."""
+    """Before any tracking: ``folder`` can be written, or created where its nearest
+    existing ancestor can be written. Tested by writing (then removing) a file there, since
+    a permission test alone passes for root where the file system refuses the file.
+    Nothing is created: the writers make the folders they need."""
     import tempfile
+    base = folder.absolute()
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise CLIError(f"cannot write {what}: {base} is a file, not a folder")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise CLIError(f"cannot create the folder of {what}: {e.strerror or e}") from None
-    try:
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".rdt-write-test-"):
+        with tempfile.NamedTemporaryFile(dir=base, prefix=".rdt-write-test-"):
             pass
     except OSError as e:
-        raise CLIError(f"cannot write {what}: {e.strerror or e} in {folder}") from None
+        raise CLIError(f"cannot write {what}: {e.strerror or e} in {base}") from None
 
 
 def cmd_track(args) -> int:
@@ -225,7 +231,7 @@ def _eval_worker_init(args) -> None:
             parent.join()       # returns when the parent process is gone
             os._exit(1)
         threading.Thread(target=watch, daemon=True).start()
-    _WORKER["tracker"] = _make_tracker(args)
+    _WORKER["tracker"] = _make_tracker(args, worker=True)
 
 
 def _warning_format(message, category, *a, **k) -> str:
@@ -262,6 +268,7 @@ def _result(fut):
     """``fut.result()``, waited for in short slices so that Ctrl-C interrupts the wait."""
     from concurrent.futures import wait
     from rdt_jax import interrupts
+    interrupts.check()
     while not fut.done():
         wait([fut], timeout=0.2)
         interrupts.check()
@@ -388,7 +395,9 @@ def cmd_eval(args) -> int:
             finally:
                 signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
+        from rdt_jax import interrupts
         for p in bar:
+            interrupts.check()      # also between cached sequences, which track no frame
             try:
                 if pool is None:
                     seq = load(p)
@@ -409,9 +418,9 @@ def cmd_eval(args) -> int:
                 fail(p, e)
                 collected.add(p)
                 continue
-            collected.add(p)
             n_cached += cached
             keep(seq, res)
+            collected.add(p)
             if quiet:     # a log, not a terminal: one line per sequence instead of a bar
                 print(f"rdt eval: {len(results) + len(failed)}/{len(paths)} {seq.name} "
                       f"{'(cached)' if cached else 'done'}, {time.time() - t_start:.0f} s",
@@ -558,6 +567,21 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _exit_interrupted() -> None:
+    """Exit 130 without the interpreter's teardown, which can crash while XLA's threads are
+    still up after an interrupt; multiprocessing's own exit work (``rdt eval --jobs``: its
+    semaphores) is done first."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if "multiprocessing" in sys.modules:
+        try:
+            from multiprocessing import util
+            util._exit_function()
+        except Exception:   # noqa: BLE001 - leaving anyway
+            pass
+    os._exit(130)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     as_program = argv is None       # the `rdt` command, not a call from Python
     ap = build_parser()
@@ -574,7 +598,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         from rdt_jax.errors import InputError
         try:
             with interrupts.deferred():      # Ctrl-C acted on between frames
-                return args.func(args)
+                code = args.func(args)
+            if code == 130 and as_program:   # interrupted, what finished written
+                _exit_interrupted()
+            return code
         except (CLIError, InputError, DatasetError, FrameError, OSError) as e:
             print(f"rdt: error: {e}", file=sys.stderr)
             return 2
@@ -583,10 +610,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 2
     except KeyboardInterrupt:
         print("rdt: interrupted", file=sys.stderr)
-        if as_program:     # leave without the interpreter's teardown, which can crash while
-            sys.stdout.flush()      # XLA's threads are still up after an interrupt
-            sys.stderr.flush()
-            os._exit(130)
+        if as_program:
+            _exit_interrupted()
         return 130
     finally:
         warnings.formatwarning = saved_format

@@ -40,8 +40,9 @@ def _on_sigint(signum, frame):
 def deferred():
     """Within the block, the first SIGINT is acted on at the next ``check``; the handler
     before it is restored on exit. In a thread other than the main one (where signal
-    handlers cannot be set) it changes nothing."""
-    if threading.current_thread() is not threading.main_thread():
+    handlers cannot be set), or where SIGINT is ignored, it changes nothing."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):   # e.g. a shell's `cmd &`
         yield
         return
     old = signal.signal(signal.SIGINT, _on_sigint)

@@ -95,7 +95,7 @@ def test_oracle_needs_ground_truth(seq):
     assert len(box) == 4
 
 
-@pytest.mark.parametrize("seed", [-1, 2 ** 63, 1.5, "3", True, None])
+@pytest.mark.parametrize("seed", [-1, 2 ** 32, 2 ** 63, 1.5, "3", True, None])
 def test_bad_seeds(seed):
     with pytest.raises(InputError, match="seed must be an integer"):
         Tracker(matcher="ncc", seed=seed)
@@ -335,9 +335,9 @@ def test_a_frame_of_another_size_warns_once_and_tracks(seq, ncc):
         ncc.update(small)                         # the same size again: no second warning
 
 
-def test_policy_weights_ask_for_rdt_and_warn_when_another_variant_ignores_them():
+def test_policy_weights_ask_for_rdt():
     from rdt_jax.api import default_policy
     pw = str(default_policy("ncc"))
     assert Tracker.from_pretrained(matcher="ncc", policy_weights=pw).config.variant == "rdt"
-    with pytest.warns(UserWarning, match="read by variant rdt only; variant ml ignores them"):
-        Tracker(matcher="ncc", variant="ml", policy_weights=pw)
+    assert Tracker.from_pretrained(matcher="ncc").config.variant == "single"
+    assert Tracker(matcher="ncc", seed=2 ** 32 - 1).seed == 2 ** 32 - 1

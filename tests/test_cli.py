@@ -152,8 +152,10 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--pool-size", "100000", "--matcher", "ncc"], "pool_size must be in [1, 64]"),
     (["track", "{seq}", "--output", "x.txt", "--seed", "99999999999999999999", "--matcher", "ncc"], "seed must be an integer"),
     (["track", "{seq}", "--output", "/proc/x.txt", "--matcher", "ncc"], "cannot write --output /proc/x.txt"),
-    (["demo", "--seq", "{seq}", "--output-dir", "/proc/d"], "cannot create the folder of --output-dir"),
-    (["eval", "{seq}", "--output-dir", "/proc/d", "--matcher", "ncc"], "cannot create the folder of --output-dir"),
+    (["track", "{seq}", "--output", "{seq}/groundtruth_rect.txt/x.txt", "--matcher", "ncc"], "is a file, not a folder"),
+    (["track", "{seq}", "--output", "{seq}", "--matcher", "ncc"], "is a folder; give a file name"),
+    (["demo", "--seq", "{seq}", "--output-dir", "/proc/d"], "cannot write --output-dir /proc/d"),
+    (["eval", "{seq}", "--output-dir", "/proc/d", "--matcher", "ncc"], "cannot write --output-dir /proc/d"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ycnn", "--weights", "/no/w.npz"], "not found"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "/proc/no/v.mp4"], "--save-video"),
     (["track", "{seq}"], "required: --output"),                       # usage errors: one line too
@@ -421,3 +423,24 @@ def test_an_interrupted_jobs_eval_keeps_the_sequences_its_workers_finished_ahead
         ("C", "rc", True), ("H", "rh", False)]
     assert cli._done_ahead(["a"], pending) == [("A", "ra", False)]
     assert cli._done_ahead([], pending) == []
+
+
+def test_a_failed_check_creates_no_folder(seqdir, tmp_path):
+    """Output folders are created when something is written, not by the checks before it."""
+    r = run_in("eval", seqdir / "syn1", "--output-dir", tmp_path / "new" / "o", "--matcher", "bogus")
+    assert r.returncode == 2 and "unknown matcher" in r.stderr
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "new2" / "b.txt", "--matcher", "ncc",
+               "--save-video", tmp_path / "new3" / "v.txt")
+    assert r.returncode == 2 and "writes an .mp4" in r.stderr
+    assert not any((tmp_path / d).exists() for d in ("new", "new2", "new3"))
+
+
+def test_policy_weights_with_another_variant_warn_once(seqdir, tmp_path):
+    from rdt_jax.api import default_policy
+    pw = str(default_policy("ncc"))
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--matcher", "ncc",
+               "--variant", "ml", "--policy-weights", pw)
+    assert r.returncode == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
+    assert warn == [f"rdt: warning: --policy-weights {pw} is read by variant rdt only; "
+                    "--variant ml ignores it"], r.stderr

@@ -213,7 +213,9 @@ def test_track_auc_hand_computed(monkeypatch):
         boxes = np.asarray(seq.gt, np.float64).copy()
         if seq.name == "b":
             boxes += [100.0, 0, 0, 0]        # IoU 0 and centre error 100 px after frame 0
-        return evaluation.RunResult(seq.name, boxes, np.full(len(seq) - 1, 0.01), [])
+        times = np.full(len(seq) - 1, 0.01)
+        times[0] = 5.0                         # the first update compiles: not counted
+        return evaluation.RunResult(seq.name, boxes, times, [])
 
     monkeypatch.setattr(api, "Tracker", _FakeTracker)          # no network, no tracking
     monkeypatch.setattr(evaluation, "run_sequence", fake_run)
