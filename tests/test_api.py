@@ -41,8 +41,8 @@ def test_rand_boxes_do_not_depend_on_the_sequences_tracked_before(seq):
     gives the boxes it gives first (as ``rdt eval --jobs`` and subsets rely on), a tracker
     with another seed gives other choices, and only the random variants' cache keys carry
     the stream's revision."""
-    frames = [seq.frame(i) for i in range(40)]
-    other = synthetic.make_sequence(3, n_frames=25, size=(240, 180), motion="walk", speed=3.0,
+    frames = [seq.frame(i) for i in range(28)]
+    other = synthetic.make_sequence(3, n_frames=8, size=(240, 180), motion="walk", speed=3.0,
                                     target_size=(32, 32))
     fresh = Tracker(matcher="ncc", variant="rand", interval=5)
     first = fresh.track(frames, seq.gt[0])

@@ -9,6 +9,25 @@ import pytest
 from rdt_jax import evaluation, interrupts, synthetic
 
 
+@pytest.fixture(autouse=True)
+def default_sigint():
+    """Python's own SIGINT handler, as in a command started from a terminal (pytest-xdist's
+    workers ignore SIGINT, and ``deferred`` leaves an ignored SIGINT alone)."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def test_an_ignored_sigint_stays_ignored():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with interrupts.deferred():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        os.kill(os.getpid(), signal.SIGINT)
+        assert not interrupts.requested()
+        interrupts.check()
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
 def test_first_sigint_waits_for_a_check_the_second_raises_at_once():
     before = signal.getsignal(signal.SIGINT)
     with interrupts.deferred():
