@@ -15,6 +15,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import List, Optional
 
+from rdt_jax import interrupts
 from rdt_jax.config import ADMIT_FROM, SCALE_FROM
 
 # FFmpeg (inside OpenCV) writes its own diagnostics to fd 2, such as "moov atom not found"
@@ -267,7 +268,6 @@ def _eval_worker(path, protocol, name, key, force, use_gt, output_dir):
 def _result(fut):
     """``fut.result()``, waited for in short slices so that Ctrl-C interrupts the wait."""
     from concurrent.futures import wait
-    from rdt_jax import interrupts
     interrupts.check()
     while not fut.done():
         wait([fut], timeout=0.2)
@@ -395,7 +395,6 @@ def cmd_eval(args) -> int:
             finally:
                 signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
-        from rdt_jax import interrupts
         for p in bar:
             interrupts.check()      # also between cached sequences, which track no frame
             try:
@@ -592,7 +591,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = ap.parse_args(argv)
     saved_format = warnings.formatwarning
     warnings.formatwarning = _warning_format
-    from rdt_jax import interrupts
     try:
         from rdt_jax.datasets import DatasetError, FrameError
         from rdt_jax.errors import InputError
