@@ -318,6 +318,8 @@ def cmd_eval(args) -> int:
     jobs = int(getattr(args, "jobs", 1))
     if jobs < 1:
         raise CLIError(f"--jobs must be a positive number of processes, got {jobs}")
+    if args.name is not None and (args.name in ("", ".", "..") or Path(args.name).name != args.name):
+        raise CLIError(f"--name is a folder name inside --output-dir (no '/'), got {args.name!r}")
     _check_writable_folder(Path(args.output_dir), f"--output-dir {args.output_dir}")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
@@ -547,7 +549,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("roots", nargs="+", help="dataset roots or sequence folders")
     e.add_argument("--output-dir", required=True,
                    help="results go to OUTPUT_DIR/NAME/ (boxes, summary, per-sequence cache)")
-    e.add_argument("--name", default=None, help="results subfolder (default: the variant)")
+    e.add_argument("--name", default=None, help="results subfolder of --output-dir, a plain name (default: the variant)")
     e.add_argument("--limit", type=int, default=None, help="only the first N sequences")
     e.add_argument("--protocol", default="ope", choices=("ope", "tre", "sre"),
                    help="OTB toolkit rules (default: ope)")

@@ -66,6 +66,17 @@ def call_main(main, argv, cwd=None):
     return subprocess.CompletedProcess(argv, 0 if rc is None else rc, out.getvalue(), err.getvalue())
 
 
+def load_module(path, name=None):
+    """The Python file ``path`` (a config, a script) as a module, run once; nothing is
+    added to ``sys.modules``."""
+    import importlib.util
+    path = Path(path)
+    spec = importlib.util.spec_from_file_location(name or f"_file_{path.stem}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def run_script(script, *args, cwd=None):
     """``python SCRIPT ARGS`` in this process (``call_main`` on the script's ``main``):
     saves the ~5 s JAX import of a subprocess, and steps compiled by earlier tests are

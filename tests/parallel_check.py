@@ -13,14 +13,13 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "experiments"), str(ROOT / "tests")]
 
-import importlib.util  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common import load_config  # noqa: E402
-from conftest import synthetic_sequences  # noqa: E402
+from conftest import load_module, synthetic_sequences  # noqa: E402
 from rdt_jax import parallel, reinforce, train_matching, train_policy, weights  # noqa: E402
 from rdt_jax.errors import InputError  # noqa: E402
 
@@ -31,11 +30,7 @@ def max_diff(a, b):
 
 
 def matching_config():
-    spec = importlib.util.spec_from_file_location(
-        "matching_smoke", ROOT / "experiments/configs/matching_smoke.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.get_config()
+    return load_module(ROOT / "experiments/configs/matching_smoke.py").get_config()
 
 
 def main():

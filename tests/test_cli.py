@@ -166,6 +166,8 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--scale-penalty", "-1"], "scale_penalty must be"),
     (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--limit", "-1"], "--limit must be a positive"),
     (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--jobs", "0"], "--jobs must be a positive"),
+    (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--name", "/tmp/x"], "--name is a folder name"),
+    (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--name", ".."], "--name is a folder name"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "v.txt"], "writes an .mp4"),
     (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/groundtruth_rect.txt"], "corrupt or not an .npz file (not a NumPy archive)"),
     (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/../plain.npy"], "a single .npy array, not an .npz archive"),

@@ -55,7 +55,6 @@ def test_split_over_simulated_devices_matches_one_device():
 
 
 def test_training_loops_refuse_a_device_count_before_writing_anything(tmp_path):
-    import importlib.util
     sys.path.insert(0, str(ROOT / "experiments"))
     from common import load_config
     from rdt_jax import train_matching, train_policy
@@ -64,10 +63,8 @@ def test_training_loops_refuse_a_device_count_before_writing_anything(tmp_path):
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), [f"devices={too_many}"])
     with pytest.raises(InputError, match=f"devices={too_many}: this machine has"):
         train_policy.train(cfg, str(tmp_path / "policy"), str(tmp_path), progress=False)
-    spec = importlib.util.spec_from_file_location("matching_smoke", ROOT / "experiments/configs/matching_smoke.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    mcfg = mod.get_config()
+    from conftest import load_module
+    mcfg = load_module(ROOT / "experiments/configs/matching_smoke.py").get_config()
     mcfg.devices = too_many
     with pytest.raises(InputError, match="devices="):
         train_matching.train(mcfg, tmp_path / "matching", progress=False)

@@ -11,7 +11,7 @@ from rdt_jax.errors import InputError
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from common import load_config  # noqa: E402
-from conftest import run_script, synthetic_sequences  # noqa: E402
+from conftest import load_module, run_script, synthetic_sequences  # noqa: E402
 
 
 def _bank(k=6, n=3, seq="a"):
@@ -135,10 +135,7 @@ def test_collect_resumes_and_fit_cli_writes_weights(tmp_path, monkeypatch, capsy
     assert pp is not None and meta["policy_kwargs"] == {"n_extra": 6, "softmax": True}
     assert meta["holdout"] == ["b"] and meta["steps"] == 4
     # the errors, through the script's main in this process (one line on stderr, exit 2)
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("policy_bank_script", ROOT / "experiments/policy_bank.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_module(ROOT / "experiments/policy_bank.py")
 
     def fit_error(*args):
         monkeypatch.setattr(sys, "argv", ["policy_bank.py", "fit", *map(str, args)])

@@ -2,7 +2,6 @@
 signs and values against hand-computed expectations (in the comments). Kept fast: no
 network is trained, no frame is tracked (``track_auc``'s tracking loop is replaced by
 hand-made results)."""
-import importlib.util
 import json
 import types
 from pathlib import Path
@@ -96,10 +95,8 @@ def test_policy_iou_hand_computed():
 
 # =============================================================================== train_matching
 def _matching_config():
-    spec = importlib.util.spec_from_file_location("matching_cfg", REPO / "experiments/configs/matching.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.get_config()
+    from conftest import load_module
+    return load_module(REPO / "experiments/configs/matching.py").get_config()
 
 
 def test_pair_options_takes_known_fields_and_sets_augment():

@@ -1,7 +1,6 @@
 """Matching-network training: xcorr matcher, pair geometry, train step, exact resume."""
 import dataclasses
 import functools
-import importlib.util
 import os
 import signal
 from pathlib import Path
@@ -18,10 +17,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _config(name, *args):
-    spec = importlib.util.spec_from_file_location(name, REPO / "experiments" / "configs" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.get_config(*args)
+    from conftest import load_module
+    return load_module(REPO / "experiments" / "configs" / f"{name}.py").get_config(*args)
 
 
 # --------------------------------------------------------------------------- xcorr
