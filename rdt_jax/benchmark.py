@@ -190,7 +190,7 @@ def score_runs(run_boxes: Sequence[np.ndarray], runs: Sequence[Run], gt: np.ndar
         g = gt[run.start: run.start + len(boxes)]
         v = valid[run.start: run.start + len(boxes)]
         sc = metrics.evaluate_sequence(boxes, g, v)
-        ok = metrics.scored_mask(g, v)
+        ok = metrics.scored_mask(g, v, first_given=True)
         ious.append(np.nan_to_num(sc.ious[ok], nan=-1.0))  # NaN prediction -> failure
         errs.append(np.nan_to_num(sc.errors[ok], nan=np.inf))
     iou_all = np.concatenate(ious) if ious else np.zeros(0)

@@ -165,7 +165,7 @@ def cmd_track(args) -> int:
         raise CLIError(f"no such file or folder: {src}")
     init = _parse_box(args.init) if args.init else None
     seq = None
-    if src.is_dir() and datasets.detect_layout(src):
+    if datasets.detect_layout(src):
         seq = _all_frames(src)
     else:
         seq = datasets.load_frames_only(src)
@@ -246,11 +246,20 @@ def _sequence_errors() -> tuple:
     return datasets.DatasetError, datasets.FrameError, InputError, benchmark.BenchmarkError
 
 
-def _load_for_eval(path):
+def _load_for_eval(path, show=False):
+    """``load_sequence(path)``; with ``show``, the loader's warnings (frames and boxes of
+    other counts, an init-only annotation) are printed, one line each, above the bar."""
     from rdt_jax import datasets
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", datasets.DatasetWarning)
-        return datasets.load_sequence(path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always" if show else "ignore", datasets.DatasetWarning)
+        seq = datasets.load_sequence(path)
+    for w in caught:
+        if issubclass(w.category, datasets.DatasetWarning):
+            from tqdm import tqdm
+            tqdm.write(f"rdt: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return seq
 
 
 def _eval_worker(path, protocol, name, key, force, use_gt, output_dir):
@@ -338,7 +347,7 @@ def cmd_eval(args) -> int:
     interrupted = False
 
     def load(p):
-        seq = _load_for_eval(p)
+        seq = _load_for_eval(p, show=True)
         if seq.name in where:     # results, boxes and the summary are keyed by name
             raise DatasetError(f"{seq.name}: a second sequence of this name ({p}; the "
                                f"first: {where[seq.name]}); evaluate it apart")
@@ -477,10 +486,11 @@ def cmd_eval(args) -> int:
     }
     out_json = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
     evaluation.write_json(out_json, summary)
-    print(f"{'sequence':<16} {'runs':>4} {'AUC':>6} {'P@20':>6} {'fps':>7}")
+    wide = max([16, *map(len, summary["sequences"])])
+    print(f"{'sequence':<{wide}} {'runs':>4} {'AUC':>6} {'P@20':>6} {'fps':>7}")
     for sname, v in summary["sequences"].items():
-        print(f"{sname:<16} {v['runs']:>4} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
-    print(f"{'mean (' + protocol.upper() + ')':<21} {summary['auc']:6.3f} {summary['precision20']:6.3f} "
+        print(f"{sname:<{wide}} {v['runs']:>4} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
+    print(f"{'mean (' + protocol.upper() + ')':<{wide + 5}} {summary['auc']:6.3f} {summary['precision20']:6.3f} "
           f"{summary['fps']:7.1f}")
     if n_cached:
         print(f"({n_cached} of {len(results)} sequences from the cache in {args.output_dir}; "
@@ -501,7 +511,7 @@ def cmd_demo(args) -> int:
     if not src.exists():
         raise CLIError(f"no such sequence: {src}")
     init = _parse_box(args.init) if args.init else None
-    if src.is_dir() and datasets.detect_layout(src):
+    if datasets.detect_layout(src):
         seq = _all_frames(src)
     else:                                       # a video or a folder of images
         seq = datasets.load_frames_only(src)

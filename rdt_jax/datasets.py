@@ -240,20 +240,27 @@ def _valid_mask(gt: np.ndarray) -> np.ndarray:
         return np.all(np.isfinite(gt), axis=1) & (gt[:, 2] > 0) & (gt[:, 3] > 0)
 
 
+def _read_numbers(path: Path, n: int) -> np.ndarray:
+    """Per-frame numbers of a label file (one per line, or one comma-separated line) ->
+    ``(n,)`` float64; missing, unreadable or non-numeric entries are NaN."""
+    vals = np.full(n, np.nan)
+    if not path.is_file():
+        return vals
+    toks = [t for t in _SPLIT_RE.split(path.read_text(errors="replace")) if t]
+    for i, t in enumerate(toks[:n]):
+        try:
+            vals[i] = float(t)
+        except ValueError:
+            pass
+    return vals
+
+
 def _read_flags(path: Path, n: int) -> np.ndarray:
     """Per-frame 0/1 flags (GOT-10k ``absence.label``: one per line; LaSOT
     ``full_occlusion.txt`` / ``out_of_view.txt``: one comma-separated line) -> ``(n,)`` bool.
     Missing entries count as 0 (present)."""
-    flags = np.zeros(n, dtype=bool)
-    if not path.is_file():
-        return flags
-    toks = [t for t in _SPLIT_RE.split(path.read_text(errors="replace")) if t]
-    for i, t in enumerate(toks[:n]):
-        try:
-            flags[i] = float(t) != 0
-        except ValueError:
-            pass
-    return flags
+    vals = _read_numbers(path, n)
+    return np.isfinite(vals) & (vals != 0)
 
 
 # --------------------------------------------------------------------------- sequences
@@ -348,24 +355,67 @@ def _require_dir(d: PathLike) -> Path:
     return d
 
 
-def load_otb(seq_dir: PathLike) -> Sequence:
-    """OTB layout: ``seq_dir/img/*.jpg`` (or ``*.png``) and ``seq_dir/groundtruth_rect.txt``
-    (falls back to ``groundtruth_rect.1.txt``, the first target of multi-target sequences).
+_OTB_GT_RE = re.compile(r"groundtruth_rect(\.?\d+)?\.txt$")
+
+# OTB sequences whose annotation starts at a later image (1-based), as the got10k toolkit's
+# ``datasets/otb.py`` and the OTB benchmark's sequence table give them.
+OTB_FIRST_FRAME = {"david": 300}
+
+
+def _otb_annotation_files(d: Path) -> list[Path]:
+    """``groundtruth_rect*.txt`` of an OTB folder, ``groundtruth_rect.txt`` first, then
+    ``.1``, ``.2`` ... (two-target sequences such as Jogging and Skating2)."""
+    files = [p for p in d.iterdir() if _OTB_GT_RE.match(p.name) and p.is_file()] \
+        if d.is_dir() else []
+    return sorted(files, key=lambda p: (p.name != "groundtruth_rect.txt", _natural_key(p)))
+
+
+def otb_targets(seq_dir: PathLike) -> list[Path]:
+    """The annotation files of an OTB folder that hold boxes, one per target: one for most
+    sequences, two for Jogging and Skating2; Human4's empty ``groundtruth_rect.1.txt`` is
+    left out, as the got10k toolkit does."""
+    files = _otb_annotation_files(Path(seq_dir))
+    return [p for p in files if len(parse_boxes(p))]
+
+
+def load_otb(seq_dir: PathLike, annotation: Optional[PathLike] = None) -> Sequence:
+    """OTB layout: ``seq_dir/img/*.jpg`` (or ``*.png``) and ``seq_dir/groundtruth_rect.txt``,
+    or one file per target (``groundtruth_rect.1.txt``, ``.2`` ...).
+
+    Args:
+      seq_dir: the sequence folder.
+      annotation: which target's file; default the first that holds boxes. Where a folder
+        has several targets, each is named ``FOLDER.K`` (``Jogging.1``, ``Jogging.2``: the
+        got10k toolkit's names), else the folder's name.
+
+    Images before the first annotated one are skipped for the sequences of
+    ``OTB_FIRST_FRAME`` (David's 471 boxes are images 300-770).
 
     Returns a ``Sequence`` with ``gt`` ``(N, 4)`` x, y, w, h pixels as written (1-based).
     Raises ``DatasetError`` for a missing folder, no frames or no annotation file.
     """
     d = _require_dir(seq_dir)
-    for cand in ("groundtruth_rect.txt", "groundtruth_rect.1.txt"):
-        gt_file = d / cand
-        if gt_file.is_file():
-            break
-    else:
+    files = _otb_annotation_files(d)
+    if not files:
         raise DatasetError(f"no groundtruth_rect.txt (or groundtruth_rect.1.txt) in {d}")
+    targets = [p for p in files if len(parse_boxes(p))]
+    if annotation is not None:
+        gt_file = Path(annotation)
+        if gt_file.parent.resolve() != d.resolve() or gt_file.name not in {p.name for p in files}:
+            raise DatasetError(f"{gt_file} is not an annotation file of {d}")
+    else:
+        gt_file = targets[0] if targets else files[0]
+    name = d.name
+    if len(targets) > 1 and gt_file.name in {p.name for p in targets}:
+        name = f"{d.name}.{[p.name for p in targets].index(gt_file.name) + 1}"
     frames = _list_images(d / "img")
     if not frames:
         raise DatasetError(f"no frames (img/*.jpg or img/*.png) in {d}")
-    return _assemble(d.name, frames, parse_boxes(gt_file), "otb", d)
+    gt = parse_boxes(gt_file)
+    first = OTB_FIRST_FRAME.get(d.name.lower(), 1) - 1
+    if first and len(frames) >= first + len(gt) > len(gt):
+        frames = frames[first:]
+    return _assemble(name, frames, gt, "otb", d)
 
 
 def _init_only(name: str, gt: np.ndarray, n_frames: int) -> np.ndarray:
@@ -412,6 +462,8 @@ def load_got10k(seq_dir: PathLike) -> Sequence:
         raise DatasetError(f"no frames (*.jpg) in {d}")
     gt = _init_only(d.name, parse_boxes(gt_file), len(frames))
     absent = _read_flags(d / "absence.label", len(gt))
+    cover = _read_numbers(d / "cover.label", len(gt))
+    absent |= cover == 0        # cover 0: not visible (got10k scores cover > 0 only)
     return _assemble(d.name, frames, gt, "got10k", d, absent=absent)
 
 
@@ -459,13 +511,15 @@ def load_uav123(frames_dir: PathLike, anno_file: PathLike, start: int = 1,
 # --------------------------------------------------------------------------- detection
 
 def detect_layout(d: PathLike) -> Optional[str]:
-    """Layout name of folder ``d`` (``otb``, ``lasot``, ``got10k``, ``vot``) or None."""
+    """Layout name of folder ``d`` (``otb``, ``lasot``, ``got10k``, ``vot``) or None; an OTB
+    folder's annotation file (``Jogging/groundtruth_rect.2.txt``: one target) is ``otb``."""
     d = Path(d)
+    if d.is_file():     # one target's annotation file of an OTB folder
+        return "otb" if _OTB_GT_RE.match(d.name) and detect_layout(d.parent) == "otb" else None
     if not d.is_dir():
         return None
     has_img = (d / "img").is_dir()
-    if has_img and ((d / "groundtruth_rect.txt").is_file()
-                    or (d / "groundtruth_rect.1.txt").is_file()):
+    if has_img and _otb_annotation_files(d):
         return "otb"
     if not (d / "groundtruth.txt").is_file():
         return None
@@ -485,11 +539,15 @@ def load_sequence(path: PathLike) -> Sequence:
     """Load one annotated sequence folder, detecting its layout (OTB: ``img/`` +
     ``groundtruth_rect.txt``; LaSOT: ``img/`` + ``groundtruth.txt``; GOT-10k: frames +
     ``groundtruth.txt`` + ``absence.label``/``meta_info.ini``; VOT: frames or ``color/`` +
-    ``groundtruth.txt``). UAV123 keeps annotations apart: use ``load_uav123``.
+    ``groundtruth.txt``). UAV123 keeps annotations apart: use ``load_uav123``. ``path`` may
+    also be one target's annotation file of an OTB folder (``Jogging/groundtruth_rect.2.txt``),
+    as ``find_sequences`` lists two-target folders.
     Raises ``DatasetError`` when the folder is missing or matches no layout."""
     d = Path(path)
     if not d.exists():
         raise DatasetError(f"sequence path does not exist: {d}")
+    if d.is_file() and detect_layout(d) == "otb":
+        return load_otb(d.parent, annotation=d)
     if d.is_file():
         raise DatasetError(f"{d} is a file, not a sequence folder "
                            "(use load_frames_only for a video without ground truth)")
@@ -503,12 +561,22 @@ def load_sequence(path: PathLike) -> Sequence:
 def find_sequences(root: PathLike) -> list[Path]:
     """Every sequence folder under ``root`` (``root`` itself if it is one), sorted by folder
     name (ties by full path). Hidden folders are skipped; sequence folders are not searched
-    further. Raises ``DatasetError`` if ``root`` does not exist."""
+    further. An OTB folder with two targets (Jogging, Skating2) is listed as its two
+    annotation files, each a sequence for ``load_sequence``. Raises ``DatasetError`` if
+    ``root`` does not exist."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"dataset root does not exist or is not a folder: {root}")
+
+    def targets(p: Path) -> list[Path]:
+        if detect_layout(p) == "otb":
+            files = otb_targets(p)
+            if len(files) > 1:
+                return files
+        return [p]
+
     if detect_layout(root):
-        return [root]
+        return targets(root)
     found: list[Path] = []
     seen: set[str] = set()
     for cur, dirs, _files in os.walk(root, followlinks=True):
@@ -523,11 +591,11 @@ def find_sequences(root: PathLike) -> list[Path]:
                 continue
             p = Path(cur) / name
             if detect_layout(p):
-                found.append(p)
+                found.extend(targets(p))
             else:
                 keep.append(name)
         dirs[:] = keep
-    return sorted(found, key=lambda p: (p.name, str(p)))
+    return sorted(found, key=lambda p: (p.parent.name if p.is_file() else p.name, str(p)))
 
 
 # --------------------------------------------------------------------------- frames only

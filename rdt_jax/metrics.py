@@ -20,8 +20,11 @@ by the dataset) are left out of both numerator and denominator. This is what got
 ``ExperimentOTB`` scores every frame. The OTB MATLAB toolkit (``calcSeqErrRobust.m``)
 keeps such frames in the denominator, as overlap failures and precision successes (both
 errors set to -1), and replaces a NaN or non-positive predicted box by the previous one.
-All of these agree on OTB's sequences, whose annotations are all valid, for a tracker
-that never outputs NaN (ours does not). A NaN prediction on a valid frame scores as a
+All of these agree on a sequence whose boxes are all finite with w, h > 0 and x, y > 0,
+for a tracker that never outputs NaN (ours does not); the OTB toolkit also counts a box
+with x <= 0 or y <= 0 as invalid (OTB-100's Biker has one), which got10k and this module
+score. A sequence whose only valid frame is frame 0 (init-only annotations) is not
+scored: frame 0 is the given box. A NaN prediction on a valid frame scores as a
 failure (NaN compares false), as in got10k.
 """
 from __future__ import annotations
@@ -143,9 +146,15 @@ class SeqScore:
         return float(self.success_curve[N_IOU // 2])
 
 
-def scored_mask(gt: np.ndarray, valid: Optional[np.ndarray] = None) -> np.ndarray:
+def scored_mask(gt: np.ndarray, valid: Optional[np.ndarray] = None,
+                first_given: bool = False) -> np.ndarray:
     """``(N,)`` bool: the frames that enter the curves, i.e. ground truth finite with
-    w > 0 and h > 0, and ``valid`` where given."""
+    w > 0 and h > 0, and ``valid`` where given.
+
+    ``first_given``: frame 0's box is the given one (``replace_first``), so a sequence
+    whose only usable frame is frame 0 (an init-only annotation, such as GOT-10k's test
+    split) has nothing tracked to score: no frame is scored, instead of one certain
+    success."""
     gt = _boxes(gt)
     with np.errstate(invalid="ignore"):
         usable = np.all(np.isfinite(gt), axis=1) & (gt[:, 2] > 0) & (gt[:, 3] > 0)
@@ -154,6 +163,8 @@ def scored_mask(gt: np.ndarray, valid: Optional[np.ndarray] = None) -> np.ndarra
         if valid.shape[0] != gt.shape[0]:
             raise ValueError(f"valid has {valid.shape[0]} entries for {gt.shape[0]} frames")
         usable &= valid
+    if first_given and not usable[1:].any():
+        usable[:] = False
     return usable
 
 
@@ -172,15 +183,15 @@ def evaluate_sequence(pred: np.ndarray, gt: np.ndarray, valid: Optional[np.ndarr
       name: stored in the result.
 
     Returns:
-      ``SeqScore``. With no valid frame the curves and scores are NaN (``aggregate`` skips
-      such sequences with a warning).
+      ``SeqScore``. With no valid frame (with ``replace_first``: none after frame 0) the
+      curves and scores are NaN (``aggregate`` skips such sequences with a warning).
     """
     pred = _boxes(pred).copy()
     gt = _boxes(gt)
     if pred.shape != gt.shape:
         raise ValueError(f"{name or 'sequence'}: predictions {pred.shape} vs ground truth "
                          f"{gt.shape}")
-    usable = scored_mask(gt, valid)
+    usable = scored_mask(gt, valid, first_given=replace_first)
     if replace_first and len(pred):
         pred[0] = gt[0]
     with np.errstate(invalid="ignore"):
@@ -207,14 +218,15 @@ def aggregate(scores: Union[Sequence[SeqScore], Mapping[str, SeqScore]]) -> dict
       ``precision20`` (averaged precision curve at 20 px), ``success_rate`` (averaged
       success at IoU > 0.5), ``success_curve`` ``(21,)``, ``precision_curve`` ``(51,)``,
       ``n_sequences`` (sequences averaged) and ``skipped`` (names / indices of sequences
-      without valid frames, left out).
+      with no frame to score, left out).
     """
     items = list(scores.items()) if isinstance(scores, Mapping) else \
         [(s.name or str(i), s) for i, s in enumerate(scores)]
     kept = [(k, s) for k, s in items if np.all(np.isfinite(s.success_curve))]
     skipped = [k for k, s in items if not np.all(np.isfinite(s.success_curve))]
     if skipped:
-        warnings.warn(f"aggregate: {len(skipped)} sequence(s) without valid frames left out: "
+        warnings.warn(f"aggregate: {len(skipped)} sequence(s) with no frame to score (no valid "
+                      f"ground truth after the first) left out: "
                       f"{', '.join(skipped)}", RuntimeWarning, stacklevel=2)
     if not kept:
         succ, prec = np.full(N_IOU, np.nan), np.full(N_CE, np.nan)

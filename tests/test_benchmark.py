@@ -91,6 +91,11 @@ def test_score_runs_pools_frames_like_genperfmat():
     nan[3:] = np.nan
     sc2 = bm.score_runs([nan], runs[:1], gt, np.ones(10, bool))
     assert sc2.n_scored == 10 and sc2.success_curve[0] == pytest.approx(3 / 10)
+    # a run whose only valid frame is its given start box adds no frame
+    valid = np.ones(10, bool)
+    valid[7:] = False
+    sc3 = bm.score_runs([good, bad], runs, gt, valid)
+    assert sc3.n_scored == 7 and sc3.success_curve[10] == pytest.approx(7 / 7)
 
 
 def test_attributes(tmp_path):

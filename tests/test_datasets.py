@@ -444,3 +444,69 @@ def test_real_sequences_match_readme():
     np.testing.assert_array_equal(seqs["Couple"].gt[0], [51, 47, 25, 62])   # tab separated
     np.testing.assert_array_equal(seqs["S0310"].gt[0], [405.5, 71, 26, 28])
     assert seqs["Human3"].frame(-1).shape == (640, 480, 3)  # GT without final newline
+
+
+# ------------------------------------------------------------------ OTB specials
+
+def test_two_target_folders_are_two_sequences_and_an_empty_file_is_none(tmp_path):
+    root = tmp_path / "otb"
+    j = root / "Jogging"
+    write_frames(j / "img", 4)
+    (j / "groundtruth_rect.1.txt").write_text(boxes_text(4))
+    (j / "groundtruth_rect.2.txt").write_text("9,9,3,3\n" * 4)
+    h = root / "Human4"                          # OTB-100: an empty file for target 1
+    write_frames(h / "img", 3)
+    (h / "groundtruth_rect.1.txt").write_text("")
+    (h / "groundtruth_rect.2.txt").write_text(boxes_text(3))
+    k = root / "Kite"                            # the other spelling of a target's file
+    write_frames(k / "img", 2)
+    (k / "groundtruth_rect1.txt").write_text(boxes_text(2))
+    found = D.find_sequences(root)
+    assert [p.relative_to(root).as_posix() for p in found] == [
+        "Human4", "Jogging/groundtruth_rect.1.txt", "Jogging/groundtruth_rect.2.txt", "Kite"]
+    seqs = [D.load_sequence(p) for p in found]
+    assert [s.name for s in seqs] == ["Human4", "Jogging.1", "Jogging.2", "Kite"]
+    np.testing.assert_array_equal(seqs[2].gt, np.tile([9, 9, 3, 3], (4, 1)))
+    np.testing.assert_array_equal(seqs[0].gt, D.parse_boxes(h / "groundtruth_rect.2.txt"))
+    assert D.load_sequence(j).name == "Jogging.1"          # the folder: its first target
+    assert D.detect_layout(j / "groundtruth_rect.2.txt") == "otb"
+    assert D.detect_layout(j / "img" / "0001.jpg") is None
+    assert D.otb_targets(h) == [h / "groundtruth_rect.2.txt"]
+    with pytest.raises(D.DatasetError, match="not an annotation file"):
+        D.load_otb(j, annotation=h / "groundtruth_rect.2.txt")
+    # a folder whose only annotation file is empty is still found, and says why it fails
+    e = root / "Empty"
+    write_frames(e / "img", 2)
+    (e / "groundtruth_rect.txt").write_text("")
+    assert e in D.find_sequences(root)
+    with pytest.raises(D.DatasetError, match="empty annotation"):
+        D.load_sequence(e)
+
+
+def test_david_starts_at_frame_300(tmp_path):
+    d = tmp_path / "David"
+    (d / "img").mkdir(parents=True)
+    for i in range(1, 306):                      # listed, not decoded, by the loader
+        (d / "img" / f"{i:04d}.jpg").write_bytes(b"")
+    (d / "groundtruth_rect.txt").write_text(boxes_text(6))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")           # the counts now agree: no warning
+        s = D.load_otb(d)
+    assert [p.name for p in s.frames] == [f"{i:04d}.jpg" for i in range(300, 306)]
+    assert D.OTB_FIRST_FRAME["david"] == 300
+    # another sequence with more images than boxes keeps its first images (Diving)
+    (d / "groundtruth_rect.txt").write_text(boxes_text(6))
+    o = tmp_path / "Diving"
+    (d).rename(o)
+    with pytest.warns(D.DatasetWarning, match="305 frames but 6"):
+        s = D.load_otb(o)
+    assert s.frames[0].name == "0001.jpg"
+
+
+def test_got10k_cover_zero_is_invalid(tmp_path):
+    d = tmp_path / "GOT-10k_Val_000002"
+    write_frames(d, 4, names=[f"{i:08d}.jpg" for i in range(1, 5)])
+    (d / "groundtruth.txt").write_text("1,2,5,6\n" * 4)
+    (d / "cover.label").write_text("8\n0\n3\n")          # the fourth entry is missing
+    s = D.load_sequence(d)
+    assert s.layout == "got10k" and s.valid.tolist() == [True, False, True, True]

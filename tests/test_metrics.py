@@ -156,7 +156,7 @@ def test_no_valid_frames_is_nan_and_skipped_by_aggregate():
     gt = np.full((3, 4), np.nan)
     s = M.evaluate_sequence(np.zeros((3, 4)), gt, name="empty")
     assert s.n_scored == 0 and np.isnan(s.auc)
-    ok = M.evaluate_sequence(A, A, name="ok")
+    ok = M.evaluate_sequence(np.repeat(A, 2, 0), np.repeat(A, 2, 0), name="ok")
     with pytest.warns(RuntimeWarning, match="empty"):
         agg = M.aggregate([s, ok])
     assert agg["n_sequences"] == 1 and agg["skipped"] == ["empty"]
@@ -190,3 +190,23 @@ def test_evaluate_shape_mismatch():
         M.evaluate_sequence(np.zeros((3, 4)), np.zeros((4, 4)))
     with pytest.raises(ValueError):
         M.evaluate_sequence(np.zeros((3, 4)), np.ones((3, 4)), valid=np.ones(2, bool))
+
+
+def test_only_the_given_first_box_is_nothing_to_score():
+    """An init-only annotation (GOT-10k's test split): frame 0's box is the given one, so a
+    tracker lost on every later frame would otherwise score 20/21."""
+    gt = np.vstack([A, np.full((4, 4), np.nan)])
+    lost = np.repeat([[200.0, 200.0, 5.0, 5.0]], 5, 0)
+    s = M.evaluate_sequence(lost, gt, name="init_only")
+    assert s.n_scored == 0 and np.isnan(s.auc) and np.isnan(s.precision20)
+    assert M.scored_mask(gt).tolist() == [True, False, False, False, False]
+    assert not M.scored_mask(gt, first_given=True).any()
+    # scored as given, frame 0 is the tracker's own box (a failure here)
+    raw = M.evaluate_sequence(lost, gt, replace_first=False)
+    assert raw.n_scored == 1 and raw.auc == 0.0
+    # one valid frame after the first is enough to score both
+    gt[3] = A[0]
+    s = M.evaluate_sequence(lost, gt)
+    assert s.n_scored == 2 and s.auc == pytest.approx(10 / 21)
+    # and a 1-frame sequence has nothing tracked either
+    assert np.isnan(M.evaluate_sequence(A, A).auc)
