@@ -508,14 +508,54 @@ def load_uav123(frames_dir: PathLike, anno_file: PathLike, start: int = 1,
     return _assemble(name or anno.stem, frames, parse_boxes(anno), "uav123", d)
 
 
+_UAV_SUB_RE = re.compile(r"^(.+)_(\d+)$")
+
+
+def _uav123_frames_dir(anno: Path) -> Optional[Path]:
+    """The frame folder of a UAV123 annotation file ``ROOT/anno/VERSION/NAME.txt``:
+    ``ROOT/data_seq/VERSION/NAME`` (or ``ROOT/data_seq/UAV123/NAME``, where UAV20L's
+    frames live), else the folder a sub-sequence ``NAME_K`` shares (``bird1`` for
+    ``bird1_2``), else None."""
+    if anno.suffix.lower() != ".txt" or anno.parent.parent.name.lower() != "anno":
+        return None
+    root, version = anno.parent.parent.parent, anno.parent.name
+    sub_name = _UAV_SUB_RE.match(anno.stem)
+    for name in (anno.stem, sub_name.group(1) if sub_name else None):
+        for v in dict.fromkeys((version, "UAV123")):
+            d = root / "data_seq" / v / name if name else None
+            if d is not None and d.is_dir():
+                return d
+    return None
+
+
+def load_uav123_annotation(anno_file: PathLike) -> Sequence:
+    """One sequence of a UAV123 root (``anno/UAV123/NAME.txt`` beside
+    ``data_seq/UAV123/NAME/``), as ``find_sequences`` lists them. A sub-sequence that
+    shares its frame folder with others (``bird1_2`` in ``bird1/``) starts at a frame only
+    the benchmark's own table gives: it is refused with a message naming
+    ``load_uav123(frames_dir, anno_file, start, end)``, which takes the range."""
+    anno = Path(anno_file)
+    d = _uav123_frames_dir(anno)
+    if d is None:
+        raise DatasetError(f"no frame folder data_seq/{anno.parent.name}/{anno.stem} for {anno}")
+    if d.name != anno.stem:
+        raise DatasetError(f"{anno.stem}: a UAV123 sub-sequence of {d}, whose frame range the "
+                           "folders do not give; load it with datasets.load_uav123(frames_dir, "
+                           "anno_file, start, end)")
+    return load_uav123(d, anno)
+
+
 # --------------------------------------------------------------------------- detection
 
 def detect_layout(d: PathLike) -> Optional[str]:
     """Layout name of folder ``d`` (``otb``, ``lasot``, ``got10k``, ``vot``) or None; an OTB
-    folder's annotation file (``Jogging/groundtruth_rect.2.txt``: one target) is ``otb``."""
+    folder's annotation file (``Jogging/groundtruth_rect.2.txt``: one target) is ``otb``, a
+    UAV123 root's (``anno/UAV123/bike1.txt``) ``uav123``."""
     d = Path(d)
-    if d.is_file():     # one target's annotation file of an OTB folder
-        return "otb" if _OTB_GT_RE.match(d.name) and detect_layout(d.parent) == "otb" else None
+    if d.is_file():     # one target's annotation file of an OTB folder, or a UAV123 one
+        if _OTB_GT_RE.match(d.name) and detect_layout(d.parent) == "otb":
+            return "otb"
+        return "uav123" if _uav123_frames_dir(d) is not None else None
     if not d.is_dir():
         return None
     has_img = (d / "img").is_dir()
@@ -548,6 +588,8 @@ def load_sequence(path: PathLike) -> Sequence:
         raise DatasetError(f"sequence path does not exist: {d}")
     if d.is_file() and detect_layout(d) == "otb":
         return load_otb(d.parent, annotation=d)
+    if d.is_file() and detect_layout(d) == "uav123":
+        return load_uav123_annotation(d)
     if d.is_file():
         raise DatasetError(f"{d} is a file, not a sequence folder "
                            "(use load_frames_only for a video without ground truth)")
@@ -562,7 +604,8 @@ def find_sequences(root: PathLike) -> list[Path]:
     """Every sequence folder under ``root`` (``root`` itself if it is one), sorted by folder
     name (ties by full path). Hidden folders are skipped; sequence folders are not searched
     further. An OTB folder with two targets (Jogging, Skating2) is listed as its two
-    annotation files, each a sequence for ``load_sequence``. Raises ``DatasetError`` if
+    annotation files, each a sequence for ``load_sequence``; so is every annotation file of
+    a UAV123 root (``anno/VERSION/*.txt`` beside ``data_seq/``). Raises ``DatasetError`` if
     ``root`` does not exist."""
     root = Path(root)
     if not root.is_dir():
@@ -579,6 +622,11 @@ def find_sequences(root: PathLike) -> list[Path]:
         return targets(root)
     found: list[Path] = []
     seen: set[str] = set()
+    if (root / "anno").is_dir() and (root / "data_seq").is_dir():       # a UAV123 root
+        found += [p for v in sorted((root / "anno").iterdir()) if v.is_dir()
+                  for p in sorted(v.glob("*.txt"), key=_natural_key) if _uav123_frames_dir(p)]
+        for name in ("anno", "data_seq"):
+            seen.add(os.path.realpath(root / name))
     for cur, dirs, _files in os.walk(root, followlinks=True):
         real = os.path.realpath(cur)
         if real in seen:  # symlink loop
@@ -595,7 +643,10 @@ def find_sequences(root: PathLike) -> list[Path]:
             else:
                 keep.append(name)
         dirs[:] = keep
-    return sorted(found, key=lambda p: (p.parent.name if p.is_file() else p.name, str(p)))
+    def name(p: Path) -> str:       # the sequence's name: folder, or OTB target, or UAV123 file
+        return p.name if not p.is_file() else p.parent.name if _OTB_GT_RE.match(p.name) else p.stem
+
+    return sorted(found, key=lambda p: (name(p), str(p)))
 
 
 # --------------------------------------------------------------------------- frames only

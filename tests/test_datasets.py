@@ -510,3 +510,25 @@ def test_got10k_cover_zero_is_invalid(tmp_path):
     (d / "cover.label").write_text("8\n0\n3\n")          # the fourth entry is missing
     s = D.load_sequence(d)
     assert s.layout == "got10k" and s.valid.tolist() == [True, False, True, True]
+
+
+def test_uav123_root_layout(tmp_path):
+    root = tmp_path / "Dataset_UAV123"
+    write_frames(root / "data_seq" / "UAV123" / "bike1", 4, names=[f"{i:06d}.jpg" for i in range(1, 5)])
+    write_frames(root / "data_seq" / "UAV123" / "bird1", 3, names=[f"{i:06d}.jpg" for i in range(1, 4)])
+    (root / "anno" / "UAV123").mkdir(parents=True)
+    (root / "anno" / "UAV123" / "bike1.txt").write_text("1,2,5,6\nNaN,NaN,NaN,NaN\n1,2,5,6\n1,2,5,6\n")
+    (root / "anno" / "UAV123" / "bird1_2.txt").write_text("1,2,5,6\n")
+    (root / "anno" / "UAV20L").mkdir()
+    (root / "anno" / "UAV20L" / "bike1.txt").write_text("1,2,5,6\n" * 4)   # frames in data_seq/UAV123
+    (root / "anno" / "UAV123" / "ghost.txt").write_text("1,2,5,6\n")       # no frames: not listed
+    found = D.find_sequences(root)
+    assert [p.relative_to(root).as_posix() for p in found] == [
+        "anno/UAV123/bike1.txt", "anno/UAV20L/bike1.txt", "anno/UAV123/bird1_2.txt"]
+    s = D.load_sequence(found[0])
+    assert (s.name, s.layout, len(s), s.valid.tolist()) == ("bike1", "uav123", 4, [True, False, True, True])
+    assert len(D.load_sequence(found[1])) == 4
+    assert D.detect_layout(found[2]) == "uav123"
+    with pytest.raises(D.DatasetError, match=r"bird1_2: a UAV123 sub-sequence of .*bird1.*datasets\.load_uav123"):
+        D.load_sequence(found[2])
+    assert D.detect_layout(root / "anno" / "UAV123" / "ghost.txt") is None

@@ -384,7 +384,10 @@ def test_detect_layout(tmp_path):
     assert datasets.detect_layout(_mk(t / "img_only", [], ["img"])) is None
     assert datasets.detect_layout(_mk(t / "hidden", ["groundtruth.txt", ".0001.jpg"])) is None
     assert datasets.detect_layout(t / "does_not_exist") is None
-    assert datasets.detect_layout(t / "otb" / "groundtruth_rect.txt") is None     # a file
+    assert datasets.detect_layout(t / "gt_only" / "notes.txt") is None           # a file
+    # an OTB folder's annotation file is that target's sequence
+    assert datasets.detect_layout(t / "otb" / "groundtruth_rect.txt") == "otb"
+    assert datasets.detect_layout(t / "lasot" / "groundtruth.txt") is None
 
 
 # =============================================================================== evaluation
