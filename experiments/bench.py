@@ -141,7 +141,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", nargs="+", default=["VALIDATION"],
                     help="VALIDATION | TRAIN | ALL | ATTRIBUTED | names")
     ap.add_argument("--attributes", default=str(ATTRIBUTES_CSV), help="for ATTRIBUTED")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    from experiments.common import DEFAULT_DATA
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--cache", default=str(ROOT / "results" / "bench"))
     ap.add_argument("--policy", action="append", default=[], help="MATCHER=policy.npz")
     ap.add_argument("--force", action="store_true", help="recompute cached results")

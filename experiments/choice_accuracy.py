@@ -15,7 +15,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from common import ROOT, sequence_paths, write_json  # noqa: F401
+from common import DEFAULT_DATA, ROOT, sequence_paths, write_json  # noqa: F401
 
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -71,7 +71,7 @@ def main():
     ap.add_argument("--matcher", required=True)
     ap.add_argument("--policy-weights", nargs="*", default=[None],
                     help="policy files (default: the shipped policy)")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION))
     ap.add_argument("--margin", type=float, default=0.1)
     ap.add_argument("--out", default=str(ROOT / "reports"))

@@ -12,16 +12,33 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+def _default_data() -> str:
+    """``../shared/data/sequences`` beside the repository; ``RDT_SHARED_DATA`` (the folder
+    holding ``sequences/``) overrides, as in ``experiments/configs/matching.py``."""
+    import os
+    env = os.environ.get("RDT_SHARED_DATA")
+    return str(Path(env) / "sequences") if env else str(ROOT.parent / "shared" / "data" / "sequences")
+
+
+DEFAULT_DATA = _default_data()
+
+
 def one_line_errors(fn):
-    """Decorate a script's ``main``: an ``InputError`` (a bad file or option) prints one
-    ``error:`` line and returns exit status 2 instead of a traceback."""
+    """Decorate a script's ``main``: an ``InputError`` (a bad file or option), a
+    ``DatasetError`` (missing or unreadable data) or an ``OSError`` (a folder that cannot be
+    written) prints one ``error:`` line and returns exit status 2 instead of a traceback."""
     @functools.wraps(fn)
     def run(*args, **kwargs):
+        from rdt_jax.datasets import DatasetError
         from rdt_jax.errors import InputError
         try:
             return fn(*args, **kwargs)
-        except InputError as e:
+        except (InputError, DatasetError) as e:
             print(f"error: {e}", file=sys.stderr)
+            return 2
+        except OSError as e:
+            where = f": {e.filename}" if getattr(e, "filename", None) else ""
+            print(f"error: {e.strerror or e}{where}", file=sys.stderr)
             return 2
     return run
 
@@ -68,7 +85,7 @@ def split_args(doc: str, argv=None):
     from experiments.configs import splits
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--matcher", default="xcorr_nano")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
@@ -85,16 +102,23 @@ def load_quietly(path):
 
 
 def load_config(path: str, overrides):
+    """The ``get_config()`` of config file ``path`` with ``key=value`` overrides (values
+    read as Python literals, else as strings). An unknown key, a value of another type than
+    the key's default (``episodes=abc``, ``episodes=4.5``, ``policy_softmax=yes``) or a
+    missing file is an ``InputError``."""
+    from rdt_jax.errors import InputError
+    if not Path(path).is_file():
+        raise InputError(f"no config file {path}")
     spec = importlib.util.spec_from_file_location("exp_config", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     cfg = mod.get_config()
     for item in overrides:
         if "=" not in item:
-            raise SystemExit(f"override must be key=value, got {item!r}")
+            raise InputError(f"override must be key=value, got {item!r}")
         k, v = item.split("=", 1)
         if k not in cfg:
-            raise SystemExit(f"unknown config key {k!r}; keys: {', '.join(sorted(cfg.keys()))}")
+            raise InputError(f"unknown config key {k!r}; keys: {', '.join(sorted(cfg.keys()))}")
         try:
             val = ast.literal_eval(v)
         except (ValueError, SyntaxError):
@@ -102,7 +126,10 @@ def load_config(path: str, overrides):
         cur = cfg[k]
         if isinstance(cur, tuple) and isinstance(val, (list, tuple)):
             val = tuple(val)
-        elif isinstance(cur, float) and isinstance(val, int):
+        elif isinstance(cur, float) and isinstance(val, int) and not isinstance(val, bool):
             val = float(val)
+        want = type(cur)
+        if cur is not None and not (type(val) is want or (want is tuple and isinstance(val, tuple))):
+            raise InputError(f"{k}={v}: expected {want.__name__} (like the default {cur!r})")
         cfg[k] = val
     return cfg

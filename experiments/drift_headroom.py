@@ -24,7 +24,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from common import ROOT, load_quietly, sequence_paths, write_json
+from common import DEFAULT_DATA, ROOT, load_quietly, sequence_paths, write_json
 
 import numpy as np
 
@@ -50,7 +50,7 @@ def mean_ious(matcher: str, frames: np.ndarray, gt: np.ndarray) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--matcher", default="nanotrack")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--sequences", nargs="*", default=list(SEQUENCES))
     ap.add_argument("--drift", choices=DRIFT_KINDS, default="colour")
     ap.add_argument("--strength", type=float, default=0.5)

@@ -17,7 +17,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from common import ROOT, one_line_errors, sequence_paths, write_json  # noqa: F401
+from common import DEFAULT_DATA, ROOT, one_line_errors, sequence_paths, write_json  # noqa: F401
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -63,7 +63,7 @@ def main():
     ap.add_argument("members", nargs="+", help="single-policy weights files")
     ap.add_argument("--matcher", required=True)
     ap.add_argument("--follow", default=None, help="policy file whose trajectory is tracked (default: the first member)")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION))
     ap.add_argument("--interval", type=int, default=50, help="template update interval K")
     ap.add_argument("--out", default=str(ROOT / "reports"))

@@ -15,7 +15,7 @@ import time
 import warnings
 from pathlib import Path
 
-from common import ROOT, sequence_paths  # noqa: F401
+from common import DEFAULT_DATA, ROOT, sequence_paths  # noqa: F401
 
 import numpy as np
 
@@ -52,7 +52,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--matcher", required=True)
     ap.add_argument("--variants", nargs="+", default=["rdt", "ml", "rand", "single", "oracle"])
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--sequences", nargs="*", default=list(splits.VALIDATION),
                     help="names, or TRAIN / VALIDATION / ALL (experiments/configs/splits.py)")
     ap.add_argument("--policy-weights", default=None)

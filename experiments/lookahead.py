@@ -32,7 +32,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from common import ROOT, load_quietly, one_line_errors, sequence_paths, write_json
+from common import DEFAULT_DATA, ROOT, load_quietly, one_line_errors, sequence_paths, write_json
 
 import numpy as np
 
@@ -260,7 +260,7 @@ def main(argv=None):
     ap.add_argument("--also", nargs="*", default=[],
                     help="bank, analyse: more collect folders (other phases) whose states join WORK's")
     ap.add_argument("--matcher", default="xcorr_nano")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--stride", type=int, default=4)

@@ -207,7 +207,8 @@ def main(argv=None) -> int:
     ap.add_argument("--peers", nargs="+", default=list(KINDS), help=" | ".join(KINDS))
     ap.add_argument("--sequences", nargs="+", default=["VALIDATION"],
                     help="VALIDATION | ALL | TRAIN | sequence names")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    from experiments.common import DEFAULT_DATA
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--out", default=str(ROOT / "results" / "peers"), help="summaries")
     ap.add_argument("--cache", default=str(ROOT / "results" / "bench"),
                     help="result cache, shared with experiments/bench.py")

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from common import ROOT  # noqa: F401
+from common import DEFAULT_DATA, ROOT  # noqa: F401
 
 import matplotlib
 matplotlib.use("Agg")
@@ -21,7 +21,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--matcher", default="ncc")
     ap.add_argument("--seq", default="Woman")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--policy-weights", default=None)
     ap.add_argument("--out", default=str(ROOT / "reports"))
     a = ap.parse_args()

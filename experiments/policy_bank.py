@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from common import ROOT, load_config, one_line_errors  # noqa: E402
+from common import DEFAULT_DATA, ROOT, load_config, one_line_errors  # noqa: E402
 
 
 @one_line_errors
@@ -36,7 +36,7 @@ def main():
     ap.add_argument("--optimizer", choices=("adagrad", "adam"), default="adagrad")
     ap.add_argument("--select", choices=("best", "last"), default="best",
                     help="fit: write the parameters with the best held-out choice IoU, or the last")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_intermixed_args()
     cfg = load_config(a.config, a.overrides)

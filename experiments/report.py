@@ -130,7 +130,8 @@ def main(argv=None) -> int:
                     help="default: every sequence of the attribute file under --data")
     ap.add_argument("--attr-trackers", nargs="+", default=None, help="default: all trackers")
     ap.add_argument("--external", default=None, help="OTB-format results folder (OPE)")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    from experiments.common import DEFAULT_DATA
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--commands", action="append", default=None,
                     help="a command that produced the cache (repeatable)")

@@ -53,7 +53,8 @@ class InMemory:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seq", default="Crossing")
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/sequences"))
+    from experiments.common import DEFAULT_DATA
+    ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "reports" / "speed.json"))
     ap.add_argument("--also", nargs="*", default=[], metavar="MATCHER:VARIANT",

@@ -307,17 +307,100 @@ def _truncate_log(path: Path, step: int) -> None:
     path.write_text("".join(k + "\n" for k in keep))
 
 
+REWARDS = ("episode", "iou")
+ROLLOUT_MODES = ("auto", "map", "vmap")
+# keys a resumed run may change: how long it goes on, how often it saves, where it runs
+RESUMABLE_KEYS = ("episodes", "ckpt_every", "snapshot_every", "devices", "rollout_mode",
+                  "validation_sequences")
+
+
+def check_config(cfg) -> None:
+    """An ``InputError`` naming the first key of a policy config that no run can use (a
+    count below 1, a negative rate, lengths out of order, an unknown option); nothing is
+    loaded or written before this check."""
+    def need(ok, msg):
+        if not ok:
+            raise InputError(msg)
+
+    def count(k, lo=1):
+        v = cfg.get(k, lo)
+        need(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
+             f"{k} must be an integer >= {lo}, got {v!r}")
+        return v
+
+    batch, episodes = count("batch"), count("episodes", 0)
+    need(episodes % batch == 0, f"episodes ({episodes}) must be a multiple of batch ({batch}): "
+         f"each update tracks batch episodes")
+    lo, hi = count("min_len", 2), count("max_len", 2)
+    need(lo <= hi, f"min_len ({lo}) must not exceed max_len ({hi})")
+    for k in ("ckpt_every", "replay_success", "replay_failure", "pool_size", "interval", "iou_steps"):
+        count(k)
+    for k in ("replay_samples", "snapshot_every", "stale_initial", "iou_replay", "devices"):
+        count(k, 0)
+    need(0 <= cfg.seed < 2 ** 32, f"seed must be in [0, 2**32), got {cfg.seed}")
+    need(float(cfg.lr) > 0, f"lr must be positive, got {cfg.lr}")
+    need(0 < float(cfg.beta) <= 1, f"beta must be in (0, 1], got {cfg.beta}")
+    need(float(cfg.get("appearance_drift", 0.0)) >= 0, "appearance_drift must be >= 0")
+    need(str(cfg.get("reward", "episode")) in REWARDS,
+         f"reward must be one of {', '.join(REWARDS)}, not {cfg.get('reward')!r}")
+    need(str(cfg.get("rollout_mode", "auto")) in ROLLOUT_MODES,
+         f"rollout_mode must be one of {', '.join(ROLLOUT_MODES)}, not {cfg.get('rollout_mode')!r}")
+    try:
+        check_drift_kind(str(cfg.get("drift_kind", "colour")))
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    canvas = tuple(cfg.canvas)
+    need(len(canvas) == 2 and all(isinstance(v, int) and v >= 16 for v in canvas),
+         f"canvas must be (W, H), two integers >= 16, got {canvas}")
+    need(len(cfg.train_sequences) > 0, "train_sequences is empty")
+    try:
+        tracker_config(cfg)                  # the tracker options' own bounds
+    except ValueError as e:
+        raise InputError(str(e)) from None
+
+
+def check_resume(work: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
+    """An ``InputError`` when ``work`` holds a run started with other settings than
+    ``cfg`` in any key but ``resumable`` (its ``config.json``): resuming would mix two
+    runs' settings, or fail on another shape."""
+    f = work / "config.json"
+    if not f.is_file():
+        return
+    try:
+        old = json.loads(f.read_text())
+    except ValueError:
+        return
+    new = json.loads(cfg.to_json())
+    diff = [k for k in sorted(set(old) & set(new)) if k not in resumable and old[k] != new[k]]
+    if diff:
+        said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])
+        raise InputError(f"{work} holds a run started with {said}{' ...' if len(diff) > 4 else ''}; "
+                         f"resume it with its own settings, or give another --workdir")
+
+
 def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
-    """Train (or resume) a policy; returns the final metrics. ``cfg``: a ConfigDict."""
+    """Train (or resume) a policy; returns the final metrics. ``cfg``: a ConfigDict.
+
+    A bad setting (``check_config``), a workdir holding a run of other settings
+    (``check_resume``), a training sequence that is not there or a checkpoint that does not
+    fit is an ``InputError`` before anything is written. A first SIGINT/SIGTERM stops
+    after the rollout in progress (checkpoint, weights, ``interrupted``); a second one
+    abandons the rollout at once, and the checkpoint is that of the last update."""
     import orbax.checkpoint as ocp
     from tqdm import tqdm
 
+    check_config(cfg)
     # devices > 1 (0: all): each batch's episodes split over them (parallel.py)
     mesh = parallel.mesh(int(cfg.get("devices", 1)))
     parallel.check_divisible(int(cfg.batch), mesh, "batch (episodes per update)")
+    missing = [n for n in cfg.train_sequences if not (Path(data_root) / n).exists()]
+    if missing:
+        raise InputError(f"training sequences not found in {data_root}: {', '.join(missing)}")
     work = Path(workdir).resolve()
+    if work.exists() and not work.is_dir():
+        raise InputError(f"--workdir {work} is a file")
+    check_resume(work, cfg)
     work.mkdir(parents=True, exist_ok=True)
-    (work / "config.json").write_text(cfg.to_json(indent=2))
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
     mparams = parallel.replicate(jax.tree_util.tree_map(
@@ -331,10 +414,16 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                                     cfg.replay_success, cfg.replay_failure, net, params=init)
     episodes = 0
     if mgr.latest_step() is not None:
-        restored = mgr.restore(mgr.latest_step(), args=ocp.args.StandardRestore(
-            {"ts": ts, "episodes": 0}))
+        try:
+            restored = mgr.restore(mgr.latest_step(), args=ocp.args.StandardRestore(
+                {"ts": ts, "episodes": 0}))
+        except ValueError as e:
+            raise InputError(f"the checkpoint in {work / 'ckpt'} does not fit this config's "
+                             f"policy and replay memories ({str(e).splitlines()[0][:120]}); "
+                             f"resume with the run's own settings") from None
         ts, episodes = restored["ts"], int(restored["episodes"])
         print(f"resumed from update {int(ts.step)} ({episodes} episodes)")
+    (work / "config.json").write_text(cfg.to_json(indent=2))
     ts = parallel.replicate(ts, mesh)
 
     seqs = load_canvases(cfg, data_root, progress, mesh)
@@ -355,62 +444,69 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
         _save_host_rng(work, int(ts.step), rs, keep=set(mgr.all_steps()))
 
     def handler(signum, frame):
+        if stop["flag"]:             # a second signal: abandon the rollout in progress
+            raise KeyboardInterrupt
         stop["flag"] = True
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    log = open(work / "log.jsonl", "a")
-    bar = tqdm(total=cfg.episodes, initial=episodes, desc=f"policy/{m.name}", unit="ep",
-               disable=not progress)
     params = tracker.Params(mparams, None)
     t_start = time.time()
     recent = []
     snap = int(cfg.get("snapshot_every", 0) or 0)     # weights files every `snap` rollouts
     reward = str(cfg.get("reward", "episode"))
-    if reward not in ("episode", "iou"):
-        raise ValueError(f"reward must be 'episode' (the paper's) or 'iou', not {reward!r}")
     iou_steps = max(1, int(cfg.get("iou_steps", 1)))
     iou_replay = max(0, int(cfg.get("iou_replay", 0)))
     mode = str(cfg.get("rollout_mode", "auto"))
     stale = max(0, int(cfg.get("stale_initial", 0)))
     drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
     drift_kind = check_drift_kind(str(cfg.get("drift_kind", "colour")))
+    log = open(work / "log.jsonl", "a")
+    bar = tqdm(total=cfg.episodes, initial=episodes, desc=f"policy/{m.name}", unit="ep",
+               disable=not progress)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         while episodes < cfg.episodes and not stop["flag"]:
-            c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
-            tpl = jnp.asarray(template_starts(rs, c, starts, stale)) if stale > 0 else None
-            frames = c.frames
-            if drift > 0:
-                first = int(starts.min()) if tpl is None else int(min(starts.min(), np.min(tpl)))
-                frames = jnp.asarray(drift_canvas(rs, c, drift_kind, drift, first,
-                                                  int((starts + lengths).max())))
-            horizon = bucket(int(lengths.max()) - 1)
-            rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
-            t0 = time.time()
-            ro = reinforce.rollout(params._replace(policy=ts.params), frames,
-                                   gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
-                                   rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl,
-                                   mesh=mesh)
-            if reward == "iou":      # exact per-state objective: several steps on one rollout
-                for k in range(iou_steps):
-                    ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,
-                                                         store=k == 0)
-            else:
-                ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
-            met = {k: float(v) for k, v in met.items()}
-            episodes += cfg.batch
-            recent = (recent + [met["success_rate"]])[-20:]
-            rec = {"update": int(ts.step), "episodes": episodes, "seq": c.name,
-                   "seconds": time.time() - t0, "wall": time.time() - t_start, **met}
-            log.write(json.dumps(rec) + "\n")
-            log.flush()
-            bar.update(cfg.batch)
-            bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
-            n_ro = episodes // cfg.batch          # rollouts so far (= updates, unless iou_steps > 1)
-            if n_ro % cfg.ckpt_every == 0:
-                save()
-            if snap and n_ro % snap == 0:   # weights files along the way (curves)
-                export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
-                       episodes, cfg)
+            before = ts, episodes, recent, rs.get_state()   # restored if the update is abandoned
+            try:
+                c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
+                tpl = jnp.asarray(template_starts(rs, c, starts, stale)) if stale > 0 else None
+                frames = c.frames
+                if drift > 0:
+                    first = int(starts.min()) if tpl is None else int(min(starts.min(), np.min(tpl)))
+                    frames = jnp.asarray(drift_canvas(rs, c, drift_kind, drift, first,
+                                                      int((starts + lengths).max())))
+                horizon = bucket(int(lengths.max()) - 1)
+                rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
+                t0 = time.time()
+                ro = reinforce.rollout(params._replace(policy=ts.params), frames,
+                                       gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
+                                       rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl,
+                                       mesh=mesh)
+                if reward == "iou":      # exact per-state objective: several steps on one rollout
+                    for k in range(iou_steps):
+                        ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,
+                                                             store=k == 0)
+                else:
+                    ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
+                met = {k: float(v) for k, v in met.items()}
+                episodes += cfg.batch
+                recent = (recent + [met["success_rate"]])[-20:]
+                rec = {"update": int(ts.step), "episodes": episodes, "seq": c.name,
+                       "seconds": time.time() - t0, "wall": time.time() - t_start, **met}
+                log.write(json.dumps(rec) + "\n")
+                log.flush()
+                bar.update(cfg.batch)
+                bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
+                n_ro = episodes // cfg.batch          # rollouts so far (= updates, unless iou_steps > 1)
+                if n_ro % cfg.ckpt_every == 0:
+                    save()
+                if snap and n_ro % snap == 0:   # weights files along the way (curves)
+                    export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
+                           episodes, cfg)
+            except KeyboardInterrupt:       # as if this update had not begun
+                ts, episodes, recent, drawn = before
+                rs.set_state(drawn)
+                stop["flag"] = True
+                break
     finally:
         bar.close()
         if int(ts.step) not in mgr.all_steps():

@@ -57,11 +57,18 @@ def save(path, matcher: str, matcher_kwargs: dict, matcher_params, policy_params
     os.close(fd)
     try:
         np.savez(tmp, **arrays)
+        os.chmod(tmp, 0o666 & ~_umask())       # mkstemp's file is 0600; a weights file is not
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def load(path):

@@ -61,10 +61,6 @@ def test_smoke_run_frame_iou_reward(tmp_path):
     assert r["episodes"] == 2 and r["updates"] == 3        # 3 optimiser steps on one rollout
     assert weights.load(r["weights"])[0]["policy_kwargs"]["softmax"] is True
     assert (tmp_path / "run" / "snapshots" / "policy_ncc_ep00002.npz").is_file()
-    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["reward=bogus"])
-    import pytest
-    with pytest.raises(ValueError, match="reward"):
-        train_policy.train(cfg, str(tmp_path / "run2"), str(data), progress=False)
 
 
 def test_init_policy_fine_tunes_from_a_file(tmp_path):
@@ -115,3 +111,73 @@ def test_tracker_config_takes_the_pool_rules_from_the_policy_config():
                       ["scale_from=blend", "admit_from=initial", "template_mix=0.5", "interval=20"])
     t = train_policy.tracker_config(cfg)
     assert (t.scale_from, t.admit_from, t.template_mix, t.interval) == ("blend", "initial", 0.5, 20)
+
+
+def test_bad_settings_are_refused_before_anything_is_written(tmp_path):
+    import pytest
+    from rdt_jax.errors import InputError
+    smoke = str(ROOT / "experiments/configs/policy_smoke.py")
+    for override, msg in [("batch=0", "batch must be an integer >= 1"),
+                          ("episodes=3", r"episodes \(3\) must be a multiple of batch \(2\)"),
+                          ("ckpt_every=0", "ckpt_every must be"),
+                          ("lr=-1.0", "lr must be positive"),
+                          ("beta=1.5", "beta must be in"),
+                          ("reward=bogus", "reward must be one of episode, iou"),
+                          ("drift_kind=bogus", "drift_kind must be one of"),
+                          ("rollout_mode=fast", "rollout_mode must be one of"),
+                          ("canvas=(5, 5)", "canvas must be"),
+                          ("pool_size=0", "pool_size must be"),
+                          ("seed=-1", "seed must be in")]:
+        cfg = load_config(smoke, [override])
+        with pytest.raises(InputError, match=msg):
+            train_policy.train(cfg, str(tmp_path / "run"), str(tmp_path), progress=False)
+    cfg = load_config(smoke, ["min_len=30", "max_len=10"])
+    with pytest.raises(InputError, match=r"min_len \(30\) must not exceed max_len \(10\)"):
+        train_policy.check_config(cfg)
+    with pytest.raises(InputError, match="training sequences not found in .*: syn1, syn2"):
+        train_policy.train(load_config(smoke, []), str(tmp_path / "run"), str(tmp_path / "none"),
+                           progress=False)
+    assert not (tmp_path / "run").exists()
+    f = tmp_path / "afile"
+    f.write_text("")
+    data = _synthetic_data(tmp_path)
+    with pytest.raises(InputError, match="is a file"):
+        train_policy.train(load_config(smoke, []), str(f), str(data), progress=False)
+    # overrides of another type than the key's default, unknown keys, a missing config file
+    for override, msg in [("episodes=abc", "episodes=abc: expected int"),
+                          ("episodes=4.5", "expected int"), ("lr=abc", "expected float"),
+                          ("policy_softmax=yes", "expected bool"), ("canvas=5", "expected tuple"),
+                          ("episodez=4", "unknown config key 'episodez'"),
+                          ("episodes", "must be key=value")]:
+        with pytest.raises(InputError, match=msg):
+            load_config(smoke, [override])
+    assert load_config(smoke, ["lr=1"]).lr == 1.0 and load_config(smoke, ["canvas=[64, 48]"]).canvas == (64, 48)
+    with pytest.raises(InputError, match="no config file"):
+        load_config(str(tmp_path / "missing.py"), [])
+
+
+def test_a_resume_with_other_settings_is_refused(tmp_path):
+    import json
+    import pytest
+    from rdt_jax.errors import InputError
+    data = _synthetic_data(tmp_path)
+    smoke = str(ROOT / "experiments/configs/policy_smoke.py")
+    train_policy.train(load_config(smoke, ["episodes=2"]), str(tmp_path / "run"), str(data),
+                       progress=False)
+    saved = (tmp_path / "run" / "config.json").read_text()
+    for extra, named in [(["lr=0.5"], "lr=0.0001 \\(now 0.5\\)"),
+                         (["seed=7", "batch=1"], "batch=2 \\(now 1\\), seed=0 \\(now 7\\)"),
+                         (["replay_success=60"], "replay_success=50")]:
+        with pytest.raises(InputError, match=f"holds a run started with {named}"):
+            train_policy.train(load_config(smoke, ["episodes=4", *extra]), str(tmp_path / "run"),
+                               str(data), progress=False)
+    assert (tmp_path / "run" / "config.json").read_text() == saved     # the run's own record
+    # a checkpoint that does not fit (its record gone) is one line too
+    (tmp_path / "run" / "config.json").unlink()
+    with pytest.raises(InputError, match="does not fit this config"):
+        train_policy.train(load_config(smoke, ["episodes=4", "replay_success=60"]),
+                           str(tmp_path / "run"), str(data), progress=False)
+    # going on for longer is what resuming is for
+    r = train_policy.train(load_config(smoke, ["episodes=4", "snapshot_every=0"]), str(tmp_path / "run"),
+                           str(data), progress=False)
+    assert r["episodes"] == 4 and json.loads((tmp_path / "run" / "config.json").read_text())["episodes"] == 4

@@ -41,3 +41,13 @@ def test_average_refuses_files_of_different_networks(tmp_path):
         weights.average([], tmp_path / "x.npz")
     with pytest.raises(InputError, match="not found"):
         weights.average([tmp_path / "missing.npz"], tmp_path / "x.npz")
+
+
+def test_saved_files_are_as_readable_as_the_umask_allows(tmp_path):
+    import os
+    old = os.umask(0o022)
+    try:
+        f = weights.save(tmp_path / "w.npz", "ncc", {}, None)
+    finally:
+        os.umask(old)
+    assert (f.stat().st_mode & 0o777) == 0o644          # not mkstemp's 0600
