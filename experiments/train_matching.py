@@ -3,7 +3,9 @@
 [--workdir=runs/matching-<matcher>] [--export_only [--export_to=FILE]] [--ship [--force]]``.
 
 Starting it again with the same workdir resumes from the latest checkpoint (exactly:
-batches and dropout depend on the step only). Ctrl-C / SIGTERM checkpoints and exits 130.
+batches and dropout depend on the step only), with the run's own settings (others, but for
+its length and bookkeeping, are refused). Ctrl-C / SIGTERM checkpoints and exits 130 (a
+second one stops at once, from the last step); a bad setting is one ``error:`` line, exit 2.
 ``--export_only`` writes the latest checkpoint's weights (float16 npz) and exits;
 ``--ship`` copies the best-validation weights into ``rdt_jax/weights/`` if they beat NCC.
 """
@@ -71,5 +73,22 @@ def main(argv):
     return 130 if res["stopped"] in ("SIGINT", "SIGTERM") else 0
 
 
+def _run() -> None:
+    """``app.run(main)``, with an override absl's parser turns into an exception (an unknown
+    key, a value of the wrong type) reported on one line, exit 2."""
+    started = []
+
+    def go(argv):
+        started.append(True)
+        sys.exit(main(argv))
+    try:
+        app.run(go)
+    except (AttributeError, KeyError, TypeError, ValueError) as e:
+        if started:
+            raise
+        print(f"error: bad --config override: {str(e).splitlines()[0]}", file=sys.stderr)
+        sys.exit(2)
+
+
 if __name__ == "__main__":
-    app.run(lambda argv: sys.exit(main(argv)))
+    _run()

@@ -14,9 +14,11 @@ Run directory layout (``workdir``)::
     checkpoints/<step>/     Orbax checkpoints (latest few)
     metrics.jsonl           one JSON object per line: kind = train | val | track | info
     curve.png               loss, validation peak error and tracking AUC against steps
-    <matcher>.npz           weights with the best validation tracking AUC
-    <matcher>_last.npz      weights at the end of the last run
-    state.json              best AUC so far, NCC baseline (kept across resumes)
+    <matcher>.npz           weights with the best validation tracking AUC (the last
+                            weights when the run tracks no validation sequence)
+    <matcher>_last.npz      weights at the end of the last run that finished
+    state.json              best AUC so far, NCC baseline (once validation tracking ran)
+    config.json             the run's settings; a resume with others is refused
 """
 from __future__ import annotations
 
@@ -335,6 +337,21 @@ class _Log:
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
 
+    def truncate(self, step: int) -> None:
+        """Drop the records of steps after ``step`` (written after the checkpoint a run
+        resumes from, by a run killed before its next one)."""
+        if not self.path.is_file():
+            return
+        keep = []
+        for ln in self.path.read_text().splitlines():
+            try:
+                if int(json.loads(ln).get("step", 0)) > step:
+                    continue
+            except (ValueError, AttributeError, TypeError):
+                pass
+            keep.append(ln)
+        self.path.write_text("".join(k + "\n" for k in keep))
+
     def write(self, **rec):
         with open(self.path, "a") as f:
             f.write(json.dumps(rec) + "\n")
@@ -391,10 +408,13 @@ def plot_curves(log_path: Path, out: Path) -> Optional[Path]:
     return out
 
 
+def _settings_names(cfg) -> List[str]:
+    return [n.strip() for n in str(cfg.track_use).split(",") if n.strip()]
+
+
 def _settings(cfg) -> Dict[str, dict]:
     """Tracker settings for validation tracking, ``{name: TrackerConfig overrides}``."""
-    names = [n.strip() for n in str(cfg.track_use).split(",") if n.strip()]
-    return {n: dict(cfg.track_settings[n]) for n in names}
+    return {n: dict(cfg.track_settings[n]) for n in _settings_names(cfg)}
 
 
 def _load_val_sequences(cfg) -> list:
@@ -447,7 +467,8 @@ def build_samplers(cfg, matcher, log=print):
 # --------------------------------------------------------------------------- main loop
 
 class _Stop:
-    """SIGINT/SIGTERM -> a flag the loop checks after each step (then it checkpoints)."""
+    """SIGINT/SIGTERM -> a flag the loop checks after each step (then it checkpoints); a
+    second signal before that raises ``KeyboardInterrupt`` at once."""
 
     def __init__(self):
         self.flag = False
@@ -461,6 +482,8 @@ class _Stop:
         return self
 
     def _handle(self, signum, frame):
+        if self.flag:
+            raise KeyboardInterrupt
         self.flag = True
         self.signum = signum
 
@@ -484,6 +507,65 @@ def export(cfg, workdir, matcher, params, path: Path, **meta) -> Path:
                         val_sequences=list(cfg.val_sequences), **meta)
 
 
+# keys a resumed run may change: how long it goes on, what it logs and checks, where it runs
+RESUMABLE_KEYS = ("num_steps", "max_minutes", "log_every", "ckpt_every", "keep_checkpoints",
+                  "val_every", "val_batches", "track_every", "track_at_end", "track_max_frames",
+                  "track_baseline", "track_settings", "track_use", "data_threads", "prefetch",
+                  "devices", "workdir", "cache_dir", "data_root")
+
+
+def check_config(cfg) -> None:
+    """An ``InputError`` naming the first setting of a matching config that no run can
+    use; nothing is loaded or written before this check."""
+    def need(ok, msg):
+        if not ok:
+            raise InputError(msg)
+
+    def count(k, lo):
+        v = cfg.get(k, lo)
+        need(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
+             f"{k} must be an integer >= {lo}, got {v!r}")
+
+    for k in ("batch_size", "log_every", "ckpt_every", "keep_checkpoints", "data_threads", "prefetch"):
+        count(k, 1)
+    for k in ("num_steps", "val_every", "val_batches", "track_every", "track_max_frames", "devices"):
+        count(k, 0)
+    need(float(cfg.learning_rate) > 0, f"learning_rate must be positive, got {cfg.learning_rate}")
+    need(float(cfg.max_minutes) >= 0, f"max_minutes must be >= 0, got {cfg.max_minutes}")
+    need(0 <= int(cfg.seed) < 2 ** 32, f"seed must be in [0, 2**32), got {cfg.seed}")
+    unknown = [n for n in _settings_names(cfg) if n not in cfg.track_settings]
+    need(not unknown, f"track_use names {', '.join(unknown)}, not in track_settings "
+         f"({', '.join(cfg.track_settings.keys())})")
+    need(Path(cfg.data_root).is_dir() or not (cfg.train_sequences or cfg.val_sequences),
+         f"data_root {cfg.data_root} is not a folder")
+
+
+def check_resume(workdir: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
+    """An ``InputError`` when ``workdir`` holds a run started with other settings than
+    ``cfg`` in any key but ``resumable`` (its ``config.json``)."""
+    f = workdir / "config.json"
+    if not f.is_file():
+        return
+    try:
+        old = json.loads(f.read_text())
+    except ValueError:
+        return
+    new = json.loads(cfg.to_json())
+    diff = [k for k in sorted(set(old) & set(new)) if k not in resumable and old[k] != new[k]]
+    if diff:
+        said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])
+        raise InputError(f"{workdir} holds a run started with {said}{' ...' if len(diff) > 4 else ''}; "
+                         f"resume it with its own settings, or give another --workdir")
+
+
+def _final_done(workdir: Path, name: str, step: int) -> bool:
+    """The weights of the end of a run at ``step`` were exported (``<name>_last.npz``)."""
+    try:
+        return weights.load(workdir / f"{name}_last.npz")[0].get("step") == step
+    except (InputError, OSError, ValueError):
+        return False
+
+
 def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
           max_steps: Optional[int] = None, progress: Optional[bool] = None) -> dict:
     """Train (or resume) in ``workdir`` until ``cfg.num_steps``.
@@ -497,15 +579,25 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
 
     Returns:
       dict with ``step``, ``params`` (host numpy tree), ``stopped`` (signal name or None),
-      ``best_auc`` and ``data_wait_frac``.
+      ``best_auc`` and ``data_wait_frac`` (None before a step ran).
+
+    A bad setting (``check_config``), a workdir holding a run of other settings
+    (``check_resume``) or a checkpoint that does not fit is an ``InputError`` before
+    anything is written. SIGINT/SIGTERM are caught from the data loading to the exports: the
+    first stops at the next step (or after the evaluation in progress), a second at once;
+    a rerun of a run stopped after its last step does the final evaluation and exports.
     """
     import orbax.checkpoint as ocp
     from tqdm import tqdm
 
+    check_config(cfg)
     # devices > 1 (0: all): each batch of pairs split over them, the state on every one
     mesh = parallel.mesh(int(cfg.get("devices", 1)))
     parallel.check_divisible(int(cfg.batch_size), mesh, "batch_size")
     workdir = Path(workdir).absolute()
+    if workdir.exists() and not workdir.is_dir():
+        raise InputError(f"workdir {workdir} is a file")
+    check_resume(workdir, cfg)
     workdir.mkdir(parents=True, exist_ok=True)
     log = _Log(workdir / "metrics.jsonl")
     state_path = workdir / "state.json"
@@ -519,12 +611,20 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
     start = 0
     latest = mngr.latest_step()
     if latest is not None:
-        restored = mngr.restore(latest, args=ocp.args.StandardRestore(_ckpt_tree(state)))
+        try:
+            restored = mngr.restore(latest, args=ocp.args.StandardRestore(_ckpt_tree(state)))
+        except ValueError as e:
+            mngr.close()
+            raise InputError(f"the checkpoint in {workdir / 'checkpoints'} does not fit this "
+                             f"config's network ({str(e).splitlines()[0][:120]}); resume with "
+                             f"the run's own settings") from None
         state = state.replace(step=restored["step"], params=restored["params"],
                               opt_state=restored["opt_state"])
         start = int(restored["step"])
+        log.truncate(start)
     elif cfg.get("init_from"):
         state = state.replace(params=init_from_file(state.params, cfg.init_from))
+    (workdir / "config.json").write_text(cfg.to_json(indent=2))
     state = parallel.replicate(state, mesh)
     log.write(kind="info", step=start, time=time.time(),
               event="resume" if start else "start", matcher=matcher.name,
@@ -534,12 +634,31 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
     if max_steps is not None:
         end = min(end, start + int(max_steps))
     result = {"step": start, "stopped": None, "best_auc": saved.get("best_auc"),
-              "data_wait_frac": float("nan")}
-    if start >= end:
+              "data_wait_frac": None}
+    if start >= end and (start != end or _final_done(workdir, matcher.name, start)):
         result["params"] = jax.tree_util.tree_map(np.asarray, state.params)
         mngr.close()
         return result
+    stopper = _Stop()
+    with stopper:
+        try:
+            return _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path,
+                               start, end, result, stopper, hooks, max_steps, progress)
+        except KeyboardInterrupt:      # a second signal, outside the steps
+            mngr.wait_until_finished()
+            mngr.close()
+            log.write(kind="info", step=start, time=time.time(), event="stop",
+                      reason=signal.Signals(stopper.signum or signal.SIGINT).name)
+            result.update(stopped=signal.Signals(stopper.signum or signal.SIGINT).name,
+                          params=None)
+            return result
 
+
+def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path, start, end,
+                result, stopper, hooks, max_steps, progress):
+    """``train`` from the data loading on, under ``stopper``."""
+    import orbax.checkpoint as ocp
+    from tqdm import tqdm
     train_s, val_s, tclean_s, info = build_samplers(cfg, matcher)
     log.write(kind="info", step=start, time=time.time(), event="data", **info)
     val_batches = [val_s.batch(i, cfg.batch_size) for i in range(cfg.val_batches)] \
@@ -602,10 +721,9 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
                     _write_state(state_path, saved)
         plot_curves(log.path, workdir / "curve.png")
 
-    stopper = _Stop()
     step = start
     try:
-        with stopper:
+        try:
             while step < end:
                 _, batch = pf.get()
                 state, m = step_fn(state, parallel.shard(batch.arrays(), mesh))
@@ -637,6 +755,11 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
                     t_eval = time.perf_counter()
                     evaluate(step)
                     t_loop0 += time.perf_counter() - t_eval   # evaluation is not step time
+        except KeyboardInterrupt:        # a second signal: checkpoint the last step now
+            step = int(np.asarray(jax.device_get(state.step)).reshape(-1)[0])
+            if step not in mngr.all_steps():
+                mngr.save(step, args=ocp.args.StandardSave(_ckpt_tree(state)), force=True)
+            result["stopped"] = signal.Signals(stopper.signum or signal.SIGINT).name
     finally:
         pf.close()
         bar.close()

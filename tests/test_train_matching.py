@@ -260,6 +260,18 @@ def test_interrupted_run_resumes_to_identical_params(tmp_path):
 
     part = train_matching.train(cfg, tmp_path / "part", hooks=[kill_at_4], progress=False)
     assert part["stopped"] == "SIGTERM" and part["step"] == 4
+    log_path = tmp_path / "part" / "metrics.jsonl"
+    with open(log_path, "a") as f:          # what a run killed past its checkpoint leaves
+        f.write('{"kind": "train", "step": 5, "loss": 1e9}\n')
+
+    def twice_at_5(step, state):            # the second signal acts at once
+        if step == 5:
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    again = train_matching.train(cfg, tmp_path / "part", hooks=[twice_at_5], progress=False)
+    assert again["stopped"] == "SIGINT" and again["step"] == 5
+    assert not [ln for ln in log_path.read_text().splitlines() if '"loss": 1e9' in ln]
     rest = train_matching.train(cfg, tmp_path / "part", progress=False)
     assert rest["step"] == cfg.num_steps
     for a, b in zip(jax.tree_util.tree_leaves(full["params"]),
@@ -282,6 +294,41 @@ def test_interrupted_run_resumes_to_identical_params(tmp_path):
     _, p2, _ = weights.load(out)
     for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(p2)):
         np.testing.assert_array_equal(a, b)
+    # a resume with other settings is refused, naming them; a longer run is a resume
+    import pytest
+    from rdt_jax.errors import InputError
+    other = _config("matching_smoke")
+    other.val_every, other.learning_rate = 0, 0.5
+    with pytest.raises(InputError, match=r"started with learning_rate=0.0001 \(now 0.5\)"):
+        train_matching.train(other, run, progress=False)
+    (run / "config.json").unlink()          # a checkpoint of another shape: one line too
+    other.learning_rate, other.matcher_kwargs.channels = cfg.learning_rate, (4, 4, 4, 4)
+    with pytest.raises(InputError, match="does not fit this config's network"):
+        train_matching.train(other, run, progress=False)
+    # a run stopped after its last checkpoint but before its exports does them when rerun
+    (run / "xcorr_last.npz").unlink()
+    again = train_matching.train(cfg, run, progress=False)
+    assert again["step"] == cfg.num_steps and weights.load(run / "xcorr_last.npz")[0]["step"] == 6
+
+
+def test_bad_matching_settings_are_one_line_before_anything_is_written(tmp_path):
+    import pytest
+    from rdt_jax.errors import InputError
+    for key, value, msg in [("batch_size", 0, "batch_size must be an integer >= 1"),
+                            ("log_every", 0, "log_every must be"), ("ckpt_every", 0, "ckpt_every"),
+                            ("num_steps", -3, "num_steps must be an integer >= 0"),
+                            ("learning_rate", -1.0, "learning_rate must be positive"),
+                            ("track_use", "paper,bogus", "track_use names bogus"),
+                            ("data_root", str(tmp_path / "none"), "data_root .* is not a folder")]:
+        cfg = _config("matching_smoke")
+        cfg.train_sequences = ("a",)
+        setattr(cfg, key, value)
+        with pytest.raises(InputError, match=msg):
+            train_matching.train(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+    (tmp_path / "file").write_text("")
+    with pytest.raises(InputError, match="is a file"):
+        train_matching.train(_config("matching_smoke"), tmp_path / "file", progress=False)
 
 
 def test_validation_tracking_is_logged_and_exports_the_best(tmp_path):
@@ -506,3 +553,16 @@ def test_train_step_and_predict_read_reference_templates():
     predict = train_matching.make_predict(m)
     np.testing.assert_allclose(np.asarray(predict(st.params, ti, si, ri)),
                                np.asarray(predict(st.params, ri, si, ri)), atol=1e-6)
+
+
+def test_script_reports_a_bad_override_on_one_line(tmp_path):
+    import subprocess
+    import sys
+    for flag, msg in [("--config.num_step=5", "bad --config override"),
+                      ("--config.batch_size=0", "error: batch_size must be an integer >= 1")]:
+        r = subprocess.run([sys.executable, str(REPO / "experiments/train_matching.py"),
+                            f"--config={REPO / 'experiments/configs/matching_smoke.py'}",
+                            f"--workdir={tmp_path / 'run'}", flag],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-1500:]
+        assert [ln for ln in r.stderr.splitlines() if ln.startswith("error:")] and msg in r.stderr
