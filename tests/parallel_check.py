@@ -69,7 +69,7 @@ def main():
             for x, y in zip(jax.tree_util.tree_leaves(seen[0]), jax.tree_util.tree_leaves(seen[1])))
         # a batch that does not split: refused before the run writes anything
         errors = []
-        cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["devices=4", "batch=6"])
+        cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["devices=4", "batch=6", "episodes=6"])
         try:
             train_policy.train(cfg, str(tmp / "odd_policy"), str(data), progress=False)
         except InputError as e:
