@@ -4,8 +4,9 @@
         [--policy-weights runs/policy-ncc/policy_ncc.npz] [--interval 50] [--out reports]
 
 Each (matcher, variant, fingerprint, sequence) result is cached under results/cache
-(``benchmark.ResultCache``), so a rerun only computes what changed (``--force``
-recomputes). Writes ``OUT/internal_<matcher>.json``
+(``--cache DIR``; ``benchmark.ResultCache``), so a rerun only computes what changed
+(``--force`` recomputes). Every variant's tracker is built (its weights and policy files
+read) before any is run. Writes ``OUT/internal_<matcher>.json``
 and a markdown table; ``oracle`` reads the ground truth (the headroom of selection).
 """
 import argparse
@@ -15,7 +16,7 @@ import time
 import warnings
 from pathlib import Path
 
-from common import DEFAULT_DATA, ROOT, sequence_paths  # noqa: F401
+from common import DEFAULT_DATA, ROOT, one_line_errors, sequence_paths  # noqa: F401
 
 import numpy as np
 
@@ -26,10 +27,14 @@ from rdt_jax.cli import add_config_args, config_overrides
 from rdt_jax.errors import InputError
 
 
+def build(matcher, variant, policy_weights=None, weights=None, **over) -> Tracker:
+    return Tracker.from_pretrained(matcher=matcher, variant=variant, policy_weights=policy_weights,
+                                   weights=weights, **over)
+
+
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, weights=None,
-                **over):
-    t = Tracker.from_pretrained(matcher=matcher, variant=variant, policy_weights=policy_weights,
-                                weights=weights, **over)
+                tracker=None, **over):
+    t = tracker or build(matcher, variant, policy_weights, weights, **over)
     key = t.fingerprint()              # config, weights and policy: what decides the boxes
     name = f"{matcher}-{variant}-{key}"
     scores, per, fps = [], {}, []
@@ -48,6 +53,7 @@ def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=
             "fps": float(np.median(fps)), "per_sequence": per, "description": t.description}
 
 
+@one_line_errors
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--matcher", required=True)
@@ -61,19 +67,22 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--tag", default="")
     ap.add_argument("--force", action="store_true")
+    ap.add_argument("--cache", default=str(ROOT / "results" / "cache"),
+                    help="result cache folder (default: results/cache)")
     a = ap.parse_args()
     a.sequences = splits.resolve(a.sequences)
     paths = sequence_paths(a.data, a.sequences)
     over = config_overrides(a)
-    res = {}
-    cache = benchmark.ResultCache(ROOT / "results" / "cache")
-    for v in a.variants:
-        t0 = time.time()
+    res, trackers = {}, {}
+    for v in dict.fromkeys(a.variants):     # every file and option checked before any run
         try:
-            res[v] = run_variant(a.matcher, v, paths, cache, a.force, a.policy_weights, a.weights, **over)
+            trackers[v] = build(a.matcher, v, a.policy_weights, a.weights, **over)
         except (InputError, ValueError) as e:     # a missing weights file, an unknown matcher
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+            raise InputError(str(e)) from None
+    cache = benchmark.ResultCache(a.cache)
+    for v, t in trackers.items():
+        t0 = time.time()
+        res[v] = run_variant(a.matcher, v, paths, cache, a.force, tracker=t)
         print(f"{a.matcher:>10} {v:>7}: AUC {res[v]['auc']:.3f}  P@20 {res[v]['precision20']:.3f}  "
               f"fps {res[v]['fps']:.1f}  ({time.time() - t0:.0f} s)", flush=True)
     out = Path(a.out)

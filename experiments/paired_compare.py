@@ -38,14 +38,25 @@ def load_side(spec: str) -> Tuple[Dict[str, float], float]:
         d = json.loads(p.read_text())
     except (OSError, ValueError) as e:
         raise InputError(f"{path}: not a JSON result file ({e})")
-    if "results" in d:                                   # internal_comparison report
-        if variant not in d["results"]:
-            raise InputError(f"{path}: give the variant as {path}:V, one of {sorted(d['results'])}")
-        r = d["results"][variant]
-        return {k: float(v) for k, v in r["per_sequence"].items()}, float(r["auc"])
-    if "sequences" in d and isinstance(d["sequences"], dict):   # rdt eval summary
-        return {k: float(v["auc"]) for k, v in d["sequences"].items()}, float(d["auc"])
-    raise InputError(f"{path}: neither an rdt eval summary nor an internal_comparison report")
+    try:
+        if isinstance(d, dict) and "results" in d:           # internal_comparison report
+            if variant not in d["results"]:
+                raise InputError(f"{path}: give the variant as {path}:V, one of {sorted(d['results'])}")
+            r = d["results"][variant]
+            per, overall = {k: float(v) for k, v in r["per_sequence"].items()}, float(r["auc"])
+        elif isinstance(d, dict) and isinstance(d.get("sequences"), dict):   # rdt eval summary
+            per = {k: float(v["auc"]) for k, v in d["sequences"].items()}
+            overall = float(d["auc"])
+        else:
+            raise InputError(f"{path}: neither an rdt eval summary nor an internal_comparison report")
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        if isinstance(e, InputError):
+            raise
+        raise InputError(f"{path}: no AUC per sequence ({type(e).__name__}: {e})") from None
+    per = {k: v for k, v in per.items() if np.isfinite(v)}      # a sequence with nothing scored
+    if not per:
+        raise InputError(f"{path}: no sequence with a score")
+    return per, overall
 
 
 def paired(a: Dict[str, float], b: Dict[str, float], boot: int = 10000, seed: int = 0,

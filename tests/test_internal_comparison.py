@@ -14,16 +14,20 @@ def _run(*args):
 
 def test_table_for_the_variants_and_one_line_errors(tmp_path):
     data = synthetic_sequences(tmp_path / "data", seeds=(1,), n_frames=20)
-    common = ["--matcher", "ncc", "--data", str(data), "--sequences", "syn1", "--out", str(tmp_path / "out")]
+    common = ["--matcher", "ncc", "--data", str(data), "--sequences", "syn1", "--out", str(tmp_path / "out"),
+              "--cache", str(tmp_path / "cache")]
     p = _run(*common, "--variants", "single", "ml", "--tag", "t", "--force")
     assert p.returncode == 0, p.stderr
     res = json.loads((tmp_path / "out/internal_ncc_t.json").read_text())["results"]
     assert set(res) == {"single", "ml"} and all(0.0 <= r["auc"] <= 1.0 for r in res.values())
     table = (tmp_path / "out/internal_ncc_t.md").read_text().splitlines()
     assert table[0] == "| variant | AUC | P@20 | fps |" and len(table) == 4
-    p = _run(*common, "--variants", "rdt", "--policy-weights", str(tmp_path / "none.npz"), "--force")
+    assert any((tmp_path / "cache").rglob("*.npz"))
+    # a missing policy file is found before any variant runs (ml tracks nothing)
+    p = _run(*common[:-1], str(tmp_path / "cache2"), "--variants", "ml", "rdt", "--policy-weights",
+             str(tmp_path / "none.npz"), "--force")
     assert p.returncode == 2 and p.stderr.startswith("error:") and "none.npz" in p.stderr
-    assert "Traceback" not in p.stderr
+    assert "Traceback" not in p.stderr and not (tmp_path / "cache2").exists()
     import subprocess
     import sys
     p = subprocess.run([sys.executable, SCRIPT, "--matcher", "ncc", "--data", str(data), "--sequences", "nope"],

@@ -150,6 +150,16 @@ def test_paired_compare_by_hand_and_errors(tmp_path):
                 [str(summ), str(other)]):
         p = subprocess.run([sys.executable, script, *bad], capture_output=True, text=True)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and "error:" in p.stderr, p.stderr
+    # files of the right kind without the numbers, nothing scored, an unwritable --out: one line
+    no_per = tmp_path / "no_per.json"
+    no_per.write_text(json.dumps({"results": {"ml": {"auc": 0.5}}}))
+    no_auc = tmp_path / "no_auc.json"
+    no_auc.write_text(json.dumps({"auc": 0.5, "sequences": {"x": {"frames": 3}}}))
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"auc": None, "sequences": {"x": {"auc": float("nan")}}}))
+    for bad in ([f"{no_per}:ml", str(summ)], [str(no_auc), str(summ)], [str(empty), str(summ)],
+                [str(summ), f"{rep}:ml", "--out", "/proc/x/cmp.json"]):
+        assert paired_compare.main(bad) == 2, bad
 
 
 def test_plot_policy_curve_reads_the_log_and_the_snapshot_reports(tmp_path):
