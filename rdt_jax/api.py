@@ -362,6 +362,18 @@ class Tracker:
         jax.block_until_ready((self.state, self.info))   # before the frame's memory is reused
         return tuple(float(v) for v in np.asarray(box))
 
+    def warm_up(self, image) -> None:
+        """Compile the step for ``image``'s size now, leaving the tracker as it was: the
+        first ``update`` at each frame size otherwise pays the compilation (seconds), which
+        a caller timing each update (a benchmark toolkit) would count as tracking."""
+        if self.state is None:
+            raise RuntimeError("call init(image, box) before warm_up(image)")
+        img = as_rgb_uint8(image, self.color)
+        gt = jnp.zeros(4, jnp.float32) if self.config.variant == "oracle" else None
+        out = tracker.step(self.params, self.state, self._on_device(img), self.matcher,
+                           self.config, gt, self.policy_net)
+        jax.block_until_ready(out)
+
     def track(self, frames: Iterable, box: Sequence[float], gt: Optional[np.ndarray] = None) -> np.ndarray:
         """Track a whole sequence; returns ``(N, 4)`` boxes, the first being ``box``."""
         out = []

@@ -213,11 +213,60 @@ def test_got10k_experiment_otb(otb_root, tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- VOT / TraX
 
 def test_vot_server_without_trax_is_a_one_line_error():
-    if importlib.util.find_spec("trax") is not None:
-        pytest.skip("vot-trax is installed here; the missing-package path is not reachable")
-    r = subprocess.run([sys.executable, "-m", "rdt_jax.integrations.vot"], capture_output=True,
+    hide = "import sys; sys.modules['trax'] = None; from rdt_jax.integrations import vot; sys.exit(vot.main())"
+    r = subprocess.run([sys.executable, "-c", hide], capture_output=True,
                        text=True, timeout=120, cwd=REPO)
     assert r.returncode == 2 and "pip install vot-trax" in r.stderr and "Traceback" not in r.stderr
+
+
+DEMO = REPO / "rdt_jax" / "assets" / "demo" / "Crossing"
+
+
+def _trax_session(tmp_path):
+    """The VOT server in a process of its own, driven over pipes as the toolkit does."""
+    import os
+    from trax.client import Client
+    env = dict(os.environ, RDT_MATCHER="ncc", RDT_VARIANT="ml", TRAX="1")
+    err = open(tmp_path / "server.err", "w")
+    p = subprocess.Popen([sys.executable, "-m", "rdt_jax.integrations.vot"], cwd=tmp_path, env=env,
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
+    return p, Client(stream=(p.stdin.fileno(), p.stdout.fileno()), timeout=120, log=lambda text: None)
+
+
+def test_vot_server_over_trax_new_objects_and_refusals(tmp_path):
+    pytest.importorskip("trax", reason="vot-trax not installed (a test dependency: pip install vot-trax)")
+    from trax import TraxException
+    from trax.image import FileImage
+    from trax.region import Polygon, Rectangle
+
+    def img(i, folder=DEMO / "img"):
+        return {"color": FileImage.create(str(folder / f"{i:04d}.jpg"))}
+    gt = np.loadtxt(DEMO / "groundtruth_rect.txt")
+    x, y, w, h = gt[0]
+    p, c = _trax_session(tmp_path)
+    assert c.tracker_name == "rdt"
+    poly = Polygon.create([(x, y), (x + w, y), (x + w, y + h), (x, y + h)])
+    objs, _ = c.initialize(img(1), [(Rectangle.create(x, y, w, h), {}), (poly, {})], {})
+    assert [r.bounds() for r, _ in objs] == [(x, y, w, h)] * 2
+    objs, _ = c.frame(img(2), {}, [])
+    assert len(objs) == 2 and float(objs[0][1]["confidence"]) > 0
+    b = objs[0][0].bounds()
+    assert metrics.iou(np.array([b]), gt[1:2])[0] > 0.5
+    # TraX 4: a frame message that adds an object; the reply holds all three
+    objs, _ = c.frame(img(3), {}, [(Rectangle.create(50, 50, 20, 20), {})])
+    assert len(objs) == 3 and objs[2][0].bounds() == (50, 50, 20, 20)
+    objs2, _ = c.frame(img(4, tmp_path / "missing"), {}, [])      # unreadable: the last boxes
+    assert [r.bounds() for r, _ in objs2] == [r.bounds() for r, _ in objs]
+    c.quit()
+    assert p.wait(timeout=120) == 0
+    assert "keeping the last boxes" in (tmp_path / "server.err").read_text()
+    # an object that cannot be started ends the session, saying why
+    p, c = _trax_session(tmp_path)
+    with pytest.raises(TraxException, match="object 2 not started: box .* lies outside"):
+        c.initialize(img(1), [(Rectangle.create(x, y, w, h), {}), (Rectangle.create(5000, 5000, 10, 10), {})], {})
+    assert p.wait(timeout=120) == 1
+    err = (tmp_path / "server.err").read_text().splitlines()
+    assert [ln for ln in err if ln.startswith("rdt: error: object 2 not started")], err
 
 
 def test_vot_registry_lists_rdt():
@@ -241,3 +290,30 @@ def test_vot_toolkit_test_passes():
     log = r.stdout + r.stderr
     assert r.returncode == 0 and "Test concluded successfuly" in log, log[-3000:]
     assert "@@TRAX:state" in log
+
+
+def test_got10k_images_of_every_mode_paths_and_warm_up():
+    pytest.importorskip("got10k.trackers", reason="got10k not installed: pip install got10k six")
+    from PIL import Image
+    from rdt_jax.integrations.got10k import RDTTracker, _to_array
+    from rdt_jax.api import as_rgb_uint8
+    path = DEMO / "img" / "0001.jpg"
+    rgb = Image.open(path).convert("RGB")
+    grey = np.asarray(rgb.convert("L"), np.float64)
+    g16 = (grey * 257).astype(np.uint16)
+    for img in (Image.fromarray(g16), Image.fromarray(g16.astype(np.int32)),      # I;16, I
+                Image.fromarray((grey / 255).astype(np.float32))):                 # F in [0, 1]
+        a = as_rgb_uint8(_to_array(img))
+        assert a.shape == grey.shape + (3,) and abs(a[..., 0].mean() - grey.mean()) < 1.0, img.mode
+    np.testing.assert_array_equal(_to_array(str(path)), np.asarray(rgb))   # read_image=False
+    gt = np.loadtxt(DEMO / "groundtruth_rect.txt")
+    frames = [Image.open(DEMO / "img" / f"{i:04d}.jpg") for i in range(1, 5)]
+    warm = RDTTracker(matcher="ncc", variant="rand")
+    assert warm.is_deterministic                 # rand restarts from its seed at every init
+    a = warm.track([str(DEMO / "img" / f"{i:04d}.jpg") for i in range(1, 5)], gt[0])[0]
+    from rdt_jax.api import Tracker
+    cold = Tracker.from_pretrained(matcher="ncc", variant="rand")        # no warm-up
+    b = cold.track([np.asarray(f.convert("RGB")) for f in frames], gt[0])
+    np.testing.assert_array_equal(a, b)          # warming up changes no box
+    with pytest.raises(RuntimeError, match="init"):
+        Tracker.from_pretrained(matcher="ncc").warm_up(np.asarray(rgb))

@@ -7,13 +7,17 @@
     exp.run(RDTTracker(matcher="nanotrack"))
     exp.report(["RDT"])
 
-The toolkit hands PIL images (RGB) to ``init``/``update``; boxes are ``(x, y, w, h)``
-numpy arrays. ``got10k`` is optional (``pip install got10k six``: its datasets import six
+The toolkit hands PIL images (RGB; ``ExperimentVOT`` any mode, or the file's path with
+``read_image=False``) to ``init``/``update``; boxes are ``(x, y, w, h)`` numpy arrays. The
+step is compiled for a frame size inside ``init`` (``Tracker.warm_up``), so the toolkit's
+per-frame times hold tracking only. Every variant is deterministic (``rand`` restarts its
+random choices at every ``init``), so repeated runs are skipped. ``got10k`` is optional (``pip install got10k six``: its datasets import six
 without declaring it); importing this module without it raises ``ImportError`` saying how
 to install it.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -31,10 +35,21 @@ __all__ = ["RDTTracker"]
 
 
 def _to_array(image) -> np.ndarray:
-    """PIL image (any mode) or numpy array -> numpy array for ``Tracker``."""
+    """PIL image (any mode), an image file's path or a numpy array -> numpy array for
+    ``Tracker``. 16- and 32-bit PIL modes keep their range (``I;16`` and ``I`` up to 65535
+    as 16-bit, ``F`` as float: the API's rule), where ``convert("RGB")`` saturates them."""
     if isinstance(image, np.ndarray):
         return image
+    if isinstance(image, (str, Path)):
+        from rdt_jax import datasets
+        return datasets.read_frame(image)
     mode = getattr(image, "mode", None)
+    if mode is not None and (mode.startswith("I;16") or mode in ("I", "F")):
+        a = np.asarray(image)
+        if mode == "I":
+            a = np.clip(a, 0, 65535).astype(np.uint16) if a.size and a.max() > 255 else \
+                np.clip(a, 0, 255).astype(np.uint8)
+        return a
     if mode is not None and mode not in ("RGB", "L"):
         image = image.convert("RGB")
     return np.asarray(image)
@@ -57,11 +72,16 @@ class RDTTracker(_Got10kTracker):
             trk = Tracker.from_weights(kw.pop("weights"), matcher=matcher, variant=variant, **kw)
         else:
             trk = Tracker.from_pretrained(matcher=matcher, variant=variant, **kw)
-        super().__init__(name=name, is_deterministic=trk.config.variant != "rand")
+        super().__init__(name=name, is_deterministic=True)   # rand too: seeded at every init
         self.tracker = trk
+        self._warm = set()
 
     def init(self, image, box):
-        self.tracker.init(_to_array(image), np.asarray(box, np.float64))
+        img = _to_array(image)
+        self.tracker.init(img, np.asarray(box, np.float64))
+        if img.shape not in self._warm:           # compile now, not in a timed update
+            self.tracker.warm_up(img)
+            self._warm.add(img.shape)
 
     def update(self, image):
         return np.asarray(self.tracker.update(_to_array(image)), np.float64)

@@ -12,7 +12,14 @@ Protocol details:
 - the initial regions may be rectangles, polygons or masks: each becomes its axis-aligned
   bounding box; replies are rectangles with a ``confidence`` property (the chosen
   template's map peak).
-- several objects (VOTS multi-object stacks) get one tracker each, sharing the weights.
+- several objects (VOTS multi-object stacks) get one tracker each, sharing the weights;
+  objects a frame message adds (TraX 4) are started on that frame.
+- an object that cannot be started (an empty region, a box outside the image, an image that
+  cannot be decoded) ends the session with the reason (TraX's quit message), so the toolkit
+  records an error instead of a frozen box.
+- the toolkit's ``traxpython`` protocol starts ``python -m rdt_jax.integrations.vot`` from
+  vot-toolkit 0.9 on (``make vot-test`` pins it); older toolkits import the command instead,
+  which starts nothing: there, use ``command = from rdt_jax.integrations import vot; vot.main()``.
 - configuration by environment (``env_RDT_MATCHER = ncc`` in ``trackers.ini``):
   ``RDT_MATCHER``, ``RDT_VARIANT`` (default: the best shipped ones), ``RDT_WEIGHTS``.
 """
@@ -85,9 +92,25 @@ def serve(log: bool = False) -> int:
     from rdt_jax.errors import InputError
 
     trackers: List = []
-    alive: List[bool] = []
     boxes: List[Box] = []
     conf: List[float] = []
+
+    class _Refused(Exception):
+        pass
+
+    def start(frame, region, params):
+        """A tracker started on ``region`` in ``frame``, or ``_Refused`` saying why."""
+        b = region_to_box(region)
+        if frame is None:
+            raise _Refused("the frame that starts an object cannot be read")
+        if b is None:
+            raise _Refused(f"an empty {region.type} region")
+        trk = _make_tracker(params)
+        try:
+            trk.init(frame, b)
+        except InputError as e:
+            raise _Refused(str(e)) from None
+        return trk, b
 
     def reply(server):
         out = []
@@ -95,9 +118,13 @@ def serve(log: bool = False) -> int:
             out.append((Rectangle.create(*b), {"confidence": f"{c:.4f}"}))
         server.status(out)
 
-    with Server([Region.RECTANGLE, Region.POLYGON, Region.MASK], [Image.PATH],
-                tracker_name="rdt", tracker_description="RDT (JAX/Flax)",
-                tracker_family="rdt_jax", multiobject=True, log=log) as server:
+    server = Server([Region.RECTANGLE, Region.POLYGON, Region.MASK], [Image.PATH],
+                    tracker_name="rdt", tracker_description="RDT (JAX/Flax)",
+                    tracker_family="rdt_jax", multiobject=True, log=log)
+
+    def session():
+        """The request loop; returns None when the client quits, else the reason to end."""
+        nonlocal trackers, boxes, conf
         params = None
         while True:
             req = server.wait()
@@ -106,33 +133,37 @@ def serve(log: bool = False) -> int:
             try:
                 frame = datasets.read_frame(_image_path(req.image))
             except datasets.FrameError as e:
-                print(f"rdt: warning: {e}; keeping the last boxes", file=sys.stderr)
                 frame = None
+                if req.type != TraxStatus.INITIALIZE and not req.objects:
+                    print(f"rdt: warning: {e}; keeping the last boxes", file=sys.stderr)
             if req.type == TraxStatus.INITIALIZE:
-                trackers, alive, boxes, conf = [], [], [], []
-                for region, _props in req.objects:
-                    trk = _make_tracker(params)
-                    params = trk.params
-                    b = region_to_box(region)
-                    ok = frame is not None and b is not None
-                    if ok:
-                        try:
-                            trk.init(frame, b)
-                        except InputError as e:
-                            print(f"rdt: warning: object not tracked: {e}", file=sys.stderr)
-                            ok = False
-                    trackers.append(trk)
-                    alive.append(ok)
-                    boxes.append(b if b is not None else (0.0, 0.0, 0.0, 0.0))
-                    conf.append(1.0 if ok else 0.0)
-            elif frame is not None:
+                trackers, boxes, conf = [], [], []
+            else:                       # the objects' next frame
                 for k, trk in enumerate(trackers):
-                    if not alive[k]:
-                        continue
-                    boxes[k] = trk.update(frame)
-                    a = int(trk.info.chosen)
-                    conf[k] = float(trk.info.peaks[a])
+                    if frame is not None:
+                        boxes[k] = trk.update(frame)
+                        conf[k] = float(trk.info.peaks[int(trk.info.chosen)])
+            try:                        # the objects this message starts (all, or new ones)
+                for region, _props in req.objects or []:
+                    trk, b = start(frame, region, params)
+                    params = trk.params
+                    trackers.append(trk)
+                    boxes.append(b)
+                    conf.append(1.0)
+            except _Refused as e:
+                return f"object {len(trackers) + 1} not started: {e}"
             reply(server)
+
+    reason = None
+    try:
+        reason = session()
+    except Exception as e:          # a fault of ours: the toolkit is told why, then the traceback
+        server.quit(reason=f"{type(e).__name__}: {e}")
+        raise
+    server.quit(reason=reason)
+    if reason is not None:
+        print(f"rdt: error: {reason}", file=sys.stderr)
+        return 1
     return 0
 
 
