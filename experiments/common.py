@@ -129,7 +129,8 @@ def load_config(path: str, overrides):
         elif isinstance(cur, float) and isinstance(val, int) and not isinstance(val, bool):
             val = float(val)
         want = type(cur)
-        if cur is not None and not (type(val) is want or (want is tuple and isinstance(val, tuple))):
+        if cur is not None and val is not None and not (
+                type(val) is want or (want is tuple and isinstance(val, tuple))):
             raise InputError(f"{k}={v}: expected {want.__name__} (like the default {cur!r})")
         cfg[k] = val
     return cfg

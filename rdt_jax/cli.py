@@ -357,7 +357,7 @@ def cmd_eval(args) -> int:
     taken = set()       # the keys of ``failed``, known before they are reported (--jobs)
 
     def failure(p, e):  # this sequence only: its key in ``failed``, the error, the line
-        label = Path(p).name
+        label = datasets.sequence_name(p)     # Jogging.2, not groundtruth_rect.2.txt
         clash = where.get(label, p) != p or label in taken      # a second of the name
         k = str(p) if clash else label
         taken.add(k)

@@ -33,7 +33,8 @@ __all__ = [
     "DatasetError", "FrameError", "DatasetWarning", "SequenceLike", "Sequence",
     "VideoSequence", "read_frame", "parse_boxes", "load_otb", "load_vot", "load_got10k",
     "load_lasot", "load_uav123", "load_sequence", "find_sequences", "load_frames_only",
-    "detect_layout", "IMAGE_EXTS", "VIDEO_EXTS",
+    "detect_layout", "IMAGE_EXTS", "VIDEO_EXTS", "otb_targets", "load_uav123_annotation",
+    "sequence_name", "OTB_FIRST_FRAME",
 ]
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -579,9 +580,10 @@ def load_sequence(path: PathLike) -> Sequence:
     """Load one annotated sequence folder, detecting its layout (OTB: ``img/`` +
     ``groundtruth_rect.txt``; LaSOT: ``img/`` + ``groundtruth.txt``; GOT-10k: frames +
     ``groundtruth.txt`` + ``absence.label``/``meta_info.ini``; VOT: frames or ``color/`` +
-    ``groundtruth.txt``). UAV123 keeps annotations apart: use ``load_uav123``. ``path`` may
-    also be one target's annotation file of an OTB folder (``Jogging/groundtruth_rect.2.txt``),
-    as ``find_sequences`` lists two-target folders.
+    ``groundtruth.txt``). ``path`` may also be one target's annotation file of an OTB
+    folder (``Jogging/groundtruth_rect.2.txt``), as ``find_sequences`` lists two-target
+    folders, or an annotation file of a UAV123 root (``anno/UAV123/bike1.txt``,
+    ``load_uav123_annotation``); ``load_uav123`` takes any frame range.
     Raises ``DatasetError`` when the folder is missing or matches no layout."""
     d = Path(path)
     if not d.exists():
@@ -605,8 +607,8 @@ def find_sequences(root: PathLike) -> list[Path]:
     name (ties by full path). Hidden folders are skipped; sequence folders are not searched
     further. An OTB folder with two targets (Jogging, Skating2) is listed as its two
     annotation files, each a sequence for ``load_sequence``; so is every annotation file of
-    a UAV123 root (``anno/VERSION/*.txt`` beside ``data_seq/``). Raises ``DatasetError`` if
-    ``root`` does not exist."""
+    a UAV123 root's ``anno/UAV123`` (beside ``data_seq/``; ``ROOT/anno/UAV20L`` lists
+    that benchmark). Raises ``DatasetError`` if ``root`` does not exist."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"dataset root does not exist or is not a folder: {root}")
@@ -622,11 +624,17 @@ def find_sequences(root: PathLike) -> list[Path]:
         return targets(root)
     found: list[Path] = []
     seen: set[str] = set()
+    uav = []
     if (root / "anno").is_dir() and (root / "data_seq").is_dir():       # a UAV123 root
-        found += [p for v in sorted((root / "anno").iterdir()) if v.is_dir()
-                  for p in sorted(v.glob("*.txt"), key=_natural_key) if _uav123_frames_dir(p)]
+        # its UAV123 benchmark (anno/UAV123); UAV20L and others by their own folder
+        uav = [root / "anno" / "UAV123"] if (root / "anno" / "UAV123").is_dir() else \
+            sorted(v for v in (root / "anno").iterdir() if v.is_dir())
         for name in ("anno", "data_seq"):
             seen.add(os.path.realpath(root / name))
+    elif root.parent.name.lower() == "anno" and (root.parent.parent / "data_seq").is_dir():
+        uav = [root]                                       # ROOT/anno/UAV20L
+    found += [p for v in uav for p in sorted(v.glob("*.txt"), key=_natural_key)
+              if _uav123_frames_dir(p)]
     for cur, dirs, _files in os.walk(root, followlinks=True):
         real = os.path.realpath(cur)
         if real in seen:  # symlink loop
@@ -643,10 +651,23 @@ def find_sequences(root: PathLike) -> list[Path]:
             else:
                 keep.append(name)
         dirs[:] = keep
-    def name(p: Path) -> str:       # the sequence's name: folder, or OTB target, or UAV123 file
-        return p.name if not p.is_file() else p.parent.name if _OTB_GT_RE.match(p.name) else p.stem
+    return sorted(found, key=lambda p: (sequence_name(p), str(p)))
 
-    return sorted(found, key=lambda p: (name(p), str(p)))
+
+def sequence_name(path: PathLike) -> str:
+    """The name ``load_sequence(path)`` gives its sequence, without reading its frames: the
+    folder's, ``FOLDER.K`` for target K of a two-target OTB folder, a UAV123 annotation
+    file's stem."""
+    p = Path(path)
+    if p.is_file() and detect_layout(p) == "otb":
+        names = [t.name for t in otb_targets(p.parent)]
+        return f"{p.parent.name}.{names.index(p.name) + 1}" if len(names) > 1 and p.name in names \
+            else p.parent.name
+    if p.is_file():
+        return p.stem
+    if detect_layout(p) == "otb" and len(otb_targets(p)) > 1:
+        return f"{p.name}.1"
+    return p.name
 
 
 # --------------------------------------------------------------------------- frames only

@@ -511,7 +511,8 @@ def export(cfg, workdir, matcher, params, path: Path, **meta) -> Path:
 RESUMABLE_KEYS = ("num_steps", "max_minutes", "log_every", "ckpt_every", "keep_checkpoints",
                   "val_every", "val_batches", "track_every", "track_at_end", "track_max_frames",
                   "track_baseline", "track_settings", "track_use", "data_threads", "prefetch",
-                  "devices", "workdir", "cache_dir", "data_root")
+                  "devices", "workdir", "cache_dir", "data_root",
+                  "init_from")          # unread on a resume
 
 
 def check_config(cfg) -> None:
@@ -541,10 +542,12 @@ def check_config(cfg) -> None:
 
 
 def check_resume(workdir: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
-    """An ``InputError`` when ``workdir`` holds a run started with other settings than
-    ``cfg`` in any key but ``resumable`` (its ``config.json``)."""
+    """An ``InputError`` when ``workdir`` holds a checkpoint of a run started with other
+    settings than ``cfg`` in any key but ``resumable`` (its ``config.json``); a workdir
+    without one starts afresh."""
+    from rdt_jax.train_policy import has_checkpoint
     f = workdir / "config.json"
-    if not f.is_file():
+    if not f.is_file() or not has_checkpoint(workdir / "checkpoints"):
         return
     try:
         old = json.loads(f.read_text())
@@ -646,10 +649,11 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
                                start, end, result, stopper, hooks, max_steps, progress)
         except KeyboardInterrupt:      # a second signal, outside the steps
             mngr.wait_until_finished()
+            step = mngr.latest_step() or start
             mngr.close()
-            log.write(kind="info", step=start, time=time.time(), event="stop",
+            log.write(kind="info", step=step, time=time.time(), event="stop",
                       reason=signal.Signals(stopper.signum or signal.SIGINT).name)
-            result.update(stopped=signal.Signals(stopper.signum or signal.SIGINT).name,
+            result.update(step=step, stopped=signal.Signals(stopper.signum or signal.SIGINT).name,
                           params=None)
             return result
 

@@ -311,7 +311,7 @@ REWARDS = ("episode", "iou")
 ROLLOUT_MODES = ("auto", "map", "vmap")
 # keys a resumed run may change: how long it goes on, how often it saves, where it runs
 RESUMABLE_KEYS = ("episodes", "ckpt_every", "snapshot_every", "devices", "rollout_mode",
-                  "validation_sequences")
+                  "validation_sequences", "init_policy")     # init_policy: unread on a resume
 
 
 def check_config(cfg) -> None:
@@ -359,12 +359,18 @@ def check_config(cfg) -> None:
         raise InputError(str(e)) from None
 
 
+def has_checkpoint(folder: Path) -> bool:
+    """``folder`` (an Orbax checkpoint manager's) holds a finished checkpoint."""
+    return folder.is_dir() and any(p.is_dir() and p.name.isdigit() for p in folder.iterdir())
+
+
 def check_resume(work: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
-    """An ``InputError`` when ``work`` holds a run started with other settings than
-    ``cfg`` in any key but ``resumable`` (its ``config.json``): resuming would mix two
-    runs' settings, or fail on another shape."""
+    """An ``InputError`` when ``work`` holds a checkpoint of a run started with other
+    settings than ``cfg`` in any key but ``resumable`` (its ``config.json``): resuming would
+    mix two runs' settings, or fail on another shape. A workdir without a checkpoint (a run
+    that failed before its first update) starts afresh."""
     f = work / "config.json"
-    if not f.is_file():
+    if not f.is_file() or not has_checkpoint(work / "ckpt"):
         return
     try:
         old = json.loads(f.read_text())
@@ -436,7 +442,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             print("warning: no host random state saved with this checkpoint; the resumed run "
                   "draws other episodes than an uninterrupted one would")
         _truncate_log(work / "log.jsonl", int(ts.step))
-    stop = {"flag": False}
+    stop = {"flag": False, "abortable": False}
 
     def save(force=False):
         mgr.save(int(ts.step), args=ocp.args.StandardSave({"ts": ts, "episodes": episodes}),
@@ -444,7 +450,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
         _save_host_rng(work, int(ts.step), rs, keep=set(mgr.all_steps()))
 
     def handler(signum, frame):
-        if stop["flag"]:             # a second signal: abandon the rollout in progress
+        if stop["flag"] and stop["abortable"]:   # a second signal: abandon the rollout
             raise KeyboardInterrupt
         stop["flag"] = True
 
@@ -465,7 +471,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         while episodes < cfg.episodes and not stop["flag"]:
-            before = ts, episodes, recent, rs.get_state()   # restored if the update is abandoned
+            drawn = rs.get_state()          # restored if the rollout is abandoned
+            stop["abortable"] = True        # the update donates ts: only the rollout is abandoned
             try:
                 c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
                 tpl = jnp.asarray(template_starts(rs, c, starts, stale)) if stale > 0 else None
@@ -481,6 +488,8 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                                        gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
                                        rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl,
                                        mesh=mesh)
+                jax.block_until_ready(ro)
+                stop["abortable"] = False
                 if reward == "iou":      # exact per-state objective: several steps on one rollout
                     for k in range(iou_steps):
                         ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,
@@ -502,11 +511,12 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                 if snap and n_ro % snap == 0:   # weights files along the way (curves)
                     export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
                            episodes, cfg)
-            except KeyboardInterrupt:       # as if this update had not begun
-                ts, episodes, recent, drawn = before
+            except KeyboardInterrupt:       # in the rollout: as if this update had not begun
                 rs.set_state(drawn)
                 stop["flag"] = True
                 break
+            finally:
+                stop["abortable"] = False
     finally:
         bar.close()
         if int(ts.step) not in mgr.all_steps():

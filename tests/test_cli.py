@@ -319,6 +319,9 @@ def test_eval_reports_a_bad_sequence_and_scores_the_others(seqdir, tmp_path):
     shutil.copytree(seqdir / "syn1", root / "syn1")
     shutil.copytree(seqdir / "syn1", root / "bad")
     (root / "bad" / "groundtruth_rect.txt").write_text("nan,nan,nan,nan\n" * 25)
+    shutil.copytree(seqdir / "syn1", root / "Jog")            # two targets, the second bad
+    (root / "Jog" / "groundtruth_rect.txt").rename(root / "Jog" / "groundtruth_rect.1.txt")
+    (root / "Jog" / "groundtruth_rect.2.txt").write_text("nan,nan,nan,nan\n" * 25)
     shutil.copytree(seqdir / "syn1", root / "short")          # a loader warning is shown
     gt = (root / "short" / "groundtruth_rect.txt").read_text().splitlines()
     (root / "short" / "groundtruth_rect.txt").write_text("\n".join(gt[:10]) + "\n")
@@ -326,9 +329,10 @@ def test_eval_reports_a_bad_sequence_and_scores_the_others(seqdir, tmp_path):
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert "Traceback" not in r.stderr
     assert any(ln.startswith("rdt: error: bad:") and ln.endswith("(skipped)") for ln in r.stderr.splitlines()), r.stderr
+    assert any(ln.startswith("rdt: error: Jog.2:") for ln in r.stderr.splitlines()), r.stderr
     assert "rdt: warning: short: 25 frames but 10 ground-truth lines; using the first 10" in r.stderr.splitlines()
     s = json.loads((tmp_path / "o" / "ml" / "summary.json").read_text())
-    assert set(s["sequences"]) == {"syn1", "short"} and set(s["failed"]) == {"bad"}
+    assert set(s["sequences"]) == {"syn1", "short", "Jog.1"} and set(s["failed"]) == {"bad", "Jog.2"}
     assert 0.0 < s["auc"] <= 1.0
 
 

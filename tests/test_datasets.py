@@ -469,6 +469,15 @@ def test_two_target_folders_are_two_sequences_and_an_empty_file_is_none(tmp_path
     np.testing.assert_array_equal(seqs[2].gt, np.tile([9, 9, 3, 3], (4, 1)))
     np.testing.assert_array_equal(seqs[0].gt, D.parse_boxes(h / "groundtruth_rect.2.txt"))
     assert D.load_sequence(j).name == "Jogging.1"          # the folder: its first target
+    assert [D.sequence_name(p) for p in found] == [s.name for s in seqs]
+    assert D.sequence_name(j) == "Jogging.1" and D.sequence_name(h) == "Human4"
+    c = root / "Car"                             # groundtruth_rect.txt is target 1, then .1
+    write_frames(c / "img", 2)
+    (c / "groundtruth_rect.txt").write_text(boxes_text(2))
+    (c / "groundtruth_rect.1.txt").write_text(boxes_text(2))
+    cars = [p for p in D.find_sequences(root) if p.parent.name == "Car"]
+    assert [p.name for p in cars] == ["groundtruth_rect.txt", "groundtruth_rect.1.txt"]
+    assert [D.load_sequence(p).name for p in cars] == ["Car.1", "Car.2"]
     assert D.detect_layout(j / "groundtruth_rect.2.txt") == "otb"
     assert D.detect_layout(j / "img" / "0001.jpg") is None
     assert D.otb_targets(h) == [h / "groundtruth_rect.2.txt"]
@@ -522,13 +531,15 @@ def test_uav123_root_layout(tmp_path):
     (root / "anno" / "UAV20L").mkdir()
     (root / "anno" / "UAV20L" / "bike1.txt").write_text("1,2,5,6\n" * 4)   # frames in data_seq/UAV123
     (root / "anno" / "UAV123" / "ghost.txt").write_text("1,2,5,6\n")       # no frames: not listed
-    found = D.find_sequences(root)
+    found = D.find_sequences(root)              # the root's UAV123 benchmark, not UAV20L
     assert [p.relative_to(root).as_posix() for p in found] == [
-        "anno/UAV123/bike1.txt", "anno/UAV20L/bike1.txt", "anno/UAV123/bird1_2.txt"]
+        "anno/UAV123/bike1.txt", "anno/UAV123/bird1_2.txt"]
     s = D.load_sequence(found[0])
     assert (s.name, s.layout, len(s), s.valid.tolist()) == ("bike1", "uav123", 4, [True, False, True, True])
-    assert len(D.load_sequence(found[1])) == 4
-    assert D.detect_layout(found[2]) == "uav123"
+    long = D.find_sequences(root / "anno" / "UAV20L")                   # that benchmark alone
+    assert [p.relative_to(root).as_posix() for p in long] == ["anno/UAV20L/bike1.txt"]
+    assert len(D.load_sequence(long[0])) == 4 and D.sequence_name(long[0]) == "bike1"
+    assert D.detect_layout(found[1]) == "uav123"
     with pytest.raises(D.DatasetError, match=r"bird1_2: a UAV123 sub-sequence of .*bird1.*datasets\.load_uav123"):
-        D.load_sequence(found[2])
+        D.load_sequence(found[1])
     assert D.detect_layout(root / "anno" / "UAV123" / "ghost.txt") is None

@@ -306,6 +306,8 @@ def test_got10k_images_of_every_mode_paths_and_warm_up():
         a = as_rgb_uint8(_to_array(img))
         assert a.shape == grey.shape + (3,) and abs(a[..., 0].mean() - grey.mean()) < 1.0, img.mode
     np.testing.assert_array_equal(_to_array(str(path)), np.asarray(rgb))   # read_image=False
+    dark = Image.fromarray((g16 // 300).astype(np.int32))        # a 16-bit frame below 256
+    assert as_rgb_uint8(_to_array(dark)).max() <= 1              # not 257 times brighter
     gt = np.loadtxt(DEMO / "groundtruth_rect.txt")
     frames = [Image.open(DEMO / "img" / f"{i:04d}.jpg") for i in range(1, 5)]
     warm = RDTTracker(matcher="ncc", variant="rand")

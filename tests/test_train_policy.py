@@ -152,6 +152,7 @@ def test_bad_settings_are_refused_before_anything_is_written(tmp_path):
         with pytest.raises(InputError, match=msg):
             load_config(smoke, [override])
     assert load_config(smoke, ["lr=1"]).lr == 1.0 and load_config(smoke, ["canvas=[64, 48]"]).canvas == (64, 48)
+    assert load_config(smoke, ["init_policy=None"]).init_policy is None     # "no file", as before
     with pytest.raises(InputError, match="no config file"):
         load_config(str(tmp_path / "missing.py"), [])
 
@@ -181,3 +182,36 @@ def test_a_resume_with_other_settings_is_refused(tmp_path):
     r = train_policy.train(load_config(smoke, ["episodes=4", "snapshot_every=0"]), str(tmp_path / "run"),
                            str(data), progress=False)
     assert r["episodes"] == 4 and json.loads((tmp_path / "run" / "config.json").read_text())["episodes"] == 4
+
+
+def test_a_second_ctrl_c_abandons_the_rollout_but_not_an_update(tmp_path, monkeypatch):
+    """The update donates the training state, so only a rollout can be abandoned: a second
+    signal during a rollout stops at once (checkpoint and weights of the last update); one
+    during an update stops after it."""
+    import os
+    import signal
+    from rdt_jax import reinforce
+    data = _synthetic_data(tmp_path)
+    smoke = str(ROOT / "experiments/configs/policy_smoke.py")
+    for where, want_updates in (("rollout", 1), ("update", 1)):
+        real = getattr(reinforce, where)
+        calls = []
+
+        def twice(*a, real=real, where=where, **k):
+            calls.append(1)
+            out = real(*a, **k)
+            if (where == "rollout" and len(calls) == 2) or (where == "update" and len(calls) == 1):
+                os.kill(os.getpid(), signal.SIGINT)
+                os.kill(os.getpid(), signal.SIGINT)
+            return out
+        monkeypatch.setattr(reinforce, where, twice)
+        before = signal.getsignal(signal.SIGINT)
+        r = train_policy.train(load_config(smoke, ["episodes=6"]), str(tmp_path / where), str(data),
+                               progress=False)
+        monkeypatch.undo()
+        assert r["interrupted"] and r["updates"] == want_updates and r["episodes"] == 2, (where, r)
+        assert signal.getsignal(signal.SIGINT) is before
+        assert weights.load(r["weights"])[0]["updates"] == 1
+        rest = train_policy.train(load_config(smoke, ["episodes=6"]), str(tmp_path / where), str(data),
+                                  progress=False)
+        assert rest["episodes"] == 6 and not rest["interrupted"]     # resumed from update 1

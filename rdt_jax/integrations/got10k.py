@@ -36,8 +36,8 @@ __all__ = ["RDTTracker"]
 
 def _to_array(image) -> np.ndarray:
     """PIL image (any mode), an image file's path or a numpy array -> numpy array for
-    ``Tracker``. 16- and 32-bit PIL modes keep their range (``I;16`` and ``I`` up to 65535
-    as 16-bit, ``F`` as float: the API's rule), where ``convert("RGB")`` saturates them."""
+    ``Tracker``. 16- and 32-bit PIL modes keep their range (``I;16`` and ``I`` as 16-bit,
+    ``F`` as float: the API's rule), where ``convert("RGB")`` saturates them."""
     if isinstance(image, np.ndarray):
         return image
     if isinstance(image, (str, Path)):
@@ -46,9 +46,8 @@ def _to_array(image) -> np.ndarray:
     mode = getattr(image, "mode", None)
     if mode is not None and (mode.startswith("I;16") or mode in ("I", "F")):
         a = np.asarray(image)
-        if mode == "I":
-            a = np.clip(a, 0, 65535).astype(np.uint16) if a.size and a.max() > 255 else \
-                np.clip(a, 0, 255).astype(np.uint8)
+        if mode == "I":         # 16-bit data (PNG, TIFF), whatever one frame's range
+            a = np.clip(a, 0, 65535).astype(np.uint16)
         return a
     if mode is not None and mode not in ("RGB", "L"):
         image = image.convert("RGB")

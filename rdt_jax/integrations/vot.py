@@ -157,7 +157,7 @@ def serve(log: bool = False) -> int:
     reason = None
     try:
         reason = session()
-    except Exception as e:          # a fault of ours: the toolkit is told why, then the traceback
+    except BaseException as e:      # a fault of ours, or an interrupt: the toolkit is told why
         server.quit(reason=f"{type(e).__name__}: {e}")
         raise
     server.quit(reason=reason)
