@@ -76,11 +76,19 @@ def peer_entry(kind: str) -> Entry:
                  lambda: peers.OpenCVTracker(kind), f"opencv {cv2.__version__} {kind}")
 
 
-def run(entries, seq_paths, protocols, cache: benchmark.ResultCache, force=False, progress=True):
+def run(entries, seq_paths, protocols, cache: benchmark.ResultCache, force=False, progress=True,
+        failed=None):
     """Benchmark every entry on every sequence and protocol; returns ``{(name, protocol):
-    [SeqResult]}`` of what finished (Ctrl-C stops early, keeping it)."""
+    [SeqResult]}`` of what finished (Ctrl-C stops early, keeping it). A sequence that
+    cannot be loaded, or a run that cannot start (no valid first box), is reported on one
+    line, added to ``failed`` (a list of messages) and skipped; the others go on."""
     from tqdm import tqdm
     out = {}
+    failed = [] if failed is None else failed
+
+    def skip(msg):
+        failed.append(msg)
+        bar.write(f"bench: error: {msg} (skipped)", file=sys.stderr)
     total = len(entries) * len(protocols) * len(seq_paths)
     bar = tqdm(total=total, desc="benchmark", unit="seq", disable=not progress, dynamic_ncols=True)
     try:
@@ -90,9 +98,14 @@ def run(entries, seq_paths, protocols, cache: benchmark.ResultCache, force=False
             (d / "info.json").write_text(json.dumps(e.info(), indent=2))
             tracker = None
             for p in seq_paths:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", datasets.DatasetWarning)
-                    seq = datasets.load_sequence(p)
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", datasets.DatasetWarning)
+                        seq = datasets.load_sequence(p)
+                except datasets.DatasetError as err:
+                    skip(f"{e.name} {Path(p).name}: {err}")
+                    bar.update(len(protocols))
+                    continue
                 for proto in protocols:
                     bar.set_postfix_str(f"{e.name} {proto} {seq.name}")
 
@@ -100,9 +113,13 @@ def run(entries, seq_paths, protocols, cache: benchmark.ResultCache, force=False
                         nonlocal tracker
                         tracker = tracker or e.make()
                         return tracker
-                    r, cached = benchmark.cached_run(cache, make, seq, proto, e.name, e.key,
-                                                     force, e.use_gt)
-                    out.setdefault((e.name, proto), []).append((seq, r))
+                    try:
+                        r, cached = benchmark.cached_run(cache, make, seq, proto, e.name, e.key,
+                                                         force, e.use_gt)
+                    except (benchmark.BenchmarkError, datasets.DatasetError) as err:
+                        skip(f"{e.name} {proto} {seq.name}: {err}")
+                    else:
+                        out.setdefault((e.name, proto), []).append((seq, r))
                     bar.update(1)
     except KeyboardInterrupt:
         bar.close()
@@ -166,14 +183,18 @@ def main(argv=None) -> int:
     except (ValueError, RuntimeError, OSError) as e:
         print(f"bench: error: {e}", file=sys.stderr)
         return 2
+    failed = []
     try:
-        out = run(entries, paths, protocols, benchmark.ResultCache(a.cache), a.force)
+        out = run(entries, paths, protocols, benchmark.ResultCache(a.cache), a.force, failed=failed)
     except KeyboardInterrupt:
         return 130
     except (benchmark.BenchmarkError, datasets.DatasetError) as e:
         print(f"bench: error: {e}", file=sys.stderr)
         return 2
     print("\n".join(summary_lines(out, protocols)))
+    if failed:
+        print(f"bench: {len(failed)} run(s) skipped (errors above)", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -100,12 +100,17 @@ def build(a) -> Path:
     external = (benchmark.read_otb_results(a.external, set(names) | set(attr_names))
                 if a.external else {})
     every = trackers + sorted(external)
-    attr_trackers = a.attr_trackers or every
+    # published results always join the attribute plots (make report names its own trackers)
+    attr_trackers = list(a.attr_trackers) + [t for t in sorted(external) if t not in a.attr_trackers] \
+        if a.attr_trackers else every
     unknown = [t for t in attr_trackers if t not in every]
     if unknown:
         raise ReportError(f"--attr-trackers not among the trackers: {', '.join(unknown)}")
 
     collected = report.collect(cache, trackers, a.protocols, seqs, external)
+    if not collected:
+        raise ReportError("no results for the requested sequences: no tracker in the cache and "
+                          "no external result file matches them")
     attr_collected = report.collect_attributes(report.collect(
         cache, [t for t in attr_trackers if t in trackers], ["ope"], attr_seqs,
         {t: b for t, b in external.items() if t in attr_trackers}), attrs)
@@ -128,7 +133,7 @@ def main(argv=None) -> int:
     ap.add_argument("--attributes", default=str(ROOT.parent / "shared/data/otb_attributes.csv"))
     ap.add_argument("--attr-sequences", nargs="+", default=None,
                     help="default: every sequence of the attribute file under --data")
-    ap.add_argument("--attr-trackers", nargs="+", default=None, help="default: all trackers")
+    ap.add_argument("--attr-trackers", nargs="+", default=None, help="default: all trackers; published (--external) results are always added")
     ap.add_argument("--external", default=None, help="OTB-format results folder (OPE)")
     from experiments.common import DEFAULT_DATA
     ap.add_argument("--data", default=DEFAULT_DATA)

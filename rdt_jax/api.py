@@ -314,7 +314,10 @@ class Tracker:
 
     # ----- tracking -----------------------------------------------------------------
     def init(self, image, box: Sequence[float]) -> None:
-        """Start tracking ``box`` = ``(x, y, w, h)`` (pixels, top-left) in ``image``."""
+        """Start tracking ``box`` = ``(x, y, w, h)`` (pixels, top-left) in ``image``. A bad
+        image or box raises ``InputError`` and leaves no target (``update`` then asks for
+        ``init``), never the previous one."""
+        self.state, self.info = None, None
         img = as_rgb_uint8(image, self.color)
         b = check_box(box, img.shape[:2])
         self._size = img.shape[:2]
@@ -375,13 +378,18 @@ class Tracker:
         jax.block_until_ready(out)
 
     def track(self, frames: Iterable, box: Sequence[float], gt: Optional[np.ndarray] = None) -> np.ndarray:
-        """Track a whole sequence; returns ``(N, 4)`` boxes, the first being ``box``."""
+        """Track a whole sequence; returns ``(N, 4)`` boxes, the first being ``box``. ``gt``
+        (``oracle`` only) has a row per frame."""
+        if gt is not None and hasattr(frames, "__len__") and len(gt) < len(frames):
+            raise InputError(f"gt has {len(gt)} rows for {len(frames)} frames")
         out = []
         for i, frame in enumerate(frames):
             if i == 0:
                 self.init(frame, box)
                 out.append(np.asarray(box, np.float64))
             else:
+                if gt is not None and i >= len(gt):
+                    raise InputError(f"gt has {len(gt)} rows; frame {i} has none")
                 g = gt[i] if gt is not None else None
                 out.append(np.asarray(self.update(frame, g), np.float64))
         return np.stack(out) if out else np.zeros((0, 4))

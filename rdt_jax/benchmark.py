@@ -318,12 +318,19 @@ class ResultCache:
     @staticmethod
     def _read(z, tracker, protocol, sequence, key, digest) -> Optional[SeqResult]:
         meta = json.loads(str(z["meta"]))
+        if not isinstance(meta, dict):
+            return None
         if key is not None and meta.get("key") != key:
             return None
         if digest is not None and meta.get("sequence_digest") != digest:
             return None
         lens = z["lengths"].astype(int)
         tl = z["time_lengths"].astype(int)
+        n_runs = len(z["starts"])
+        if (len(lens) != n_runs or len(tl) != n_runs or len(z["init_boxes"]) != n_runs
+                or len(meta.get("labels", ())) != n_runs or int(lens.sum()) != len(z["boxes"])
+                or int(tl.sum()) != len(z["times"])):
+            return None                 # a file whose parts do not agree: recomputed
         cut = np.cumsum(lens)[:-1]
         boxes = np.split(z["boxes"], cut) if len(lens) else []
         times = np.split(z["times"], np.cumsum(tl)[:-1]) if len(tl) else []
@@ -393,12 +400,24 @@ def run_protocol(tracker, seq, protocol: str, name: str = "", key: str = "",
 
 
 def sequence_digest(seq) -> str:
-    """What tells two sequences of the same name apart in the cache: their length and
-    ground truth (a short hash)."""
+    """What tells two sequences of the same name apart in the cache, or one sequence before
+    and after its images changed: the length, the ground truth, and each frame file's name
+    and size (a video's size), as a short hash. File times are left out, so a copied
+    dataset keeps its results."""
     h = hashlib.sha1(str(len(seq)).encode())
     gt = getattr(seq, "gt", None)
     if gt is not None:
         h.update(np.ascontiguousarray(np.asarray(gt, np.float64)).tobytes())
+    frames = getattr(seq, "frames", None)
+    files = [f for f in frames if isinstance(f, (str, Path))] if isinstance(frames, (list, tuple)) else []
+    if not files and isinstance(getattr(seq, "path", None), (str, Path)):
+        files = [seq.path]               # a video file
+    for f in files:
+        try:
+            size = Path(f).stat().st_size
+        except (OSError, TypeError):
+            size = -1
+        h.update(f"{Path(f).name}:{size};".encode())
     return h.hexdigest()[:16]
 
 

@@ -139,6 +139,13 @@ def _all_frames(src: Path):
     return seq
 
 
+def _fps_text(fps: float) -> str:
+    """``12.3 fps``; ``fps n/a`` when nothing was timed (a sequence of one or two frames:
+    the first update, which compiles, is not counted)."""
+    import math
+    return f"{fps:.1f} fps" if math.isfinite(fps) else "fps n/a"
+
+
 def _check_writable_folder(folder: Path, what: str) -> None:
     """Before any tracking: ``folder`` can be written, or created where its nearest
     existing ancestor can be written. Tested by writing (then removing) a file there, since
@@ -197,11 +204,12 @@ def cmd_track(args) -> int:
     finally:
         bar.close()
     evaluation.write_boxes(out, res.boxes)
-    msg = f"{seq.name}: {len(res.boxes)} frames, {res.fps:.1f} fps -> {out}"
+    msg = f"{seq.name}: {len(res.boxes)} frames, {_fps_text(res.fps)} -> {out}"
     if getattr(seq, "gt", None) is not None and seq.valid.any():
         from rdt_jax import metrics
         sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
-        msg += f" (AUC {sc.auc:.3f}, P@20 {sc.precision20:.3f})"
+        msg += (f" (AUC {sc.auc:.3f}, P@20 {sc.precision20:.3f})" if sc.n_scored
+                else " (no ground truth after the first frame to score)")
     print(msg)
     if args.save_video:
         from rdt_jax import visualize
@@ -532,11 +540,13 @@ def cmd_demo(args) -> int:
     video = visualize.write_video(seq, res.boxes, out / f"{seq.name}.mp4", gt=seq.gt,
                                   label=trk.description)
     from rdt_jax import metrics
+    sc = None
     if getattr(seq, "gt", None) is not None and np.any(seq.valid):
         sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
-        print(f"AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  {res.fps:.1f} fps")
+    if sc is not None and sc.n_scored:
+        print(f"AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  {_fps_text(res.fps)}")
     else:
-        print(f"{res.fps:.1f} fps (no ground truth to score)")
+        print(f"{_fps_text(res.fps)} (no ground truth after the first frame to score)")
     print(f"boxes -> {out / (seq.name + '_boxes.txt')}\nstrip -> {strip}\nvideo -> {video}")
     return 0
 

@@ -110,7 +110,7 @@ def tracker_info(cache: benchmark.ResultCache, tracker: str) -> dict:
     """``ROOT/<tracker>/info.json`` with defaults (``name`` = ``label`` = tracker, ``kind``
     ``unknown``, empty ``description``). A file that is not a JSON object raises
     ``benchmark.BenchmarkError``."""
-    info = {"name": tracker, "label": tracker, "kind": "unknown", "description": ""}
+    info = {"name": tracker, "label": tracker, "kind": "unknown", "description": "", "key": ""}
     p = cache.path(tracker, "ope", "_").parents[1] / "info.json"   # ROOT/<tracker>/info.json
     if p.is_file():
         try:
@@ -145,7 +145,7 @@ def _entry(tracker: str, protocol: str, info: dict, seqs: Mapping[str, object],
     scores, missing, used = {}, {}, []
     for name, seq in seqs.items():
         r = results.get(name)
-        why = "not computed" if r is None else _misfit(r, seq)
+        why = "not computed" if r is None else r if isinstance(r, str) else _misfit(r, seq)
         if why:
             missing[name] = why
             continue
@@ -153,6 +153,19 @@ def _entry(tracker: str, protocol: str, info: dict, seqs: Mapping[str, object],
         used.append(r)
     return Entry(tracker, protocol, info["label"], info["kind"], tuple(seqs), scores, missing,
                  _aggregate(scores), benchmark.fps_of(used), info.get("description", ""))
+
+
+STALE = "stale: made by another version of the tracker or on other frames (make bench reruns it)"
+
+
+def _cached(cache: benchmark.ResultCache, tracker: str, protocol: str, seq, key: str):
+    """The cached result of ``tracker`` made with ``key`` (its ``info.json``'s; any when
+    empty) on this very sequence (``benchmark.sequence_digest``), or why there is none:
+    None when absent, ``STALE`` when another key or other frames made it."""
+    r = cache.load(tracker, protocol, seq.name, key or None, benchmark.sequence_digest(seq))
+    if r is None and cache.path(tracker, protocol, seq.name).is_file():
+        return STALE
+    return r
 
 
 def _as_mapping(seqs) -> Dict[str, object]:
@@ -165,7 +178,8 @@ def collect(cache: benchmark.ResultCache, trackers: Iterable[str], protocols: It
     """Score every cached result -> ``{tracker: {protocol: Entry}}``.
 
     Args:
-      cache: the result cache; results are loaded with ``key=None`` (any config).
+      cache: the result cache; results are loaded with the key the tracker's ``info.json``
+        records (any, without one) and for the sequence's frames; another one reads stale.
       trackers: cache tracker names (folders), in any order.
       protocols: subset of ``benchmark.PROTOCOLS``.
       seqs: ``{name: sequence}`` or an iterable of sequences (``.name``, ``.gt``,
@@ -180,7 +194,8 @@ def collect(cache: benchmark.ResultCache, trackers: Iterable[str], protocols: It
     out: Dict[str, Dict[str, Entry]] = {}
     for t in trackers:
         info = tracker_info(cache, t)
-        out[t] = {p: _entry(t, p, info, seqs, {s: cache.load(t, p, s) for s in seqs})
+        out[t] = {p: _entry(t, p, info, seqs, {s: _cached(cache, t, p, seq, info["key"])
+                                                 for s, seq in seqs.items()})
                   for p in protocols}
     for t, boxes in (external or {}).items():
         if t in out:
@@ -349,7 +364,14 @@ def _num(x: float, digits: int = 3) -> str:
     return f"{x:.{digits}f}" if math.isfinite(x) else DASH
 
 
+def _unusable(e: Entry) -> bool:
+    """``e`` has results, none usable (stale, or not fitting the sequence)."""
+    return bool(e.missing) and any(why != "not computed" for why in e.missing.values())
+
+
 def _cell(e: Optional[Entry], score: str) -> str:
+    if e is not None and not e.run and _unusable(e):
+        return "unusable"
     if e is None or not e.run:
         return DASH
     if not e.complete:
@@ -453,7 +475,8 @@ def write_report(out_dir, collected: Mapping[str, Mapping[str, Entry]],
     md += ["", "## OPE / TRE / SRE", "",
            "AUC = area under the success curve (mean over 21 overlap thresholds), P@20 = "
            "precision at 20 px. `incomplete k/n`: results for only k of the n sequences "
-           "(not averaged, not plotted); `—`: not run.", ""]
+           "(not averaged, not plotted); `unusable`: results that cannot be scored (the "
+           "notes say why); `—`: not run.", ""]
     md += _main_table(collected, protocols)
     md += ["", "fps (OPE): tracker updates per second of tracker time over all OPE runs; "
            "image decoding excluded, the first update of each run (initialisation) "
@@ -483,6 +506,9 @@ def write_report(out_dir, collected: Mapping[str, Mapping[str, Entry]],
         md += ["", "![attributes](attributes_ope.png)", ""]
     if "ope" in protocols:
         md += ["## Per-sequence OPE AUC", ""] + _sequence_table(collected) + [""]
+    reasons = [f"{e.label} {e.protocol.upper()} {s}: {why}" for by in collected.values()
+               for e in by.values() for s, why in e.missing.items() if why != "not computed"]
+    notes = list(notes or []) + (["Results left out: " + "; ".join(reasons)] if reasons else [])
     if notes:
         md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     path = out / "REPORT.md"

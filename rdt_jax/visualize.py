@@ -14,14 +14,19 @@ PRED = (0, 0, 255)   # BGR red
 GT = (0, 200, 0)     # BGR green
 
 
-def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "") -> np.ndarray:
-    """BGR copy of ``frame_rgb`` with the predicted box (red) and ground truth (green)."""
+def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "", scale: float = 1.0) -> np.ndarray:
+    """BGR copy of ``frame_rgb`` with the predicted box (red) and ground truth (green);
+    ``scale`` resizes the frame first (the boxes with it), so that lines and text keep
+    their width on a frame shown larger than it is."""
     img = swap_red_blue(np.asarray(frame_rgb))
+    if scale != 1.0:
+        size = (max(1, int(round(img.shape[1] * scale))), max(1, int(round(img.shape[0] * scale))))
+        img = cv2.resize(img, size, interpolation=cv2.INTER_LINEAR if scale > 1 else cv2.INTER_AREA)
     t = max(1, round(max(img.shape[:2]) / 300))
     if gt is not None and np.all(np.isfinite(gt)) and gt[2] > 0 and gt[3] > 0:
-        x, y, w, h = [int(round(v)) for v in gt]
+        x, y, w, h = [int(round(v * scale)) for v in gt]
         cv2.rectangle(img, (x, y), (x + w, y + h), GT, t)
-    x, y, w, h = [int(round(v)) for v in box]
+    x, y, w, h = [int(round(v * scale)) for v in box]
     cv2.rectangle(img, (x, y), (x + w, y + h), PRED, t)
     if text:
         cv2.putText(img, text, (4, 14 * t), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * t, (255, 255, 255), t)
@@ -29,13 +34,16 @@ def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "") -> np.ndarray:
 
 
 def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, label: str = "") -> Path:
-    """A row of ``n`` evenly spaced annotated frames, each ``height`` pixels high."""
-    idx = np.linspace(0, len(boxes) - 1, n).round().astype(int)
+    """A row of ``n`` evenly spaced annotated frames (fewer for a shorter sequence, each
+    frame once), each ``height`` pixels high, drawn at that size."""
+    m = min(len(boxes), len(seq))
+    idx = np.unique(np.linspace(0, m - 1, min(n, m)).round().astype(int))
     tiles = []
     for i in idx:
-        img = draw(seq.frame(int(i)), boxes[i], gt[i] if gt is not None else None, f"#{i + 1}")
-        s = height / img.shape[0]
-        tiles.append(cv2.resize(img, (max(1, int(img.shape[1] * s)), height)))
+        f = seq.frame(int(i))
+        tile = draw(f, boxes[i], gt[i] if gt is not None else None, f"#{i + 1}",
+                    scale=height / f.shape[0])
+        tiles.append(cv2.resize(tile, (tile.shape[1], height)) if tile.shape[0] != height else tile)
     strip = np.concatenate(tiles, axis=1)
     if label:
         bar = np.zeros((22, strip.shape[1], 3), np.uint8)
@@ -49,11 +57,13 @@ def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, 
 
 
 def write_video(seq, boxes, path: Path, gt=None, fps: float = 25.0, label: str = "") -> Path:
-    """An .mp4 (mp4v) of every frame with its boxes."""
+    """An .mp4 (mp4v) of every frame with its boxes. Frames are padded to even sides
+    (the encoder drops an odd last row or column) and to the first frame's size."""
     path.parent.mkdir(parents=True, exist_ok=True)
     first = seq.frame(0)
     h, w = first.shape[:2]
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    H, W = h + h % 2, w + w % 2
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (W, H))
     if not vw.isOpened():
         raise OSError(f"cannot write the video {path} (an .mp4 name in a writable folder)")
     try:
@@ -63,7 +73,11 @@ def write_video(seq, boxes, path: Path, gt=None, fps: float = 25.0, label: str =
                 f = seq.frame(i)
             except Exception:
                 continue
-            vw.write(draw(f, boxes[i], gt[i] if gt is not None else None, f"#{i + 1} {label}"))
+            img = draw(f, boxes[i], gt[i] if gt is not None else None, f"#{i + 1} {label}")
+            canvas = np.zeros((H, W, 3), np.uint8)
+            ch, cw = min(H, img.shape[0]), min(W, img.shape[1])
+            canvas[:ch, :cw] = img[:ch, :cw]
+            vw.write(canvas)
     finally:
         vw.release()
     return path

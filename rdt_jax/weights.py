@@ -84,7 +84,12 @@ def load(path):
         raise InputError(f"weights file {path} is corrupt or not an .npz file ({why})") from None
     if "__meta__" not in flat:
         raise InputError(f"weights file {path} has no __meta__ record (not an rdt-jax weights file)")
-    meta = json.loads(str(flat.pop("__meta__")))
+    try:
+        meta = json.loads(str(flat.pop("__meta__")))
+    except ValueError:
+        meta = None
+    if not isinstance(meta, dict):
+        raise InputError(f"weights file {path} has an unreadable __meta__ record (not an object of JSON)")
     if meta.get("format") != FORMAT:
         raise InputError(f"weights file {path} has format {meta.get('format')!r}, expected {FORMAT!r}")
     flat = {k: (v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in flat.items()}

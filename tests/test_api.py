@@ -341,3 +341,18 @@ def test_policy_weights_ask_for_rdt():
     assert Tracker.from_pretrained(matcher="ncc", policy_weights=pw).config.variant == "rdt"
     assert Tracker.from_pretrained(matcher="ncc").config.variant == "single"
     assert Tracker(matcher="ncc", seed=2 ** 32 - 1).seed == 2 ** 32 - 1
+
+
+def test_a_failed_init_leaves_no_target_and_gt_rows_are_checked(seq, ncc):
+    t = Tracker(matcher="ncc", variant="ml")
+    t.init(seq.frame(0), seq.gt[0])
+    t.update(seq.frame(1))
+    with pytest.raises(InputError, match="outside"):
+        t.init(seq.frame(2), (5000.0, 10.0, 20.0, 20.0))
+    with pytest.raises(RuntimeError, match="init"):       # not the previous target
+        t.update(seq.frame(3))
+    o = Tracker(matcher="ncc", variant="oracle")
+    frames = [seq.frame(i) for i in range(5)]
+    with pytest.raises(InputError, match="gt has 3 rows for 5 frames"):
+        o.track(frames, seq.gt[0], gt=seq.gt[:3])
+    assert o.track(frames, seq.gt[0], gt=seq.gt[:5]).shape == (5, 4)

@@ -183,6 +183,31 @@ def test_cache_tells_same_named_sequences_apart_and_survives_corrupt_files(tmp_p
         assert bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k")[1] is False
 
 
+def test_sequence_digest_covers_the_frames_and_odd_cache_files_are_recomputed(tmp_path):
+    import cv2
+    s = synthetic.make_sequence(2, n_frames=4, size=(64, 48), target_size=(10, 10), name="d")
+    synthetic.write_sequence(s, tmp_path / "a" / "d")
+    from rdt_jax import datasets
+    a = datasets.load_sequence(tmp_path / "a" / "d")
+    before = bm.sequence_digest(a)
+    import shutil
+    shutil.copytree(tmp_path / "a", tmp_path / "b")     # a copy (other times): the same
+    assert bm.sequence_digest(datasets.load_sequence(tmp_path / "b" / "d")) == before
+    f = a.frames[2]
+    cv2.imwrite(str(f), np.full((48, 64, 3), 255, np.uint8))     # another image, same boxes
+    assert bm.sequence_digest(datasets.load_sequence(tmp_path / "a" / "d")) != before
+    # cache files whose parts disagree, or whose meta is not an object: not results
+    cache = bm.ResultCache(tmp_path / "c")
+    r, _ = bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k")
+    p = cache.path("gt", "ope", a.name)
+    z = dict(np.load(p))
+    for bad in ({"meta": np.asarray("null")}, {"meta": np.asarray("[1, 2]")},
+                {"lengths": np.array([len(a) + 3])}, {"starts": np.array([0, 1])}):
+        np.savez(p.with_name("x.npz"), **{**z, **bad})
+        p.with_name("x.npz").replace(p)
+        assert cache.load("gt", "ope", a.name) is None, bad
+
+
 def test_external_otb_results(tmp_path):
     s = _seq(20)
     (tmp_path / "PubTracker").mkdir()
@@ -238,3 +263,11 @@ def test_bench_run_keeps_finished_results_on_ctrl_c(tmp_path):
     out = bench.run([entry], paths, ["ope"], cache, progress=False)    # resumes
     assert [r.sequence for _, r in out[("fake", "ope")]] == ["s0", "s1", "s2"]
     assert Boom.inits == 4                      # s0 came from the cache
+    # a sequence that cannot start, or cannot load, is skipped; the others are run
+    bad = tmp_path / "data" / "s1" / "groundtruth_rect.txt"
+    bad.write_text("nan,nan,nan,nan\n" * 25)
+    failed = []
+    out = bench.run([entry], paths + [tmp_path / "data" / "gone"], ["ope"], cache, progress=False,
+                    failed=failed, force=True)
+    assert [r.sequence for _, r in out[("fake", "ope")]] == ["s0", "s2"]
+    assert len(failed) == 2 and "s1" in failed[0] and "gone" in failed[1]

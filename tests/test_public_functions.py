@@ -859,6 +859,16 @@ class _ColourSeq:
         return f
 
 
+class _TinySeq:
+    """Two 24 x 16 frames."""
+
+    def __len__(self):
+        return 2
+
+    def frame(self, i):
+        return np.full((12, 18, 3), 90, np.uint8)
+
+
 def test_write_strip(tmp_path):
     boxes = np.tile([30.0, 20.0, 15.0, 15.0], (5, 1))     # clear of the "#i" text at the top left
     gt = np.tile([55.0, 35.0, 15.0, 15.0], (5, 1))
@@ -874,6 +884,15 @@ def test_write_strip(tmp_path):
     # half height: tiles 30 x 40; a label adds a 22-pixel bar
     q = visualize.write_strip(_ColourSeq(5), boxes, tmp_path / "s2.png", n=4, height=30, label="x")
     assert cv2.imread(str(q)).shape == (22 + 30, 4 * 40, 3)
+    # a sequence shorter than n: each frame once; a tiny frame is drawn at the tile's size
+    r = visualize.write_strip(_ColourSeq(3), boxes, tmp_path / "s3.png", n=6, height=60)
+    assert cv2.imread(str(r)).shape == (60, 3 * 80, 3)
+    tiny = visualize.write_strip(_TinySeq(), np.tile([8.0, 4.0, 6.0, 6.0], (2, 1)),
+                                 tmp_path / "tiny.png", n=6, height=180)
+    img = cv2.imread(str(tiny))
+    assert img.shape == (180, 2 * 270, 3)
+    inside = img[4 * 15 + 10: 10 * 15 - 10, 8 * 15 + 10: 14 * 15 - 10]      # inside the box
+    assert (inside == visualize.PRED).all(-1).mean() < 0.05           # a line, not a blob
 
 
 def _video_frames(path):
@@ -897,6 +916,14 @@ def test_write_video(tmp_path):
     # a frame that cannot be decoded is left out
     q = visualize.write_video(_ColourSeq(5, fail=[2]), boxes, tmp_path / "v2.mp4", gt=boxes)
     assert _video_frames(q) == (4, (80, 60))
+    # odd sides are padded to even ones, not cut (the encoder drops an odd row or column)
+    o = visualize.write_video(_TinySeq(), boxes[:2], tmp_path / "odd.mp4")
+    assert _video_frames(o) == (2, (18, 12))
+
+    class Odd(_ColourSeq):
+        def frame(self, i):
+            return super().frame(i)[:59, :79]
+    assert _video_frames(visualize.write_video(Odd(3), boxes[:3], tmp_path / "o2.mp4")) == (3, (80, 60))
 
 
 def test_drift_frames_changes_only_the_range_and_grows_with_strength():

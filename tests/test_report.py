@@ -22,7 +22,8 @@ def _save(cache, tracker, protocol, seq, shift=0.0):
     runs = benchmark.protocol_runs(protocol, seq)
     boxes = [np.asarray(seq.gt[r.start:], np.float64) + [shift, 0, 0, 0] for r in runs]
     times = [np.concatenate([[0.0], np.full(len(b) - 1, 0.01)]) for b in boxes]   # 100 fps
-    cache.save(benchmark.SeqResult(tracker, protocol, seq.name, runs, boxes, times, "k"))
+    cache.save(benchmark.SeqResult(tracker, protocol, seq.name, runs, boxes, times, "k"),
+               benchmark.sequence_digest(seq))
 
 
 def _info(cache, tracker, label, kind):
@@ -152,3 +153,30 @@ def test_cli_bad_argument_is_one_line(tmp_path):
     r = _cli("--protocols", "xyz")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert r.stderr.startswith("report: error:")
+
+
+def test_stale_results_are_unusable_and_say_why(bench, tmp_path):
+    """A result made by another version of the tracker (another key in its info.json) or on
+    other frames is not scored: its cell reads `unusable` and the notes give the reason."""
+    cache, seqs = bench
+    info = json.loads((cache.root / "shifted" / "info.json").read_text())
+    (cache.root / "shifted" / "info.json").write_text(json.dumps({**info, "key": "new-weights"}))
+    c = _collect(cache, seqs)
+    e = c["shifted"]["ope"]
+    assert not e.run and all(why == report.STALE for why in e.missing.values())
+    assert c["perfect"]["ope"].complete              # no key recorded: any result
+    text = report.write_report(tmp_path / "rep", c, None, "m", ["x"], date="d").read_text()
+    assert "| Shifted peer | peer | unusable | unusable |" in text
+    assert f"Shifted peer OPE {list(seqs)[0]}: stale" in text
+
+
+def test_cli_with_no_results_for_the_sequences_is_one_line(tmp_path):
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "ext" / "Pub").mkdir(parents=True)
+    (tmp_path / "ext" / "Pub" / "Elsewhere.txt").write_text("1,1,5,5\n")
+    s = synthetic.make_sequence(1, n_frames=5, size=(64, 48), target_size=(10, 10), name="Here")
+    synthetic.write_sequence(s, tmp_path / "data" / "Here")
+    r = _cli("--cache", str(tmp_path / "cache"), "--external", str(tmp_path / "ext"),
+             "--sequences", "Here", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "rep"))
+    assert r.returncode == 2 and r.stderr.startswith("report: error: no results"), r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

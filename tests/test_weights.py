@@ -51,3 +51,12 @@ def test_saved_files_are_as_readable_as_the_umask_allows(tmp_path):
     finally:
         os.umask(old)
     assert (f.stat().st_mode & 0o777) == 0o644          # not mkstemp's 0600
+
+
+def test_an_unreadable_meta_record_is_an_input_error(tmp_path):
+    import numpy as np
+    for meta in ("not json", "[1, 2]", "null"):
+        f = tmp_path / "w.npz"
+        np.savez(f, __meta__=np.asarray(meta), x=np.zeros(2))
+        with pytest.raises(InputError, match="unreadable __meta__"):
+            weights.load(f)
