@@ -164,13 +164,14 @@ REPORT_OURS_ATTR  ?= nanotrack-single nanotrack-ml ncc-ml
 REPORT_PEERS      ?= nanotrack csrt kcf mil mosse medianflow tld
 REPORT_PEERS_DEEP ?= nanotrack csrt kcf mosse medianflow
 EXTERNAL          ?=
+# a bench step that skips a run (one error line, exit 2) still lets the report be written: it marks what is missing
 report: $(STAMP) $(PEERS_STAMP)
-	$(PY) experiments/bench.py --ours $(REPORT_OURS) --protocols ope --sequences $(REPORT_SEQ)
-	$(PY) experiments/bench.py --ours $(REPORT_OURS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
-	$(PY) experiments/bench.py --ours $(REPORT_OURS_ATTR) --protocols ope --sequences ATTRIBUTED
-	$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences $(REPORT_SEQ)
-	$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
-	$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences ATTRIBUTED
+	-$(PY) experiments/bench.py --ours $(REPORT_OURS) --protocols ope --sequences $(REPORT_SEQ)
+	-$(PY) experiments/bench.py --ours $(REPORT_OURS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
+	-$(PY) experiments/bench.py --ours $(REPORT_OURS_ATTR) --protocols ope --sequences ATTRIBUTED
+	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences $(REPORT_SEQ)
+	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
+	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences ATTRIBUTED
 	$(PY) experiments/report.py --sequences $(REPORT_SEQ) --protocols ope tre sre \
 	  --trackers $(addprefix rdt-,$(REPORT_OURS)) $(addprefix cv2-,$(REPORT_PEERS)) \
 	  --attr-trackers $(addprefix rdt-,$(REPORT_OURS_ATTR)) $(addprefix cv2-,$(REPORT_PEERS)) \

@@ -76,6 +76,17 @@ def peer_entry(kind: str) -> Entry:
                  lambda: peers.OpenCVTracker(kind), f"opencv {cv2.__version__} {kind}")
 
 
+def _run_errors():
+    import cv2
+    from rdt_jax.errors import InputError
+    # as rdt eval's: loading, a first box outside the image, an undecodable frame
+    # (FrameError is a RuntimeError), an OpenCV peer's failed init
+    return (benchmark.BenchmarkError, datasets.DatasetError, InputError, RuntimeError, cv2.error)
+
+
+_RUN_ERRORS = _run_errors()
+
+
 def run(entries, seq_paths, protocols, cache: benchmark.ResultCache, force=False, progress=True,
         failed=None):
     """Benchmark every entry on every sequence and protocol; returns ``{(name, protocol):
@@ -116,7 +127,7 @@ def run(entries, seq_paths, protocols, cache: benchmark.ResultCache, force=False
                     try:
                         r, cached = benchmark.cached_run(cache, make, seq, proto, e.name, e.key,
                                                          force, e.use_gt)
-                    except (benchmark.BenchmarkError, datasets.DatasetError) as err:
+                    except _RUN_ERRORS as err:   # this run only: a bad first box or frame
                         skip(f"{e.name} {proto} {seq.name}: {err}")
                     else:
                         out.setdefault((e.name, proto), []).append((seq, r))

@@ -301,29 +301,34 @@ class ResultCache:
         return self.root / _safe(tracker) / check_protocol(protocol) / f"{_safe(sequence)}.npz"
 
     def load(self, tracker: str, protocol: str, sequence: str, key: Optional[str] = None,
-             digest: Optional[str] = None) -> Optional[SeqResult]:
-        """The cached result, or None when absent, unreadable (empty, truncated), made with
-        another key (``key=None`` accepts any) or on another sequence of the same name
-        (``digest``, from ``sequence_digest``; None accepts any)."""
+             digest: Optional[str] = None, legacy_digest: Optional[str] = None) -> Optional[SeqResult]:
+        """The cached result, or None when absent, unreadable (empty, truncated, parts that
+        disagree), made with another key (``key=None`` accepts any) or on another sequence
+        of the same name (``digest``, from ``sequence_digest``; None accepts any; a result
+        cached with the earlier digest is compared with ``legacy_digest``,
+        ``sequence_digest(seq, 1)``, and refused without it)."""
         p = self.path(tracker, protocol, sequence)
         if not p.is_file():
             return None
         try:
             with np.load(p, allow_pickle=False) as z:
-                return self._read(z, tracker, protocol, sequence, key, digest)
+                return self._read(z, tracker, protocol, sequence, key, digest, legacy_digest)
         except (OSError, EOFError, ValueError, KeyError, TypeError, json.JSONDecodeError,
                 zipfile.BadZipFile):
             return None
 
     @staticmethod
-    def _read(z, tracker, protocol, sequence, key, digest) -> Optional[SeqResult]:
+    def _read(z, tracker, protocol, sequence, key, digest, legacy_digest=None) -> Optional[SeqResult]:
         meta = json.loads(str(z["meta"]))
         if not isinstance(meta, dict):
             return None
         if key is not None and meta.get("key") != key:
             return None
-        if digest is not None and meta.get("sequence_digest") != digest:
-            return None
+        if digest is not None:
+            # a result cached with the earlier digest (boxes only) is checked against that one
+            want = digest if meta.get("digest_revision", 1) >= 2 else legacy_digest
+            if want is None or meta.get("sequence_digest") != want:
+                return None
         lens = z["lengths"].astype(int)
         tl = z["time_lengths"].astype(int)
         n_runs = len(z["starts"])
@@ -343,7 +348,8 @@ class ResultCache:
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(p.name + ".tmp.npz")
         meta = {"key": r.key, "labels": [u.label for u in r.runs], "tracker": r.tracker,
-                "sequence_digest": digest, "written": time.strftime("%Y-%m-%d %H:%M:%S")}
+                "sequence_digest": digest, "digest_revision": DIGEST_REVISION,
+                "written": time.strftime("%Y-%m-%d %H:%M:%S")}
         np.savez(tmp, meta=json.dumps(meta),
                  starts=np.array([u.start for u in r.runs], np.int64),
                  init_boxes=np.array([u.init_box for u in r.runs], np.float64).reshape(-1, 4),
@@ -399,15 +405,21 @@ def run_protocol(tracker, seq, protocol: str, name: str = "", key: str = "",
     return SeqResult(name, check_protocol(protocol), seq.name, runs, boxes, times, key)
 
 
-def sequence_digest(seq) -> str:
+DIGEST_REVISION = 2   # 2: the frame files too; 1 (results cached before 2026-12-20): boxes only
+
+
+def sequence_digest(seq, revision: int = DIGEST_REVISION) -> str:
     """What tells two sequences of the same name apart in the cache, or one sequence before
     and after its images changed: the length, the ground truth, and each frame file's name
     and size (a video's size), as a short hash. File times are left out, so a copied
-    dataset keeps its results."""
+    dataset keeps its results. ``revision=1`` is the earlier digest (length and ground truth
+    only), which results cached before the frames were covered carry."""
     h = hashlib.sha1(str(len(seq)).encode())
     gt = getattr(seq, "gt", None)
     if gt is not None:
         h.update(np.ascontiguousarray(np.asarray(gt, np.float64)).tobytes())
+    if revision < 2:
+        return h.hexdigest()[:16]
     frames = getattr(seq, "frames", None)
     files = [f for f in frames if isinstance(f, (str, Path))] if isinstance(frames, (list, tuple)) else []
     if not files and isinstance(getattr(seq, "path", None), (str, Path)):
@@ -429,7 +441,7 @@ def cached_run(cache: ResultCache, make_tracker: Callable[[], object], seq, prot
     absent, stale or ``force``."""
     digest = sequence_digest(seq)
     if not force:
-        r = cache.load(name, protocol, seq.name, key, digest)
+        r = cache.load(name, protocol, seq.name, key, digest, sequence_digest(seq, 1))
         if r is not None:
             return r, True
     r = run_protocol(make_tracker(), seq, protocol, name, key, use_gt, on_run)

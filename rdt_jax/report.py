@@ -156,15 +156,17 @@ def _entry(tracker: str, protocol: str, info: dict, seqs: Mapping[str, object],
 
 
 STALE = "stale: made by another version of the tracker or on other frames (make bench reruns it)"
+UNREADABLE = "unreadable cache file (make bench recomputes it)"
 
 
-def _cached(cache: benchmark.ResultCache, tracker: str, protocol: str, seq, key: str):
+def _cached(cache: benchmark.ResultCache, tracker: str, protocol: str, seq, key: str, digests):
     """The cached result of ``tracker`` made with ``key`` (its ``info.json``'s; any when
-    empty) on this very sequence (``benchmark.sequence_digest``), or why there is none:
-    None when absent, ``STALE`` when another key or other frames made it."""
-    r = cache.load(tracker, protocol, seq.name, key or None, benchmark.sequence_digest(seq))
+    empty) on this very sequence (``digests``: its ``benchmark.sequence_digest`` and the
+    earlier one), or why there is none: None when absent, ``STALE`` when another key or
+    other frames made it, ``UNREADABLE`` for a file that is not a result."""
+    r = cache.load(tracker, protocol, seq.name, key or None, *digests)
     if r is None and cache.path(tracker, protocol, seq.name).is_file():
-        return STALE
+        return STALE if cache.load(tracker, protocol, seq.name) is not None else UNREADABLE
     return r
 
 
@@ -192,9 +194,11 @@ def collect(cache: benchmark.ResultCache, trackers: Iterable[str], protocols: It
     protocols = [benchmark.check_protocol(p) for p in protocols]
     trackers = list(trackers)
     out: Dict[str, Dict[str, Entry]] = {}
+    digests = {s: (benchmark.sequence_digest(seq), benchmark.sequence_digest(seq, 1))
+               for s, seq in seqs.items()}          # once per sequence: it reads every file's size
     for t in trackers:
         info = tracker_info(cache, t)
-        out[t] = {p: _entry(t, p, info, seqs, {s: _cached(cache, t, p, seq, info["key"])
+        out[t] = {p: _entry(t, p, info, seqs, {s: _cached(cache, t, p, seq, info["key"], digests[s])
                                                  for s, seq in seqs.items()})
                   for p in protocols}
     for t, boxes in (external or {}).items():

@@ -36,7 +36,9 @@ def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "", scale: float = 1.0
 def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, label: str = "") -> Path:
     """A row of ``n`` evenly spaced annotated frames (fewer for a shorter sequence, each
     frame once), each ``height`` pixels high, drawn at that size."""
-    m = min(len(boxes), len(seq))
+    m = min(len(boxes), len(seq), len(gt) if gt is not None else len(boxes))
+    if m < 1:
+        raise ValueError("write_strip: no frame with a box to draw")
     idx = np.unique(np.linspace(0, m - 1, min(n, m)).round().astype(int))
     tiles = []
     for i in idx:
@@ -58,7 +60,8 @@ def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, 
 
 def write_video(seq, boxes, path: Path, gt=None, fps: float = 25.0, label: str = "") -> Path:
     """An .mp4 (mp4v) of every frame with its boxes. Frames are padded to even sides
-    (the encoder drops an odd last row or column) and to the first frame's size."""
+    (the encoder drops an odd last row or column); a later frame of another size is padded
+    or cropped to the first one's."""
     path.parent.mkdir(parents=True, exist_ok=True)
     first = seq.frame(0)
     h, w = first.shape[:2]

@@ -196,10 +196,22 @@ def test_sequence_digest_covers_the_frames_and_odd_cache_files_are_recomputed(tm
     f = a.frames[2]
     cv2.imwrite(str(f), np.full((48, 64, 3), 255, np.uint8))     # another image, same boxes
     assert bm.sequence_digest(datasets.load_sequence(tmp_path / "a" / "d")) != before
-    # cache files whose parts disagree, or whose meta is not an object: not results
+    # a result cached with the earlier digest (boxes only) is still used, for those boxes
     cache = bm.ResultCache(tmp_path / "c")
-    r, _ = bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k")
     p = cache.path("gt", "ope", a.name)
+    a = datasets.load_sequence(tmp_path / "a" / "d")
+    bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k", force=True)
+    z = dict(np.load(p))
+    import json
+    meta = json.loads(str(z["meta"]))
+    meta.pop("digest_revision")
+    np.savez(p.with_name("x.npz"), **{**z, "meta": np.asarray(json.dumps(
+        {**meta, "sequence_digest": bm.sequence_digest(a, 1)}))})
+    p.with_name("x.npz").replace(p)
+    assert bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k")[1] is True
+    assert cache.load("gt", "ope", a.name, "k", bm.sequence_digest(a)) is None   # no legacy digest given
+    # cache files whose parts disagree, or whose meta is not an object: not results
+    bm.cached_run(cache, lambda: _GTTracker(a), a, "ope", "gt", key="k", force=True)
     z = dict(np.load(p))
     for bad in ({"meta": np.asarray("null")}, {"meta": np.asarray("[1, 2]")},
                 {"lengths": np.array([len(a) + 3])}, {"starts": np.array([0, 1])}):
@@ -266,8 +278,9 @@ def test_bench_run_keeps_finished_results_on_ctrl_c(tmp_path):
     # a sequence that cannot start, or cannot load, is skipped; the others are run
     bad = tmp_path / "data" / "s1" / "groundtruth_rect.txt"
     bad.write_text("nan,nan,nan,nan\n" * 25)
+    (tmp_path / "data" / "s2" / "img" / "0001.jpg").write_bytes(b"\xff\xd8 not a jpeg")
     failed = []
     out = bench.run([entry], paths + [tmp_path / "data" / "gone"], ["ope"], cache, progress=False,
                     failed=failed, force=True)
-    assert [r.sequence for _, r in out[("fake", "ope")]] == ["s0", "s2"]
-    assert len(failed) == 2 and "s1" in failed[0] and "gone" in failed[1]
+    assert [r.sequence for _, r in out[("fake", "ope")]] == ["s0"]
+    assert len(failed) == 3 and "s1" in failed[0] and "0001.jpg" in failed[1] and "gone" in failed[2]

@@ -355,13 +355,13 @@ def test_weights_matcher_of_a_npy_file_is_none(tmp_path):
 def test_tracker_info_defaults_and_file(tmp_path):
     cache = benchmark.ResultCache(tmp_path)
     assert report.tracker_info(cache, "mine") == {"name": "mine", "label": "mine",
-                                                  "kind": "unknown", "description": ""}
+                                                  "kind": "unknown", "description": "", "key": ""}
     d = tmp_path / "a_b"                    # "a/b" is stored as a_b
     d.mkdir()
     (d / "info.json").write_text(json.dumps({"label": "Mine v2", "kind": "ours", "name": 5,
-                                             "description": None, "other": "x"}))
+                                             "description": None, "other": "x", "key": "abc"}))
     assert report.tracker_info(cache, "a/b") == {"name": "5", "label": "Mine v2",
-                                                 "kind": "ours", "description": ""}
+                                                 "kind": "ours", "description": "", "key": "abc"}
 
 
 @pytest.mark.parametrize("text, match", [("{not json", "not valid JSON"),

@@ -168,6 +168,10 @@ def test_stale_results_are_unusable_and_say_why(bench, tmp_path):
     text = report.write_report(tmp_path / "rep", c, None, "m", ["x"], date="d").read_text()
     assert "| Shifted peer | peer | unusable | unusable |" in text
     assert f"Shifted peer OPE {list(seqs)[0]}: stale" in text
+    broken = cache.path("perfect", "ope", list(seqs)[1])
+    broken.write_bytes(b"PK\x03\x04 truncated")
+    e = _collect(cache, seqs)["perfect"]["ope"]
+    assert e.missing == {list(seqs)[1]: report.UNREADABLE} and e.status == "incomplete 2/3"
 
 
 def test_cli_with_no_results_for_the_sequences_is_one_line(tmp_path):
