@@ -43,7 +43,7 @@ import numpy as np
 import optax
 from flax.training import train_state
 
-from rdt_jax import datasets, matchers, pairs, parallel, weights
+from rdt_jax import datasets, matchers, pairs, parallel, runs, weights
 from rdt_jax.errors import InputError
 
 Array = jax.Array
@@ -542,23 +542,8 @@ def check_config(cfg) -> None:
 
 
 def check_resume(workdir: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
-    """An ``InputError`` when ``workdir`` holds a checkpoint of a run started with other
-    settings than ``cfg`` in any key but ``resumable`` (its ``config.json``); a workdir
-    without one starts afresh."""
-    from rdt_jax.train_policy import has_checkpoint
-    f = workdir / "config.json"
-    if not f.is_file() or not has_checkpoint(workdir / "checkpoints"):
-        return
-    try:
-        old = json.loads(f.read_text())
-    except ValueError:
-        return
-    new = json.loads(cfg.to_json())
-    diff = [k for k in sorted(set(old) & set(new)) if k not in resumable and old[k] != new[k]]
-    if diff:
-        said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])
-        raise InputError(f"{workdir} holds a run started with {said}{' ...' if len(diff) > 4 else ''}; "
-                         f"resume it with its own settings, or give another --workdir")
+    """``runs.check_resume`` for a matching run (checkpoints in ``workdir/checkpoints``)."""
+    runs.check_resume(workdir, cfg, resumable, "checkpoints")
 
 
 def _final_done(workdir: Path, name: str, step: int) -> bool:

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rdt_jax import datasets, parallel, policy, reinforce, tracker, weights
+from rdt_jax import datasets, parallel, policy, reinforce, runs, tracker, weights
 from rdt_jax.api import matcher_for   # the matcher as its weights file was trained
 from rdt_jax.config import TrackerConfig
 from rdt_jax.errors import InputError
@@ -359,29 +359,9 @@ def check_config(cfg) -> None:
         raise InputError(str(e)) from None
 
 
-def has_checkpoint(folder: Path) -> bool:
-    """``folder`` (an Orbax checkpoint manager's) holds a finished checkpoint."""
-    return folder.is_dir() and any(p.is_dir() and p.name.isdigit() for p in folder.iterdir())
-
-
 def check_resume(work: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
-    """An ``InputError`` when ``work`` holds a checkpoint of a run started with other
-    settings than ``cfg`` in any key but ``resumable`` (its ``config.json``): resuming would
-    mix two runs' settings, or fail on another shape. A workdir without a checkpoint (a run
-    that failed before its first update) starts afresh."""
-    f = work / "config.json"
-    if not f.is_file() or not has_checkpoint(work / "ckpt"):
-        return
-    try:
-        old = json.loads(f.read_text())
-    except ValueError:
-        return
-    new = json.loads(cfg.to_json())
-    diff = [k for k in sorted(set(old) & set(new)) if k not in resumable and old[k] != new[k]]
-    if diff:
-        said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])
-        raise InputError(f"{work} holds a run started with {said}{' ...' if len(diff) > 4 else ''}; "
-                         f"resume it with its own settings, or give another --workdir")
+    """``runs.check_resume`` for a policy run (checkpoints in ``work/ckpt``)."""
+    runs.check_resume(work, cfg, resumable, "ckpt")
 
 
 def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:

@@ -257,16 +257,18 @@ def test_vot_server_over_trax_new_objects_and_refusals(tmp_path):
     assert len(objs) == 3 and objs[2][0].bounds() == (50, 50, 20, 20)
     objs2, _ = c.frame(img(4, tmp_path / "missing"), {}, [])      # unreadable: the last boxes
     assert [r.bounds() for r, _ in objs2] == [r.bounds() for r, _ in objs]
-    c.quit()
-    assert p.wait(timeout=120) == 0
-    assert "keeping the last boxes" in (tmp_path / "server.err").read_text()
-    # an object that cannot be started ends the session, saying why
-    p, c = _trax_session(tmp_path)
+    # a new start (two objects) whose second object cannot start ends the session, saying why
     with pytest.raises(TraxException, match="object 2 not started: box .* lies outside"):
-        c.initialize(img(1), [(Rectangle.create(x, y, w, h), {}), (Rectangle.create(5000, 5000, 10, 10), {})], {})
+        c.initialize(img(5), [(Rectangle.create(x, y, w, h), {}), (Rectangle.create(5000, 5000, 10, 10), {})], {})
     assert p.wait(timeout=120) == 1
     err = (tmp_path / "server.err").read_text().splitlines()
+    assert [ln for ln in err if "keeping the last boxes" in ln], err
     assert [ln for ln in err if ln.startswith("rdt: error: object 2 not started")], err
+    # and a client that quits ends it with 0
+    p, c = _trax_session(tmp_path)
+    c.initialize(img(1), [(Rectangle.create(x, y, w, h), {})], {})
+    c.quit()
+    assert p.wait(timeout=120) == 0
 
 
 def test_vot_registry_lists_rdt():

@@ -539,3 +539,22 @@ def test_load_sources_cache_dir_round_trip(seq_dir, tmp_path):
     np.testing.assert_array_equal(b.boxes, a.boxes)
     assert b.names == a.names and b.size == a.size and b.radius == a.radius
     assert len(sb) == len(sa) and all(np.array_equal(x, y) for x, y in zip(sb.images, sa.images))
+
+
+# =============================================================================== runs
+def test_run_folders_checkpoint_and_resume_check(tmp_path):
+    import ml_collections
+    from rdt_jax import runs
+    cfg = ml_collections.ConfigDict({"lr": 0.1, "episodes": 4, "seqs": ("a", "b")})
+    assert not runs.has_checkpoint(tmp_path / "ckpt")
+    (tmp_path / "config.json").write_text(cfg.to_json())
+    other = ml_collections.ConfigDict({"lr": 0.5, "episodes": 8, "seqs": ("a",)})
+    runs.check_resume(tmp_path, other, ["episodes"], "ckpt")      # no checkpoint: afresh
+    (tmp_path / "ckpt" / "tmp_3").mkdir(parents=True)               # unfinished: not one
+    assert not runs.has_checkpoint(tmp_path / "ckpt")
+    (tmp_path / "ckpt" / "3").mkdir()
+    assert runs.has_checkpoint(tmp_path / "ckpt")
+    with pytest.raises(InputError, match=r"started with lr=0.1 \(now 0.5\), seqs=\['a', 'b'\] \(now \['a'\]\)"):
+        runs.check_resume(tmp_path, other, ["episodes"], "ckpt")
+    runs.check_resume(tmp_path, ml_collections.ConfigDict({"lr": 0.1, "episodes": 8, "seqs": ("a", "b")}),
+                      ["episodes"], "ckpt")                          # only a resumable key differs

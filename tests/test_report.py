@@ -180,7 +180,9 @@ def test_cli_with_no_results_for_the_sequences_is_one_line(tmp_path):
     (tmp_path / "ext" / "Pub" / "Elsewhere.txt").write_text("1,1,5,5\n")
     s = synthetic.make_sequence(1, n_frames=5, size=(64, 48), target_size=(10, 10), name="Here")
     synthetic.write_sequence(s, tmp_path / "data" / "Here")
+    (tmp_path / "attrs.csv").write_text("sequence,SV\nHere,1\n")     # a fresh clone has no ../shared
     r = _cli("--cache", str(tmp_path / "cache"), "--external", str(tmp_path / "ext"),
-             "--sequences", "Here", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "rep"))
+             "--sequences", "Here", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "rep"),
+             "--attributes", str(tmp_path / "attrs.csv"))
     assert r.returncode == 2 and r.stderr.startswith("report: error: no results"), r.stderr
     assert len(r.stderr.strip().splitlines()) == 1

@@ -212,6 +212,13 @@ def test_a_second_ctrl_c_abandons_the_rollout_but_not_an_update(tmp_path, monkey
         assert r["interrupted"] and r["updates"] == want_updates and r["episodes"] == 2, (where, r)
         assert signal.getsignal(signal.SIGINT) is before
         assert weights.load(r["weights"])[0]["updates"] == 1
-        rest = train_policy.train(load_config(smoke, ["episodes=6"]), str(tmp_path / where), str(data),
-                                  progress=False)
-        assert rest["episodes"] == 6 and not rest["interrupted"]     # resumed from update 1
+    # the abandoned rollout's draws were put back: going on gives the uninterrupted run's episodes
+    rest = train_policy.train(load_config(smoke, ["episodes=4"]), str(tmp_path / "rollout"), str(data),
+                              progress=False)
+    one = train_policy.train(load_config(smoke, ["episodes=4"]), str(tmp_path / "one"), str(data),
+                             progress=False)
+    assert rest["episodes"] == 4 and not rest["interrupted"]
+    import json
+    seqs = [[json.loads(ln)["seq"] for ln in (tmp_path / d / "log.jsonl").read_text().splitlines()]
+            for d in ("rollout", "one")]
+    assert seqs[0] == seqs[1]

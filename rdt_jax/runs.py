@@ -1,0 +1,40 @@
+"""Run folders of the training loops: is there a checkpoint, and may a run be resumed with
+these settings."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Iterable
+
+from rdt_jax.errors import InputError
+
+__all__ = ["has_checkpoint", "check_resume"]
+
+
+def has_checkpoint(folder: Path) -> bool:
+    """``folder`` (an Orbax checkpoint manager's) holds a finished checkpoint."""
+    folder = Path(folder)
+    return folder.is_dir() and any(p.is_dir() and p.name.isdigit() for p in folder.iterdir())
+
+
+def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str) -> None:
+    """An ``InputError`` when ``work`` holds a checkpoint (in ``work/checkpoints``) of a run
+    started with other settings than ``cfg`` (a ConfigDict) in any key but ``resumable``,
+    as its ``config.json`` records them: resuming would mix two runs' settings, or fail on
+    another shape. A workdir without a checkpoint (a run that failed before its first save)
+    starts afresh."""
+    work = Path(work)
+    f = work / "config.json"
+    if not f.is_file() or not has_checkpoint(work / checkpoints):
+        return
+    try:
+        old = json.loads(f.read_text())
+    except ValueError:
+        return
+    new = json.loads(cfg.to_json())
+    keep = set(resumable)
+    diff = [k for k in sorted(set(old) & set(new)) if k not in keep and old[k] != new[k]]
+    if diff:
+        said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])
+        raise InputError(f"{work} holds a run started with {said}{' ...' if len(diff) > 4 else ''}; "
+                         f"resume it with its own settings, or give another --workdir")
