@@ -8,7 +8,25 @@ from typing import Iterable
 
 from rdt_jax.errors import InputError
 
-__all__ = ["has_checkpoint", "check_resume"]
+__all__ = ["has_checkpoint", "check_resume", "truncate_log"]
+
+
+def truncate_log(path: Path, step: int, key: str = "step") -> None:
+    """Drop the records of a JSONL log whose ``key`` (the step, or the update) is past
+    ``step``: written after the checkpoint a run resumes from, by a run killed before its
+    next one. Lines that are not such records are kept."""
+    path = Path(path)
+    if not path.is_file():
+        return
+    keep = []
+    for ln in path.read_text().splitlines():
+        try:
+            if int(json.loads(ln).get(key, 0)) > step:
+                continue
+        except (ValueError, AttributeError, TypeError):
+            pass
+        keep.append(ln)
+    path.write_text("".join(k + "\n" for k in keep))
 
 
 def has_checkpoint(folder: Path) -> bool:

@@ -338,19 +338,8 @@ class _Log:
         path.parent.mkdir(parents=True, exist_ok=True)
 
     def truncate(self, step: int) -> None:
-        """Drop the records of steps after ``step`` (written after the checkpoint a run
-        resumes from, by a run killed before its next one)."""
-        if not self.path.is_file():
-            return
-        keep = []
-        for ln in self.path.read_text().splitlines():
-            try:
-                if int(json.loads(ln).get("step", 0)) > step:
-                    continue
-            except (ValueError, AttributeError, TypeError):
-                pass
-            keep.append(ln)
-        self.path.write_text("".join(k + "\n" for k in keep))
+        """Drop the records of steps after ``step`` (``runs.truncate_log``)."""
+        runs.truncate_log(self.path, step, "step")
 
     def write(self, **rec):
         with open(self.path, "a") as f:

@@ -291,22 +291,6 @@ def _restore_host_rng(work: Path, step: int, rs: np.random.RandomState) -> bool:
     return True
 
 
-def _truncate_log(path: Path, step: int) -> None:
-    """Drop the log records of updates after ``step`` (written after the checkpoint a run
-    resumes from, by a run killed before its next one)."""
-    if not path.is_file():
-        return
-    keep = []
-    for ln in path.read_text().splitlines():
-        try:
-            if int(json.loads(ln).get("update", 0)) > step:
-                continue
-        except (ValueError, AttributeError, TypeError):
-            pass
-        keep.append(ln)
-    path.write_text("".join(k + "\n" for k in keep))
-
-
 REWARDS = ("episode", "iou")
 ROLLOUT_MODES = ("auto", "map", "vmap")
 # keys a resumed run may change: how long it goes on, how often it saves, where it runs
@@ -421,7 +405,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
         if not _restore_host_rng(work, int(mgr.latest_step()), rs):
             print("warning: no host random state saved with this checkpoint; the resumed run "
                   "draws other episodes than an uninterrupted one would")
-        _truncate_log(work / "log.jsonl", int(ts.step))
+        runs.truncate_log(work / "log.jsonl", int(ts.step), "update")
     stop = {"flag": False, "abortable": False}
 
     def save(force=False):

@@ -558,3 +558,12 @@ def test_run_folders_checkpoint_and_resume_check(tmp_path):
         runs.check_resume(tmp_path, other, ["episodes"], "ckpt")
     runs.check_resume(tmp_path, ml_collections.ConfigDict({"lr": 0.1, "episodes": 8, "seqs": ("a", "b")}),
                       ["episodes"], "ckpt")                          # only a resumable key differs
+
+
+def test_truncate_log_drops_records_past_the_step(tmp_path):
+    from rdt_jax import runs
+    f = tmp_path / "log.jsonl"
+    f.write_text('{"update": 1}\n{"update": 2}\nnot json\n{"update": 3, "x": 1}\n{"other": 9}\n')
+    runs.truncate_log(f, 2, "update")
+    assert f.read_text() == '{"update": 1}\n{"update": 2}\nnot json\n{"other": 9}\n'
+    runs.truncate_log(tmp_path / "missing.jsonl", 0)          # no file: nothing to do
