@@ -379,7 +379,9 @@ class Tracker:
 
     def track(self, frames: Iterable, box: Sequence[float], gt: Optional[np.ndarray] = None) -> np.ndarray:
         """Track a whole sequence; returns ``(N, 4)`` boxes, the first being ``box``. ``gt``
-        (``oracle`` only) has a row per frame."""
+        (read by ``oracle`` only, which needs a row per frame)."""
+        if self.config.variant != "oracle":
+            gt = None
         if gt is not None and hasattr(frames, "__len__") and len(gt) < len(frames):
             raise InputError(f"gt has {len(gt)} rows for {len(frames)} frames")
         out = []

@@ -356,3 +356,4 @@ def test_a_failed_init_leaves_no_target_and_gt_rows_are_checked(seq, ncc):
     with pytest.raises(InputError, match="gt has 3 rows for 5 frames"):
         o.track(frames, seq.gt[0], gt=seq.gt[:3])
     assert o.track(frames, seq.gt[0], gt=seq.gt[:5]).shape == (5, 4)
+    assert t.track(frames, seq.gt[0], gt=seq.gt[:3]).shape == (5, 4)   # ml reads no gt
