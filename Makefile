@@ -20,9 +20,10 @@ venv: $(STAMP)
 
 ## make test: the whole test suite (under 10 minutes on 2 CPU cores). XLA programs are
 ## cached on disk (.jax-cache/), so the many processes the suite starts (CLI tests, workers)
-## compile each jitted function once; delete the folder to start cold.
+## compile each jitted function once (every program, however quick to compile: a clean clone
+## ran the suite in 8:10 against 8:24-8:41 with a 0.2 s floor); delete the folder to start cold.
 test: $(STAMP)
-	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2 \
+	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
 	  $(PY) -m pytest -n 2 --dist worksteal --durations=15 tests
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
