@@ -24,10 +24,12 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from experiments.configs import splits  # noqa: E402
 from rdt_jax import benchmark, datasets, metrics  # noqa: E402
+from rdt_jax.errors import InputError  # noqa: E402
 
 
 ATTRIBUTES_CSV = ROOT.parent / "shared/data/otb_attributes.csv"
@@ -76,15 +78,9 @@ def peer_entry(kind: str) -> Entry:
                  lambda: peers.OpenCVTracker(kind), f"opencv {cv2.__version__} {kind}")
 
 
-def _run_errors():
-    import cv2
-    from rdt_jax.errors import InputError
-    # as rdt eval's: loading, a first box outside the image, an undecodable frame
-    # (FrameError is a RuntimeError), an OpenCV peer's failed init
-    return (benchmark.BenchmarkError, datasets.DatasetError, InputError, RuntimeError, cv2.error)
-
-
-_RUN_ERRORS = _run_errors()
+# a run that cannot start, as rdt eval's: loading, a first box outside the image, an
+# undecodable frame (FrameError is a RuntimeError), an OpenCV peer's failed init
+_RUN_ERRORS = (benchmark.BenchmarkError, datasets.DatasetError, InputError, RuntimeError, cv2.error)
 
 
 def run(entries, seq_paths, protocols, cache: benchmark.ResultCache, force=False, progress=True,

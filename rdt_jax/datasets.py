@@ -379,6 +379,13 @@ def otb_targets(seq_dir: PathLike) -> list[Path]:
     return [p for p in files if len(parse_boxes(p))]
 
 
+def _otb_target_name(d: Path, targets: list[Path], gt_file: Path) -> str:
+    """``FOLDER.K`` for target K of a folder with several targets, else the folder's name."""
+    names = [p.name for p in targets]
+    return f"{d.name}.{names.index(gt_file.name) + 1}" if len(names) > 1 and gt_file.name in names \
+        else d.name
+
+
 def load_otb(seq_dir: PathLike, annotation: Optional[PathLike] = None) -> Sequence:
     """OTB layout: ``seq_dir/img/*.jpg`` (or ``*.png``) and ``seq_dir/groundtruth_rect.txt``,
     or one file per target (``groundtruth_rect.1.txt``, ``.2`` ...).
@@ -399,16 +406,14 @@ def load_otb(seq_dir: PathLike, annotation: Optional[PathLike] = None) -> Sequen
     files = _otb_annotation_files(d)
     if not files:
         raise DatasetError(f"no groundtruth_rect.txt (or groundtruth_rect.1.txt) in {d}")
-    targets = [p for p in files if len(parse_boxes(p))]
+    targets = otb_targets(d)
     if annotation is not None:
         gt_file = Path(annotation)
         if gt_file.parent.resolve() != d.resolve() or gt_file.name not in {p.name for p in files}:
             raise DatasetError(f"{gt_file} is not an annotation file of {d}")
     else:
         gt_file = targets[0] if targets else files[0]
-    name = d.name
-    if len(targets) > 1 and gt_file.name in {p.name for p in targets}:
-        name = f"{d.name}.{[p.name for p in targets].index(gt_file.name) + 1}"
+    name = _otb_target_name(d, targets, gt_file)
     frames = _list_images(d / "img")
     if not frames:
         raise DatasetError(f"no frames (img/*.jpg or img/*.png) in {d}")
@@ -613,16 +618,17 @@ def find_sequences(root: PathLike) -> list[Path]:
     if not root.is_dir():
         raise DatasetError(f"dataset root does not exist or is not a folder: {root}")
 
-    def targets(p: Path) -> list[Path]:
-        if detect_layout(p) == "otb":
-            files = otb_targets(p)
-            if len(files) > 1:
-                return files
-        return [p]
+    def targets(p: Path, layout: str) -> list[tuple[str, Path]]:
+        """``(sequence_name, path)`` of each sequence of folder ``p``."""
+        files = otb_targets(p) if layout == "otb" else []
+        if len(files) > 1:
+            return [(f"{p.name}.{k}", f) for k, f in enumerate(files, 1)]
+        return [(p.name, p)]
 
-    if detect_layout(root):
-        return targets(root)
-    found: list[Path] = []
+    layout = detect_layout(root)
+    if layout:
+        return [p for _, p in targets(root, layout)]
+    found: list[tuple[str, Path]] = []
     seen: set[str] = set()
     uav = []
     if (root / "anno").is_dir() and (root / "data_seq").is_dir():       # a UAV123 root
@@ -633,7 +639,7 @@ def find_sequences(root: PathLike) -> list[Path]:
             seen.add(os.path.realpath(root / name))
     elif root.parent.name.lower() == "anno" and (root.parent.parent / "data_seq").is_dir():
         uav = [root]                                       # ROOT/anno/UAV20L
-    found += [p for v in uav for p in sorted(v.glob("*.txt"), key=_natural_key)
+    found += [(p.stem, p) for v in uav for p in sorted(v.glob("*.txt"), key=_natural_key)
               if _uav123_frames_dir(p)]
     for cur, dirs, _files in os.walk(root, followlinks=True):
         real = os.path.realpath(cur)
@@ -646,12 +652,13 @@ def find_sequences(root: PathLike) -> list[Path]:
             if name.startswith("."):
                 continue
             p = Path(cur) / name
-            if detect_layout(p):
-                found.extend(targets(p))
+            layout = detect_layout(p)
+            if layout:
+                found.extend(targets(p, layout))
             else:
                 keep.append(name)
         dirs[:] = keep
-    return sorted(found, key=lambda p: (sequence_name(p), str(p)))
+    return [p for _, p in sorted(found, key=lambda np_: (np_[0], str(np_[1])))]
 
 
 def sequence_name(path: PathLike) -> str:
@@ -660,14 +667,11 @@ def sequence_name(path: PathLike) -> str:
     file's stem."""
     p = Path(path)
     if p.is_file() and detect_layout(p) == "otb":
-        names = [t.name for t in otb_targets(p.parent)]
-        return f"{p.parent.name}.{names.index(p.name) + 1}" if len(names) > 1 and p.name in names \
-            else p.parent.name
+        return _otb_target_name(p.parent, otb_targets(p.parent), p)
     if p.is_file():
         return p.stem
-    if detect_layout(p) == "otb" and len(otb_targets(p)) > 1:
-        return f"{p.name}.1"
-    return p.name
+    targets = otb_targets(p) if detect_layout(p) == "otb" else []
+    return _otb_target_name(p, targets, targets[0]) if targets else p.name
 
 
 # --------------------------------------------------------------------------- frames only

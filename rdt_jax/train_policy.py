@@ -453,34 +453,33 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                                        rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl,
                                        mesh=mesh)
                 jax.block_until_ready(ro)
-                stop["abortable"] = False
-                if reward == "iou":      # exact per-state objective: several steps on one rollout
-                    for k in range(iou_steps):
-                        ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,
-                                                             store=k == 0)
-                else:
-                    ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
-                met = {k: float(v) for k, v in met.items()}
-                episodes += cfg.batch
-                recent = (recent + [met["success_rate"]])[-20:]
-                rec = {"update": int(ts.step), "episodes": episodes, "seq": c.name,
-                       "seconds": time.time() - t0, "wall": time.time() - t_start, **met}
-                log.write(json.dumps(rec) + "\n")
-                log.flush()
-                bar.update(cfg.batch)
-                bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
-                n_ro = episodes // cfg.batch          # rollouts so far (= updates, unless iou_steps > 1)
-                if n_ro % cfg.ckpt_every == 0:
-                    save()
-                if snap and n_ro % snap == 0:   # weights files along the way (curves)
-                    export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
-                           episodes, cfg)
             except KeyboardInterrupt:       # in the rollout: as if this update had not begun
                 rs.set_state(drawn)
                 stop["flag"] = True
                 break
             finally:
                 stop["abortable"] = False
+            if reward == "iou":      # exact per-state objective: several steps on one rollout
+                for k in range(iou_steps):
+                    ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,
+                                                         store=k == 0)
+            else:
+                ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
+            met = {k: float(v) for k, v in met.items()}
+            episodes += cfg.batch
+            recent = (recent + [met["success_rate"]])[-20:]
+            rec = {"update": int(ts.step), "episodes": episodes, "seq": c.name,
+                   "seconds": time.time() - t0, "wall": time.time() - t_start, **met}
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            bar.update(cfg.batch)
+            bar.set_postfix(succ=f"{np.mean(recent):.2f}", eps=f"{cfg.batch / rec['seconds']:.2f}/s")
+            n_ro = episodes // cfg.batch          # rollouts so far (= updates, unless iou_steps > 1)
+            if n_ro % cfg.ckpt_every == 0:
+                save()
+            if snap and n_ro % snap == 0:   # weights files along the way (curves)
+                export(work / "snapshots" / f"policy_{m.name}_ep{episodes:05d}.npz", m, ts, net,
+                       episodes, cfg)
     finally:
         bar.close()
         if int(ts.step) not in mgr.all_steps():

@@ -11,7 +11,8 @@ The toolkit hands PIL images (RGB; ``ExperimentVOT`` any mode, or the file's pat
 ``read_image=False``) to ``init``/``update``; boxes are ``(x, y, w, h)`` numpy arrays. The
 step is compiled for a frame size inside ``init`` (``Tracker.warm_up``), so the toolkit's
 per-frame times hold tracking only. Every variant is deterministic (``rand`` restarts its
-random choices at every ``init``), so repeated runs are skipped. ``got10k`` is optional (``pip install got10k six``: its datasets import six
+random choices at every ``init``), so repeated runs are skipped. ``got10k`` is optional
+(``pip install got10k six``: its datasets import six
 without declaring it); importing this module without it raises ``ImportError`` saying how
 to install it.
 """

@@ -124,7 +124,6 @@ def serve(log: bool = False) -> int:
 
     def session():
         """The request loop; returns None when the client quits, else the reason to end."""
-        nonlocal trackers, boxes, conf
         params = None
         while True:
             req = server.wait()
@@ -137,7 +136,8 @@ def serve(log: bool = False) -> int:
                 if req.type != TraxStatus.INITIALIZE and not req.objects:
                     print(f"rdt: warning: {e}; keeping the last boxes", file=sys.stderr)
             if req.type == TraxStatus.INITIALIZE:
-                trackers, boxes, conf = [], [], []
+                for state in (trackers, boxes, conf):
+                    state.clear()
             else:                       # the objects' next frame
                 for k, trk in enumerate(trackers):
                     if frame is not None:
