@@ -106,6 +106,26 @@ def template_starts(rs: np.random.RandomState, c: Canvas, starts: np.ndarray, st
     return out.astype(np.int32)
 
 
+def augment_canvas(rs: np.random.RandomState, c: Canvas, reverse_prob: float,
+                   flip_prob: float) -> Canvas:
+    """``c`` played backwards with probability ``reverse_prob`` and mirrored left-right
+    with probability ``flip_prob`` (``reverse_prob`` / ``flip_prob``: more distinct
+    episodes from the same training sequences; a reversed sequence starts from its last
+    appearance). Frames stay where they are (numpy or device arrays); a box ``x, y, w, h``
+    mirrors to ``W - x - w, y, w, h``."""
+    rev, flip = rs.rand() < reverse_prob, rs.rand() < flip_prob
+    if not (rev or flip):
+        return c
+    frames, gt = c.frames, np.array(c.gt, np.float32)
+    if rev:
+        frames, gt = frames[::-1], gt[::-1].copy()
+    if flip:
+        frames = frames[:, :, ::-1]
+        gt[:, 0] = frames.shape[2] - gt[:, 0] - gt[:, 2]
+    tag = "~" + "r" * rev + "f" * flip
+    return Canvas(c.name + tag, frames, gt)
+
+
 def drift_frames(rs: np.random.RandomState, frames: np.ndarray, lo: int, hi: int,
                  strength: float, knot: int = 40) -> np.ndarray:
     """A copy of ``frames`` whose appearance drifts over frames [lo, hi)
@@ -325,6 +345,8 @@ def check_config(cfg) -> None:
     need(float(cfg.lr) > 0, f"lr must be positive, got {cfg.lr}")
     need(0 < float(cfg.beta) <= 1, f"beta must be in (0, 1], got {cfg.beta}")
     need(float(cfg.get("appearance_drift", 0.0)) >= 0, "appearance_drift must be >= 0")
+    for k in ("reverse_prob", "flip_prob"):
+        need(0 <= float(cfg.get(k, 0.0)) <= 1, f"{k} must be in [0, 1], got {cfg.get(k)}")
     need(str(cfg.get("reward", "episode")) in REWARDS,
          f"reward must be one of {', '.join(REWARDS)}, not {cfg.get('reward')!r}")
     need(str(cfg.get("rollout_mode", "auto")) in ROLLOUT_MODES,
@@ -429,6 +451,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     stale = max(0, int(cfg.get("stale_initial", 0)))
     drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
     drift_kind = check_drift_kind(str(cfg.get("drift_kind", "colour")))
+    rev_p, flip_p = float(cfg.get("reverse_prob", 0.0)), float(cfg.get("flip_prob", 0.0))
     log = open(work / "log.jsonl", "a")
     bar = tqdm(total=cfg.episodes, initial=episodes, desc=f"policy/{m.name}", unit="ep",
                disable=not progress)
@@ -438,7 +461,16 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
             drawn = rs.get_state()          # restored if the rollout is abandoned
             stop["abortable"] = True        # the update donates ts: only the rollout is abandoned
             try:
-                c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
+                if rev_p > 0 or flip_p > 0:     # a sequence, perhaps reversed or mirrored
+                    c = augment_canvas(rs, seqs[rs.randint(len(seqs))], rev_p, flip_p)
+                    c, starts, lengths = sample_batch(rs, [c], cfg.batch, cfg.min_len, cfg.max_len)
+                    gt_c = gts.get(c.name)
+                    if gt_c is None:
+                        gt_c = parallel.replicate(jnp.asarray(c.gt), mesh)
+                        c = Canvas(c.name, parallel.replicate(c.frames, mesh), c.gt)
+                else:
+                    c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
+                    gt_c = gts[c.name]
                 tpl = jnp.asarray(template_starts(rs, c, starts, stale)) if stale > 0 else None
                 frames = c.frames
                 if drift > 0:
@@ -449,7 +481,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                 rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), int(ts.step))
                 t0 = time.time()
                 ro = reinforce.rollout(params._replace(policy=ts.params), frames,
-                                       gts[c.name], jnp.asarray(starts), jnp.asarray(lengths),
+                                       gt_c, jnp.asarray(starts), jnp.asarray(lengths),
                                        rng, m, tcfg, horizon, net, mode=mode, template_starts=tpl,
                                        mesh=mesh)
                 jax.block_until_ready(ro)

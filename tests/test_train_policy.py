@@ -52,13 +52,39 @@ def test_letterbox_keeps_boxes_on_the_target():
     assert train_policy.bucket(49) == 50 and train_policy.bucket(51) == 100 and train_policy.bucket(301) == 400
 
 
+def test_augment_canvas_reverses_and_mirrors_frames_with_their_boxes():
+    s = synthetic.make_sequence(4, n_frames=5, size=(64, 48), target_size=(10, 8))
+    c = train_policy.letterbox(s, (64, 48))
+    c.gt[2] = np.nan                                       # an invalid frame stays invalid
+    rs = np.random.RandomState(0)
+    assert train_policy.augment_canvas(rs, c, 0.0, 0.0) is c
+    r = train_policy.augment_canvas(rs, c, 1.0, 0.0)
+    assert r.name == c.name + "~r"
+    np.testing.assert_array_equal(r.frames, c.frames[::-1])
+    np.testing.assert_array_equal(r.gt, c.gt[::-1])
+    f = train_policy.augment_canvas(rs, c, 0.0, 1.0)
+    assert f.name == c.name + "~f" and f.frames.shape == c.frames.shape
+    np.testing.assert_array_equal(f.frames[:, :, 0], c.frames[:, :, -1])
+    x, y, w, h = c.gt[0]
+    np.testing.assert_allclose(f.gt[0], [64 - x - w, y, w, h])
+    # the mirrored box covers the mirrored target: the same pixels as the original box
+    xi, yi, wi, hi = (int(round(v)) for v in c.gt[0])
+    np.testing.assert_array_equal(c.frames[0, yi:yi + hi, xi:xi + wi][:, ::-1],
+                                  f.frames[0, yi:yi + hi, 64 - xi - wi:64 - xi])
+    assert np.isnan(f.gt[2]).all() and np.isnan(train_policy.augment_canvas(rs, c, 1.0, 1.0).gt[2]).all()
+    assert not np.isnan(c.gt[0]).any()                     # the input is left as it was
+
+
 def test_smoke_run_frame_iou_reward(tmp_path):
     data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"),
                       ["episodes=2", "reward=iou", "iou_steps=3", "policy_softmax=True",
-                       "iou_replay=4"])
+                       "iou_replay=4", "reverse_prob=1.0", "flip_prob=1.0"])
     r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
     assert r["episodes"] == 2 and r["updates"] == 3        # 3 optimiser steps on one rollout
+    import json
+    logged = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert logged and all(rec["seq"].endswith("~rf") for rec in logged)   # reversed and mirrored
     assert weights.load(r["weights"])[0]["policy_kwargs"]["softmax"] is True
     assert (tmp_path / "run" / "snapshots" / "policy_ncc_ep00002.npz").is_file()
 
@@ -127,7 +153,9 @@ def test_bad_settings_are_refused_before_anything_is_written(tmp_path):
                           ("rollout_mode=fast", "rollout_mode must be one of"),
                           ("canvas=(5, 5)", "canvas must be"),
                           ("pool_size=0", "pool_size must be"),
-                          ("seed=-1", "seed must be in")]:
+                          ("seed=-1", "seed must be in"),
+                          ("flip_prob=1.5", r"flip_prob must be in \[0, 1\]"),
+                          ("reverse_prob=-0.1", "reverse_prob must be in")]:
         cfg = load_config(smoke, [override])
         with pytest.raises(InputError, match=msg):
             train_policy.train(cfg, str(tmp_path / "run"), str(tmp_path), progress=False)
