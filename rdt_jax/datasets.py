@@ -34,6 +34,7 @@ __all__ = [
     "VideoSequence", "read_frame", "parse_boxes", "load_otb", "load_vot", "load_got10k",
     "load_lasot", "load_uav123", "load_sequence", "find_sequences", "load_frames_only",
     "detect_layout", "IMAGE_EXTS", "VIDEO_EXTS", "otb_targets", "load_uav123_annotation",
+    "uav123_frame_table",
     "sequence_name", "OTB_FIRST_FRAME",
 ]
 
@@ -510,6 +511,9 @@ def load_uav123(frames_dir: PathLike, anno_file: PathLike, start: int = 1,
     frames = _list_images(d)
     if not frames:
         raise DatasetError(f"no frames (*.jpg) in {d}")
+    if start > len(frames):
+        raise DatasetError(f"{name or anno.stem}: its frames start at {start}, but {d} has "
+                           f"{len(frames)}")
     frames = frames[max(start, 1) - 1:end]
     return _assemble(name or anno.stem, frames, parse_boxes(anno), "uav123", d)
 
@@ -534,20 +538,41 @@ def _uav123_frames_dir(anno: Path) -> Optional[Path]:
     return None
 
 
+UAV123_TABLE = Path(__file__).resolve().parent / "assets" / "uav123_frames.json"
+_uav_table_cache: dict = {}
+
+
+def uav123_frame_table() -> dict:
+    """The UAV123 benchmark's frame table: ``{"UAV123": {name: (folder, start, end)},
+    "UAV20L": ...}``, 1-based inclusive frame ranges inside ``data_seq/UAV123/folder``
+    (the got10k toolkit's ``uav123.json``, MIT; ``rdt_jax/LICENSES/NOTICE``)."""
+    if not _uav_table_cache:
+        import json
+        raw = json.loads(UAV123_TABLE.read_text())
+        _uav_table_cache.update({v: {k: (e[0], int(e[1]), int(e[2])) for k, e in t.items()}
+                                 for v, t in raw.items()})
+    return _uav_table_cache
+
+
 def load_uav123_annotation(anno_file: PathLike) -> Sequence:
     """One sequence of a UAV123 root (``anno/UAV123/NAME.txt`` beside
-    ``data_seq/UAV123/NAME/``), as ``find_sequences`` lists them. A sub-sequence that
-    shares its frame folder with others (``bird1_2`` in ``bird1/``) starts at a frame only
-    the benchmark's own table gives: it is refused with a message naming
+    ``data_seq/UAV123/NAME/``), as ``find_sequences`` lists them. A sequence of the
+    benchmark's table (``uav123_frame_table``: UAV123 and UAV20L) reads its frame range
+    from it, so a sub-sequence that shares its frame folder with others (``bird1_2``, frames
+    775-1477 of ``bird1/``) starts where it should; one outside the table takes its whole
+    folder, and a sub-sequence outside it is refused with a message naming
     ``load_uav123(frames_dir, anno_file, start, end)``, which takes the range."""
     anno = Path(anno_file)
     d = _uav123_frames_dir(anno)
     if d is None:
         raise DatasetError(f"no frame folder data_seq/{anno.parent.name}/{anno.stem} for {anno}")
+    entry = uav123_frame_table().get(anno.parent.name.upper(), {}).get(anno.stem)
+    if entry is not None and entry[0] == d.name:
+        return load_uav123(d, anno, entry[1], entry[2])
     if d.name != anno.stem:
-        raise DatasetError(f"{anno.stem}: a UAV123 sub-sequence of {d}, whose frame range the "
-                           "folders do not give; load it with datasets.load_uav123(frames_dir, "
-                           "anno_file, start, end)")
+        raise DatasetError(f"{anno.stem}: a UAV123 sub-sequence of {d} outside the benchmark's "
+                           "frame table, whose frame range the folders do not give; load it "
+                           "with datasets.load_uav123(frames_dir, anno_file, start, end)")
     return load_uav123(d, anno)
 
 

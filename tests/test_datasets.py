@@ -540,6 +540,32 @@ def test_uav123_root_layout(tmp_path):
     assert [p.relative_to(root).as_posix() for p in long] == ["anno/UAV20L/bike1.txt"]
     assert len(D.load_sequence(long[0])) == 4 and D.sequence_name(long[0]) == "bike1"
     assert D.detect_layout(found[1]) == "uav123"
-    with pytest.raises(D.DatasetError, match=r"bird1_2: a UAV123 sub-sequence of .*bird1.*datasets\.load_uav123"):
+    # bird1_2 is frames 775-1477 of bird1/ in the benchmark's table: this bird1 has 3
+    with pytest.raises(D.DatasetError, match=r"bird1_2: its frames start at 775, but .*bird1 has 3"):
         D.load_sequence(found[1])
     assert D.detect_layout(root / "anno" / "UAV123" / "ghost.txt") is None
+    # a sub-sequence outside the table is refused with the loader that takes a range
+    (root / "anno" / "UAV123" / "bird1_9.txt").write_text("1,2,5,6\n")
+    with pytest.raises(D.DatasetError, match=r"bird1_9: a UAV123 sub-sequence of .*bird1 outside the "
+                                             r"benchmark's frame table.*datasets\.load_uav123"):
+        D.load_sequence(root / "anno" / "UAV123" / "bird1_9.txt")
+
+
+def test_uav123_sub_sequences_take_their_frames_from_the_benchmark_table(tmp_path, monkeypatch):
+    t = D.uav123_frame_table()
+    assert len(t["UAV123"]) == 123 and len(t["UAV20L"]) == 20
+    assert t["UAV123"]["bird1_2"] == ("bird1", 775, 1477) and t["UAV123"]["car1_3"] == ("car1", 1627, 2629)
+    assert t["UAV20L"]["bike1"] == ("bike1", 1, 3085)
+    assert all(1 <= s <= e for v in t.values() for _, s, e in v.values())
+    root = tmp_path / "Dataset_UAV123"
+    write_frames(root / "data_seq" / "UAV123" / "bird1", 5, names=[f"{i:06d}.jpg" for i in range(1, 6)])
+    (root / "anno" / "UAV123").mkdir(parents=True)
+    (root / "anno" / "UAV123" / "bird1_2.txt").write_text("1,2,5,6\n3,4,5,6\n")
+    (root / "anno" / "UAV123" / "bird1_1.txt").write_text("1,2,5,6\n" * 2)
+    monkeypatch.setitem(t, "UAV123", {"bird1_1": ("bird1", 1, 2), "bird1_2": ("bird1", 3, 4)})
+    s = D.load_sequence(root / "anno" / "UAV123" / "bird1_2.txt")
+    assert (s.name, len(s)) == ("bird1_2", 2)
+    assert [Path(f).name for f in s.frames] == ["000003.jpg", "000004.jpg"]
+    np.testing.assert_array_equal(s.gt[1], [3, 4, 5, 6])
+    s1 = D.load_sequence(root / "anno" / "UAV123" / "bird1_1.txt")
+    assert [Path(f).name for f in s1.frames] == ["000001.jpg", "000002.jpg"]
