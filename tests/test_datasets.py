@@ -569,3 +569,14 @@ def test_uav123_sub_sequences_take_their_frames_from_the_benchmark_table(tmp_pat
     np.testing.assert_array_equal(s.gt[1], [3, 4, 5, 6])
     s1 = D.load_sequence(root / "anno" / "UAV123" / "bird1_1.txt")
     assert [Path(f).name for f in s1.frames] == ["000001.jpg", "000002.jpg"]
+
+
+def test_uav123_frame_table_is_the_got10k_toolkits():
+    got10k = pytest.importorskip("got10k.datasets")
+    import json
+    theirs = json.loads((Path(got10k.__file__).parent / "uav123.json").read_text())
+    ours = D.uav123_frame_table()
+    assert set(ours) == set(theirs)
+    for v, table in theirs.items():
+        assert ours[v] == {k: (e["folder_name"], e["start_frame"], e["end_frame"])
+                           for k, e in table.items()}
