@@ -28,7 +28,7 @@ test: $(STAMP)
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
 demo: $(STAMP)
-	$(RDT) demo $(if $(SEQ),--seq $(SEQ)) --output-dir $(OUT)/demo
+	$(RDT) demo $(if $(SEQ),--seq "$(SEQ)") --output-dir $(OUT)/demo
 
 ## make eval [VARIANT=ml MATCHER=ncc JOBS=2]: one-pass evaluation on ../shared/data (JOBS: worker processes)
 VARIANT ?=

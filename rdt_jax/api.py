@@ -145,7 +145,7 @@ def matcher_for(name: str, path=None) -> matchers.Matcher:
     """The matcher ``name``, rebuilt with the constructor arguments its weights file
     (``path``, else the shipped one) stores, so a file trained with non-default options
     (e.g. ``xcorr_nano`` with ``head_kind="dw"``) loads into the network it was trained on."""
-    p = Path(path) if path else default_weights(name)
+    p = weights.resolve(path) if path else default_weights(name)
     kw = {}
     if p is not None and p.is_file():
         try:
@@ -238,8 +238,8 @@ class Tracker:
             meta, policy_params, unreadable = {}, None, e
         name = matcher or meta.get("matcher")
         if name is None:
-            if not Path(weights).is_file():
-                raise InputError(f"weights file not found: {weights}")
+            if not weights_io.resolve(weights).is_file():
+                raise weights_io.not_found(weights)
             if unreadable is not None and not weights_io.is_foreign_npz(weights):
                 raise unreadable            # corrupt, or not an .npz file at all
             raise InputError(f"weights file {weights} does not say which matcher it is for: "
@@ -252,7 +252,7 @@ class Tracker:
         m = self.matcher
         m_params, p_params, p_file = None, None, None
         given = path is not None
-        path = Path(path) if path else default_weights(m.name)
+        path = weights.resolve(path) if path else default_weights(m.name)
         if given and hasattr(m, "pretrained_params") and weights.is_foreign_npz(path):
             try:                                     # the matcher's own converted file
                 m_params = m.pretrained_params(path)
@@ -291,7 +291,7 @@ class Tracker:
                                           + f"{m.name} with RANDOM weights (none shipped)")
         elif m.learned and path is not None:   # (a converted foreign file was checked by its loader)
             weights.check_like(path, m.export_params(m.init_params(k_m)), m_params, "matcher")
-        policy_path = Path(policy_path) if policy_path else (
+        policy_path = weights.resolve(policy_path) if policy_path else (
             None if p_params is not None else default_policy(m.name))
         if policy_path is not None and self.config.variant == "rdt":
             meta, _, p_params = weights.load(policy_path)

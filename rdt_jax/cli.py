@@ -610,6 +610,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     argv = [f"--init={argv[k + 1]}" if a == "--init" and k + 1 < len(argv) else a
             for k, a in enumerate(argv) if not (k > 0 and argv[k - 1] == "--init")]
+    # an option before the command ("rdt --bogus"): argparse would only ask for a command
+    if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help", "--version"):
+        ap.error(f"unrecognized arguments: {argv[0]} (before the command: track, eval or demo)")
     args = ap.parse_args(argv)
     saved_format = warnings.formatwarning
     warnings.formatwarning = _warning_format

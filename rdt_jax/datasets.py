@@ -222,7 +222,8 @@ def parse_boxes(path: PathLike) -> np.ndarray:
     Separators may be commas, tabs, semicolons or whitespace (mixed too). 8-value (or any
     even count >= 6) polygon lines become their axis-aligned bounding box. Blank lines at
     the end are ignored; any other unusable line (blank, NaN, non-numeric, wrong count)
-    becomes a NaN row so that line ``i`` stays frame ``i``.
+    becomes a NaN row so that line ``i`` stays frame ``i``. A file with no line of numbers
+    at all (not an annotation file) is a ``DatasetError``.
     """
     path = Path(path)
     try:
@@ -234,7 +235,22 @@ def parse_boxes(path: PathLike) -> np.ndarray:
         lines.pop()
     if not lines:
         return np.zeros((0, 4), dtype=np.float64)
-    return np.stack([_parse_line(ln) for ln in lines]).astype(np.float64)
+    boxes = np.stack([_parse_line(ln) for ln in lines]).astype(np.float64)
+    if np.isnan(boxes).all() and not any(_numeric(ln) for ln in lines):
+        first = next(ln for ln in lines if ln.strip()) if any(ln.strip() for ln in lines) else ""
+        raise DatasetError(f"annotation file {path} has no line of numbers (line 1 reads "
+                           f"{first.strip()[:40]!r}; expected x,y,w,h or polygon corners)")
+    return boxes
+
+
+def _numeric(line: str) -> bool:
+    """Whether a line is numbers only (``NaN`` included) and not blank."""
+    toks = [t for t in _SPLIT_RE.split(line.strip()) if t]
+    try:
+        [float(t) for t in toks]
+    except ValueError:
+        return False
+    return bool(toks)
 
 
 def _valid_mask(gt: np.ndarray) -> np.ndarray:

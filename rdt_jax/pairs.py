@@ -32,9 +32,12 @@ step, i])`` only, so a batch depends on ``(seed, step)`` alone, whatever thread 
 and whenever: resuming at step k reproduces the uninterrupted run exactly.
 
 To keep the frames in memory, every annotated frame is stored once as a *region*: the
-window ``(cx, cy, 2R·w, 2R·h)`` around its ground truth resampled to ``P×P`` (the scale
-of the matcher's crops, ``px_per_box`` pixels per target side), with its mean colour;
-crops are then one affine warp of that region. Regions cover every window the sampler
+window ``(cx, cy, 2R·w, 2R·h)`` around its ground truth resampled to ``P×P``, with its
+mean colour; crops are then one affine warp of that region. ``P = 2R × px_per_box`` (the
+scale of the matcher's crops) capped at ``load_sources(max_region=256)``: the cap binds for
+matchers with large crops (``xcorr_nano``: about 35 of the 64 pixels per target side its
+crops have, so its training crops are upsampled about 1.8×; ``ycnn``: 53 of 60), not for
+``xcorr`` or ``ncc``. Regions cover every window the sampler
 can ask for; outside a region the frame's mean colour is used, as it is outside a frame.
 """
 from __future__ import annotations
@@ -156,7 +159,7 @@ class PairOptions:
     max_gap: int = 100               # |Δ| frames between template and search frame
     scale_jitter: float = 1.25       # search window scale, log-uniform in [1/s, s]
     shift_jitter: float = 0.9        # target uniform over this fraction of the map span
-    center_prob: float = 0.3         # else near the centre (std 0.1 of the span), as tracking
+    center_prob: float = 0.3         # near the centre (std 0.1 of the span), as tracking; else uniform
     p_sequence: float = 0.6          # source weights (normalised)
     p_still: float = 0.4
     p_negative: float = 0.05         # template from another image, target all zero
@@ -616,6 +619,10 @@ def region_radius(geo: Geometry, opts: PairOptions) -> float:
     s = max(opts.scale_jitter, 1.0)
     search = 0.5 * geo.search_factor * s * (1.0 + geo.map_span * max(opts.shift_jitter, 0.5))
     tmpl = 0.5 * (1.0 + geo.template_context)
+    if opts.p_misalign > 0:      # misaligned pairs move both windows by up to misalign_shift
+        shift = max(opts.misalign_shift, 0.0)
+        search += shift
+        tmpl = tmpl * max(opts.misalign_scale, 1.0) + shift
     return max(search, tmpl) + 0.05
 
 

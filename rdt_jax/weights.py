@@ -71,11 +71,34 @@ def _umask() -> int:
     return mask
 
 
+SHIPPED_DIR = Path(__file__).resolve().parent / "weights"
+
+
+def resolve(path) -> Path:
+    """``path`` itself when it exists; else the shipped weights file it names, by its bare
+    file name (``policy_ncc.npz``) or by its place in the source tree
+    (``rdt_jax/weights/policy_ncc.npz``, as the README writes it), so that those names work
+    from an installed package and from any folder."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    shipped = SHIPPED_DIR / p.name
+    if shipped.is_file() and (len(p.parts) == 1 or p.parts[-3:-1] == ("rdt_jax", "weights")):
+        return shipped
+    return p
+
+
+def not_found(path) -> InputError:
+    names = ", ".join(sorted(f.name for f in SHIPPED_DIR.glob("*.npz")))
+    return InputError(f"weights file not found: {path} (shipped weights go by file name: {names})")
+
+
 def load(path):
-    """``(meta, matcher_params or None, policy_params or None)`` as float32 numpy trees."""
-    path = Path(path)
+    """``(meta, matcher_params or None, policy_params or None)`` as float32 numpy trees
+    (``path``: a file, or a shipped one's name, ``resolve``)."""
+    path = resolve(path)
     if not path.is_file():
-        raise InputError(f"weights file not found: {path}")
+        raise not_found(path)
     try:
         with _open_npz(path) as z:
             flat = {k: z[k] for k in z.files}
@@ -102,7 +125,7 @@ def is_foreign_npz(path) -> bool:
     as a matcher's converted upstream weights, ``nanotrack_v2.npz``); False for anything
     else, including files ``load`` would reject for another reason."""
     try:
-        with _open_npz(Path(path)) as z:
+        with _open_npz(resolve(path)) as z:
             return "__meta__" not in z.files
     except (zipfile.BadZipFile, ValueError, OSError, EOFError):
         return False

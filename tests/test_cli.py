@@ -162,6 +162,8 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--scale-from", "bogus"], "invalid choice"),
     (["track", "{seq}", "--output", "x.txt", "--scale-lr", "abc"], "invalid float"),
     (["bogus"], "invalid choice"),
+    (["--bogus"], "unrecognized arguments: --bogus (before the command"),
+    (["--weights", "x.npz", "track", "{seq}"], "unrecognized arguments: --weights"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--scale-lr", "nan"], "scale_lr must be in [0, 1]"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--scale-penalty", "-1"], "scale_penalty must be"),
     (["eval", "{seq}", "--output-dir", "o", "--matcher", "ncc", "--limit", "-1"], "--limit must be a positive"),
@@ -172,6 +174,7 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/groundtruth_rect.txt"], "corrupt or not an .npz file (not a NumPy archive)"),
     (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/../plain.npy"], "a single .npy array, not an .npz archive"),
     (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/../foreign.npz"], "does not say which matcher"),
+    (["track", "{seq}", "--output", "x.txt", "--weights", "nope.npz"], "shipped weights go by file name: "),
     (["demo", "--seq", "/no/such/clip.mp4"], "no such"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):

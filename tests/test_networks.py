@@ -98,3 +98,44 @@ def test_policy_dropout_keep_07():
     a = policy.scores(p, maps)
     b = policy.scores(p, maps, train=True, rng=jax.random.PRNGKey(5))
     assert not np.allclose(a, b)
+
+
+def _ncc_exact(g, tg, k=32):
+    """float64 NCC of the zero-mean template ``tg`` over every k×k window of ``g``."""
+    v = g.shape[0] - k + 1
+    out = np.zeros((v, v))
+    for i in range(v):
+        for j in range(v):
+            w = g[i:i + k, j:j + k] - g[i:i + k, j:j + k].mean()
+            out[i, j] = (tg * w).sum() / (np.linalg.norm(tg) * np.linalg.norm(w))
+    return out
+
+
+def test_ncc_is_precise_in_bright_low_contrast_windows():
+    from rdt_jax.matchers import ncc as nccmod
+    m = nccmod.NCCMatcher()
+    rs = np.random.RandomState(0)
+    s = np.clip(245 + 1.2 * rs.randn(64, 64, 3), 0, 255).astype(np.float32)
+    g = s.astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+    tg = g[16:48, 16:48] - g[16:48, 16:48].mean()
+    te, se = m.embed_template({}, jnp.asarray(s[16:48, 16:48])), m.embed_search({}, jnp.asarray(s))
+    corr = jnp.fft.irfft2(se.spec * jnp.conj(te.spec), s=(64, 64))[:33, :33]
+    got = np.asarray(corr / (te.norm * jnp.sqrt(se.local_ss)))
+    np.testing.assert_allclose(got, _ncc_exact(g, tg), atol=1e-3)   # raw grey values: 0.045 off
+    assert np.unravel_index(got.argmax(), got.shape) == (16, 16)
+
+
+def test_ncc_flat_template_matches_nothing():
+    """A uniform template (a saturated patch) gives the no-information map 0.5 everywhere,
+    whichever way its mean rounds, so highest-peak selection never prefers it."""
+    from rdt_jax.matchers import ncc as nccmod
+    m = nccmod.NCCMatcher()
+    rs = np.random.RandomState(1)
+    search = jnp.asarray(rs.uniform(0, 255, (64, 64, 3)).astype(np.float32))
+    se = m.embed_search({}, search)
+    for level in (128.3, 200.1, 77.7, 13.37):
+        te = m.embed_template({}, jnp.full((32, 32, 3), level, jnp.float32))
+        np.testing.assert_allclose(np.asarray(m.head({}, te, se)), 0.5, atol=1e-6)
+    te = m.embed_template({}, search[16:48, 16:48])                   # a textured one still peaks
+    conf = np.asarray(m.head({}, te, se))
+    assert conf.max() > 0.85 and np.unravel_index(conf.argmax(), conf.shape) == (15, 15)

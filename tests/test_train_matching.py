@@ -177,6 +177,33 @@ def test_pair_crops_match_tracking_crops():
     assert np.abs(got_s - ref_s).mean() < 4.0
 
 
+@pytest.mark.parametrize("name", ["xcorr", "xcorr_nano", "ycnn"])
+def test_regions_cover_every_window_misaligned_pairs_ask_for(name):
+    """Every template and search window a sequence pair crops, misaligned ones included
+    (shifted by up to misalign_shift target sides), lies inside its frame's region."""
+    geo = pairs.Geometry.from_matcher(matchers.get(name))
+    opts = pairs.PairOptions(p_still=0.0, p_misalign=1.0, augment=True)
+    r = pairs.region_radius(geo, opts)
+    assert r > pairs.region_radius(geo, pairs.PairOptions(p_still=0.0)) + opts.misalign_shift - 1e-9
+    seq = synthetic.make_sequence(1, n_frames=30, size=(320, 240), scale_change=0.3)
+    cache = pairs.RegionCache.build([seq], r, 8, threads=1)
+    sampler = pairs.PairSampler(geo, opts, cache, None, seed=0)
+    worst = []
+    crop = cache.crop
+
+    def spy(k, window, size, pre=None, flip=False):
+        b = cache.boxes[k]
+        lo = (window[:2] - window[2:] / 2 - (b[:2] - r * b[2:])) / b[2:]
+        hi = ((b[:2] + r * b[2:]) - (window[:2] + window[2:] / 2)) / b[2:]
+        worst.append(min(lo.min(), hi.min()))       # < 0: the window leaves the region
+        return crop(k, window, size, pre, flip)
+
+    cache.crop = spy
+    for i in range(300):
+        sampler._sequence_pair(np.random.default_rng([0, 0, i]), False, True)
+    assert len(worst) == 600 and min(worst) >= -1e-9
+
+
 def test_target_cell_inverts_peak_offset_and_respects_span():
     m = matchers.get("xcorr")
     geo = pairs.Geometry.from_matcher(m)
@@ -566,3 +593,37 @@ def test_script_reports_a_bad_override_on_one_line(tmp_path):
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-1500:]
         assert [ln for ln in r.stderr.splitlines() if ln.startswith("error:")] and msg in r.stderr
+
+
+@pytest.mark.parametrize("name", ["xcorr", "ycnn"])
+def test_still_pairs_put_the_label_where_the_template_centre_lands(name):
+    """On an image whose pixels hold their own coordinates, the search crop at a still
+    pair's labelled cell shows the frame point at the template's centre, through the
+    pair's rotation, shear, scale and flip: the label follows the warp."""
+    H, W = 200, 250
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    img = np.stack([xx + 0.5, yy + 0.5, np.full_like(xx, 100)], -1)
+    geo = pairs.Geometry.from_matcher(matchers.get(name))
+    opts = pairs.PairOptions(augment=False, p_sequence=0.0, p_still=1.0)
+    stills = pairs.StillSet.__new__(pairs.StillSet)
+    stills.images, stills.fills = [img], [img.reshape(-1, 3).mean(0)]
+    sampler = pairs.PairSampler(geo, opts, None, stills, seed=0)
+    T, S, errs, flips = geo.template_size, geo.search_size, [], 0
+    for i in range(100):
+        flip = i % 2 == 1
+        tmpl, search, tgt, win, wh = sampler._still_pair(np.random.default_rng([1, i]), flip)
+        centre = tmpl[T // 2 - 1:T // 2 + 1, T // 2 - 1:T // 2 + 1, :2].mean((0, 1))
+        cell = pairs.target_cell(tgt, win, geo)
+        if flip:                                  # the label is given in the unflipped crop
+            cell[0] = geo.map_size - 1 - cell[0]
+        x, y = (cell / (geo.map_size - 1) - 0.5) * geo.map_span * S + S / 2 - 0.5
+        x0, y0 = int(np.floor(x)), int(np.floor(y))
+        if not (0 <= x0 < S - 1 and 0 <= y0 < S - 1):
+            continue
+        fx, fy = x - x0, y - y0
+        v = (search[y0, x0] * (1 - fx) * (1 - fy) + search[y0, x0 + 1] * fx * (1 - fy)
+             + search[y0 + 1, x0] * (1 - fx) * fy + search[y0 + 1, x0 + 1] * fx * fy)[:2]
+        errs.append(np.abs(v - centre).max())
+        flips += flip
+    assert len(errs) > 80 and flips > 30
+    assert max(errs) < 0.5                        # frame pixels (a wrong sign is tens off)

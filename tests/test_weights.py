@@ -1,4 +1,6 @@
 """Weight files: averaging snapshots of one run."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -60,3 +62,22 @@ def test_an_unreadable_meta_record_is_an_input_error(tmp_path):
         np.savez(f, __meta__=np.asarray(meta), x=np.zeros(2))
         with pytest.raises(InputError, match="unreadable __meta__"):
             weights.load(f)
+
+
+def test_shipped_files_go_by_their_name_from_any_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)                       # not the source tree
+    shipped = weights.SHIPPED_DIR / "policy_ncc.npz"
+    assert weights.resolve("policy_ncc.npz") == shipped
+    assert weights.resolve("rdt_jax/weights/policy_ncc.npz") == shipped   # as the README writes it
+    assert weights.resolve("elsewhere/policy_ncc.npz") == Path("elsewhere/policy_ncc.npz")
+    assert weights.resolve("/nope/policy_ncc.npz").as_posix() == "/nope/policy_ncc.npz"
+    assert weights.load("policy_ncc.npz")[0]["matcher"] == "ncc"
+    local = weights.save(tmp_path / "policy_ncc.npz", "xcorr", {}, None)  # a file of the name here wins
+    assert weights.resolve("policy_ncc.npz") == Path("policy_ncc.npz")
+    assert weights.load("policy_ncc.npz")[0]["matcher"] == "xcorr" and local.is_file()
+    with pytest.raises(InputError, match=r"weights file not found: nope\.npz \(shipped weights go by "
+                                         r"file name: .*policy_ncc\.npz"):
+        weights.load("nope.npz")
+    from rdt_jax import api
+    t = api.Tracker.from_weights("rdt_jax/weights/policy_xcorr.npz")
+    assert t.matcher.name == "xcorr" and t.config.variant == "rdt"

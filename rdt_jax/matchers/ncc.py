@@ -52,7 +52,11 @@ class NCCMatcher(Matcher):
         return NCCTemplate(jnp.fft.rfft2(pad), jnp.sqrt((t * t).sum()) + 1e-6)
 
     def embed_search(self, params, search, train=False, rng=None) -> NCCSearch:
+        # centred on the crop's mean: the template is zero-mean, so the correlation is the
+        # same, and the window variance below (s2 - s1²/n) keeps its precision in bright,
+        # low-contrast windows (raw 0-255 grey values lost up to 0.05 of ncc there)
         x = _gray(search)
+        x = x - x.mean()
         k = self.template_size
         n = float(k * k)
 
@@ -71,7 +75,10 @@ class NCCMatcher(Matcher):
         # template is zero-mean, so sum(x * t) already equals sum((x - mean_x) * t)
         # a flat window (std < 1 grey level: constant frames, mean-colour padding) has no
         # texture to match; float32 round-off there otherwise gives |ncc| >= 1
-        flat = s_emb.local_ss < float(self.template_size ** 2)
+        # a flat template (std < 1 grey level: a saturated patch, a letterbox bar) likewise
+        # matches nothing: round-off in t - mean would otherwise saturate its whole map
+        flat = (s_emb.local_ss < float(self.template_size ** 2)) | \
+            (t_emb.norm * t_emb.norm < float(self.template_size ** 2))
         ncc = jnp.where(flat, 0.0, corr / (t_emb.norm * jnp.sqrt(s_emb.local_ss) + 1e-3))
         conf = jnp.clip(0.5 * (ncc + 1.0), 0.0, 1.0)
         return jax.image.resize(conf, (self.map_size, self.map_size), "linear")
