@@ -33,6 +33,10 @@ BOXES_REVISION = 2
 # Revision of the random stream of ``rand`` and ``sample`` (2: every ``init`` starts from
 # the same key; 1: the stream went on from one sequence to the next).
 RNG_REVISION = 2
+# Revisions of one matcher's boxes, for changes that move its boxes only (its key gains the
+# number, the other matchers' keys stay as they were). ncc 2: a flat template matches
+# nothing, and the search crop is centred before the window sums (matchers/ncc.py).
+MATCHER_REVISION = {"ncc": 2}
 
 
 def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
@@ -408,6 +412,8 @@ class Tracker:
             mkey = repr(m)
         key = {"matcher": mkey, "config": self.config.to_dict(), "policy": repr(self.policy_net),
                "seed": self.seed, "revision": BOXES_REVISION}
+        if m.name in MATCHER_REVISION:
+            key["matcher_revision"] = MATCHER_REVISION[m.name]
         if self.config.variant == "rand" or self.config.sample:
             key["rng_revision"] = RNG_REVISION   # keeps the deterministic variants' keys
         h = hashlib.sha1(json.dumps(key, sort_keys=True).encode())

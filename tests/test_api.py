@@ -226,6 +226,16 @@ def test_fingerprint_tells_matcher_options_and_configs_apart():
         assert Tracker(matcher="ncc", variant="ml").fingerprint() != a
     finally:
         api.BOXES_REVISION -= 1
+    # a matcher's own revision moves its key only
+    x = Tracker(matcher="xcorr", variant="ml").fingerprint()
+    revs = dict(api.MATCHER_REVISION)
+    try:
+        api.MATCHER_REVISION["ncc"] = revs.get("ncc", 1) + 1
+        assert Tracker(matcher="ncc", variant="ml").fingerprint() != a
+        assert Tracker(matcher="xcorr", variant="ml").fingerprint() == x
+    finally:
+        api.MATCHER_REVISION.clear()
+        api.MATCHER_REVISION.update(revs)
 
 
 def _copy_at(f, aligned: bool):
