@@ -44,11 +44,14 @@ convert-nanotrack: $(STAMP)
 clean:
 	rm -rf $(OUT) .pytest_cache
 
-## make train-policy [MATCHER=ncc POLICY_CONFIG=experiments/configs/policy.py POLICY_ARGS="key=value ..."]: resumable
+## make train-policy [MATCHER=ncc POLICY_CONFIG=experiments/configs/policy.py POLICY_ARGS="key=value ..."
+##                    POLICY_WORKDIR=runs/policy-M]: resumable (rerun to go on); a run of other
+## settings needs its own POLICY_WORKDIR (a workdir holding another run's settings is refused)
 POLICY_CONFIG ?= experiments/configs/policy.py
 PMATCHER ?= $(or $(MATCHER),ncc)
+POLICY_WORKDIR ?= runs/policy-$(PMATCHER)
 train-policy: $(STAMP)
-	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir runs/policy-$(PMATCHER) matcher=$(PMATCHER) $(POLICY_ARGS)
+	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir "$(POLICY_WORKDIR)" matcher=$(PMATCHER) $(POLICY_ARGS)
 
 ## make policy-bank [MATCHER=xcorr_nano ROLLOUTS=20 BANK_ARGS="key=value ..." FIT_ARGS="--steps 3000 ..."]:
 ## collect an offline state bank by rollouts on the training sequences (resumable: rerun to
