@@ -202,6 +202,24 @@ def score_runs(run_boxes: Sequence[np.ndarray], runs: Sequence[Run], gt: np.ndar
                             errors=err_all, n_scored=int(iou_all.size), name=name)
 
 
+def tracked_ious(run_boxes: Sequence[np.ndarray], runs: Sequence[Run], gt: np.ndarray,
+                 valid: np.ndarray) -> np.ndarray:
+    """Every run's IoUs on its valid frames after its start (the given box left out, as
+    GOT-10k scores), concatenated; NaN where the prediction is NaN. The input of
+    ``metrics.average_overlap``."""
+    gt = np.asarray(gt, np.float64)
+    valid = np.asarray(valid, bool)
+    out = []
+    for boxes, run in zip(run_boxes, runs):
+        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)[: len(gt) - run.start]
+        g = gt[run.start: run.start + len(boxes)]
+        ok = metrics.scored_mask(g, valid[run.start: run.start + len(boxes)], first_given=True)
+        ok[:1] = False
+        with np.errstate(invalid="ignore"):
+            out.append(metrics.iou(boxes[ok], g[ok]))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 # ----------------------------------------------------------------------------- attributes
 def load_attributes(path) -> Dict[str, set]:
     """``{sequence: {abbreviation, ...}}`` from a CSV with a ``sequence`` column and one
@@ -282,6 +300,9 @@ class SeqResult:
 
     def score(self, seq) -> metrics.SeqScore:
         return score_runs(self.boxes, self.runs, seq.gt, seq.valid, self.sequence)
+
+    def tracked_ious(self, seq) -> np.ndarray:
+        return tracked_ious(self.boxes, self.runs, seq.gt, seq.valid)
 
 
 def _safe(name: str) -> str:

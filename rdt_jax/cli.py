@@ -477,17 +477,21 @@ def cmd_eval(args) -> int:
         raise CLIError(f"no sequence could be evaluated ({len(failed)} failed)")
     scores = [r.score(s) for r, s in zip(results, seqs)]
     agg = metrics.aggregate(scores) if scores else {}
+    tracked = [r.tracked_ious(s) for r, s in zip(results, seqs)]
+    ao = metrics.average_overlap(tracked)
     summary = {
         "protocol": protocol,
         "auc": float(agg.get("auc", float("nan"))),
         "precision20": float(agg.get("precision20", float("nan"))),
+        "ao": ao["ao"], "sr50": ao["sr50"], "sr75": ao["sr75"],    # GOT-10k's, frame-weighted
         "fps": benchmark.fps_of(results),
         "success_curve": [float(v) for v in agg.get("success_curve", [])],
         "precision_curve": [float(v) for v in agg.get("precision_curve", [])],
         "sequences": {s.name: {"auc": float(sc.auc), "precision20": float(sc.precision20),
+                               "ao": metrics.average_overlap([t])["ao"],
                                "fps": benchmark.fps_of([r]), "runs": len(r.runs),
                                "frames": int(sc.n_scored)}
-                      for s, sc, r in zip(seqs, scores, results)},
+                      for s, sc, r, t in zip(seqs, scores, results, tracked)},
         "machine": machine_string(), "matcher": trk.matcher.name, "variant": variant,
         "config": trk.config.to_dict(), "fingerprint": key,
         "failed": failed,
@@ -500,6 +504,9 @@ def cmd_eval(args) -> int:
         print(f"{sname:<{wide}} {v['runs']:>4} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
     print(f"{'mean (' + protocol.upper() + ')':<{wide + 5}} {summary['auc']:6.3f} {summary['precision20']:6.3f} "
           f"{summary['fps']:7.1f}")
+    if any(getattr(s, "layout", "") == "got10k" for s in seqs):     # GOT-10k's own metrics
+        print(f"GOT-10k AO {ao['ao']:.3f}  SR0.5 {ao['sr50']:.3f}  SR0.75 {ao['sr75']:.3f} "
+              f"(every tracked frame pooled; summary.json: ao, sr50, sr75)")
     if n_cached:
         print(f"({n_cached} of {len(results)} sequences from the cache in {args.output_dir}; "
               "--force recomputes)")

@@ -37,7 +37,7 @@ import numpy as np
 
 __all__ = ["iou", "center_error", "success_curve", "precision_curve", "auc",
            "precision20", "SeqScore", "scored_mask", "evaluate_sequence", "aggregate",
-           "IOU_THRESHOLDS", "CE_THRESHOLDS"]
+           "IOU_THRESHOLDS", "CE_THRESHOLDS", "average_overlap"]
 
 N_IOU = 21
 N_CE = 51
@@ -204,6 +204,29 @@ def evaluate_sequence(pred: np.ndarray, gt: np.ndarray, valid: Optional[np.ndarr
     return SeqScore(auc=auc(succ), precision20=precision20(prec), success_curve=succ,
                     precision_curve=prec, ious=ious_all, errors=errs_all,
                     n_scored=int(usable.sum()), name=name)
+
+
+def average_overlap(ious: Union[Sequence[np.ndarray], Mapping[str, np.ndarray]]) -> dict:
+    """GOT-10k's metrics (``ExperimentGOT10k._evaluate``): average overlap ``ao`` and
+    success rates ``sr50`` / ``sr75`` (IoU > 0.5 / > 0.75, strict), over every frame of
+    every sequence pooled (each *frame* weighs the same, unlike ``aggregate``).
+
+    Args:
+      ious: per sequence, the IoUs of its tracked frames: valid frames after the given
+        first box (``benchmark.tracked_ious``); a NaN IoU (a NaN prediction) counts as 0.
+
+    Returns:
+      dict with ``ao``, ``sr50``, ``sr75`` (NaN with no frame) and ``frames``. The toolkit
+      also clips each box to the image first (``rect_iou(bound=...)``); these IoUs do not,
+      so a box partly outside the frame scores a little lower here.
+    """
+    arrs = list(ious.values()) if isinstance(ious, Mapping) else list(ious)
+    a = np.concatenate([np.asarray(x, np.float64).reshape(-1) for x in arrs]) if arrs else np.zeros(0)
+    a = np.nan_to_num(a, nan=0.0)
+    if not a.size:
+        return {"ao": float("nan"), "sr50": float("nan"), "sr75": float("nan"), "frames": 0}
+    return {"ao": float(a.mean()), "sr50": float(np.mean(a > 0.5)),
+            "sr75": float(np.mean(a > 0.75)), "frames": int(a.size)}
 
 
 def aggregate(scores: Union[Sequence[SeqScore], Mapping[str, SeqScore]]) -> dict:

@@ -61,6 +61,9 @@ def test_eval_writes_results_and_summary(seqdir, tmp_path):
     assert set(s["sequences"]) == {"syn1", "syn2"}
     assert 0.3 < s["auc"] <= 1.0
     assert "mean" in r.stdout
+    assert 0.3 < s["ao"] <= 1.0 and 0 <= s["sr75"] <= s["sr50"] <= 1      # GOT-10k's metrics
+    assert all(0 < v["ao"] <= 1 for v in s["sequences"].values())
+    assert "GOT-10k AO" not in r.stdout                  # printed for GOT-10k folders only
     # not a terminal: one progress line per sequence on stderr, in order, no bar
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("rdt eval: ")]
     assert [ln.split()[2:4] for ln in lines] == [["1/2", "syn1"], ["2/2", "syn2"]], r.stderr
@@ -457,3 +460,20 @@ def test_policy_weights_with_another_variant_warn_once(seqdir, tmp_path):
     warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
     assert warn == [f"rdt: warning: --policy-weights {pw} is read by variant rdt only; "
                     "--variant ml ignores it"], r.stderr
+
+
+def test_eval_of_a_got10k_folder_prints_its_ao_and_success_rates(seqdir, tmp_path):
+    import shutil
+    d = tmp_path / "GOT-10k_Val_000001"
+    d.mkdir()
+    for k, f in enumerate(sorted((seqdir / "syn1" / "img").iterdir())):
+        shutil.copy(f, d / f"{k + 1:08d}.jpg")
+    shutil.copy(seqdir / "syn1" / "groundtruth_rect.txt", d / "groundtruth.txt")
+    (d / "cover.label").write_text("8\n" * 25)
+    r = run_in("eval", d, "--matcher", "ncc", "--variant", "single", "--output-dir", tmp_path / "o")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "o" / "single" / "summary.json").read_text())
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("GOT-10k AO")]
+    assert line == [f"GOT-10k AO {s['ao']:.3f}  SR0.5 {s['sr50']:.3f}  SR0.75 {s['sr75']:.3f} "
+                    "(every tracked frame pooled; summary.json: ao, sr50, sr75)"], r.stdout
+    assert s["sequences"]["GOT-10k_Val_000001"]["ao"] == pytest.approx(s["ao"])   # one sequence

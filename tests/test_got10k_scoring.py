@@ -52,3 +52,13 @@ def test_scores_match_got10k_experiment_otb(tmp_path):
         assert abs(w["success_score"] - sc.auc) < 1e-6
         assert abs(w["precision_score"] - sc.precision20) < 1e-6
     assert 0.2 < agg["auc"] < 0.8          # a test that can fail: neither perfect nor lost
+
+
+def test_average_overlap_matches_got10k_experiment_got10k():
+    g10 = pytest.importorskip("got10k.experiments.got10k")
+    rs = np.random.RandomState(3)
+    ious = rs.uniform(0, 1, 500)
+    ious[::7] = 0.5                                 # ties at the threshold
+    ao, sr, _, _ = g10.ExperimentGOT10k._evaluate(None, ious, np.zeros(0))
+    ours = metrics.average_overlap([ious[:200], ious[200:]])
+    assert ours["ao"] == pytest.approx(ao, abs=1e-12) and ours["sr50"] == pytest.approx(sr, abs=1e-12)

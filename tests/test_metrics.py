@@ -210,3 +210,28 @@ def test_only_the_given_first_box_is_nothing_to_score():
     assert s.n_scored == 2 and s.auc == pytest.approx(10 / 21)
     # and a 1-frame sequence has nothing tracked either
     assert np.isnan(M.evaluate_sequence(A, A).auc)
+
+
+def test_average_overlap_pools_frames_by_hand():
+    r = M.average_overlap([np.array([1.0, 0.6, 0.2]), np.array([0.8])])
+    assert r["ao"] == pytest.approx((1.0 + 0.6 + 0.2 + 0.8) / 4)   # frame-weighted: 0.65
+    assert r["sr50"] == pytest.approx(3 / 4) and r["sr75"] == pytest.approx(2 / 4)
+    assert r["frames"] == 4
+    # a NaN IoU (NaN prediction) is a failure; exactly 0.5 is not a success (strict)
+    r = M.average_overlap({"a": np.array([np.nan, 0.5, 0.9])})
+    assert r["ao"] == pytest.approx(1.4 / 3) and r["sr50"] == pytest.approx(1 / 3)
+    assert np.isnan(M.average_overlap([])["ao"]) and M.average_overlap([])["frames"] == 0
+
+
+def test_tracked_ious_leave_out_each_runs_given_box_and_invalid_frames():
+    from rdt_jax import benchmark
+    gt = np.array([[0, 0, 10, 10]] * 5, np.float64)
+    valid = np.array([True, True, False, True, True])
+    pred = gt.copy()
+    pred[1] = [5, 0, 10, 10]                       # IoU 50 / 150 = 1/3
+    pred[4] = [np.nan] * 4
+    runs = [benchmark.Run(0, tuple(gt[0]), "0"), benchmark.Run(3, tuple(gt[3]), "3")]
+    t = benchmark.tracked_ious([pred, pred[3:]], runs, gt, valid)
+    # run 0: frames 1 (1/3), 3 (1.0), 4 (NaN); frame 2 is invalid; run 1: frame 4 (NaN)
+    np.testing.assert_allclose(t, [1 / 3, 1.0, np.nan, np.nan], atol=1e-12)
+    assert M.average_overlap([t])["ao"] == pytest.approx((1 / 3 + 1.0) / 4)
