@@ -477,18 +477,20 @@ def cmd_eval(args) -> int:
         raise CLIError(f"no sequence could be evaluated ({len(failed)} failed)")
     scores = [r.score(s) for r, s in zip(results, seqs)]
     agg = metrics.aggregate(scores) if scores else {}
-    tracked = [r.tracked_ious(s) for r, s in zip(results, seqs)]
-    ao = metrics.average_overlap(tracked)
+    # GOT-10k's metrics: one-pass runs only (TRE's and SRE's runs are not GOT-10k's)
+    ope = protocol == "ope"
+    tracked = [r.tracked_ious(s) if ope else None for r, s in zip(results, seqs)]
+    ao = metrics.average_overlap([t for t in tracked if t is not None])
     summary = {
         "protocol": protocol,
         "auc": float(agg.get("auc", float("nan"))),
         "precision20": float(agg.get("precision20", float("nan"))),
-        "ao": ao["ao"], "sr50": ao["sr50"], "sr75": ao["sr75"],    # GOT-10k's, frame-weighted
+        **({"ao": ao["ao"], "sr50": ao["sr50"], "sr75": ao["sr75"]} if ope else {}),
         "fps": benchmark.fps_of(results),
         "success_curve": [float(v) for v in agg.get("success_curve", [])],
         "precision_curve": [float(v) for v in agg.get("precision_curve", [])],
         "sequences": {s.name: {"auc": float(sc.auc), "precision20": float(sc.precision20),
-                               "ao": metrics.average_overlap([t])["ao"],
+                               **({"ao": metrics.average_overlap([t])["ao"]} if ope else {}),
                                "fps": benchmark.fps_of([r]), "runs": len(r.runs),
                                "frames": int(sc.n_scored)}
                       for s, sc, r, t in zip(seqs, scores, results, tracked)},
@@ -504,9 +506,11 @@ def cmd_eval(args) -> int:
         print(f"{sname:<{wide}} {v['runs']:>4} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
     print(f"{'mean (' + protocol.upper() + ')':<{wide + 5}} {summary['auc']:6.3f} {summary['precision20']:6.3f} "
           f"{summary['fps']:7.1f}")
-    if any(getattr(s, "layout", "") == "got10k" for s in seqs):     # GOT-10k's own metrics
-        print(f"GOT-10k AO {ao['ao']:.3f}  SR0.5 {ao['sr50']:.3f}  SR0.75 {ao['sr75']:.3f} "
-              f"(every tracked frame pooled; summary.json: ao, sr50, sr75)")
+    got = [t for s, t in zip(seqs, tracked) if ope and getattr(s, "layout", "") == "got10k"]
+    if got:            # GOT-10k's own metrics, over its sequences (summary.json: over all)
+        g = metrics.average_overlap(got)
+        print(f"GOT-10k AO {g['ao']:.3f}  SR0.5 {g['sr50']:.3f}  SR0.75 {g['sr75']:.3f} "
+              f"({len(got)} GOT-10k sequence{'' if len(got) == 1 else 's'}, every tracked frame pooled)")
     if n_cached:
         print(f"({n_cached} of {len(results)} sequences from the cache in {args.output_dir}; "
               "--force recomputes)")
@@ -618,7 +622,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = [f"--init={argv[k + 1]}" if a == "--init" and k + 1 < len(argv) else a
             for k, a in enumerate(argv) if not (k > 0 and argv[k - 1] == "--init")]
     # an option before the command ("rdt --bogus"): argparse would only ask for a command
-    if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help", "--version"):
+    top = ("-h", "--help", "--version")           # argparse also takes a prefix (--vers)
+    if argv and argv[0].startswith("-") and argv[0] != "--" and \
+            not (argv[0].startswith("--") and any(o.startswith(argv[0]) for o in top[1:])) and \
+            argv[0] not in top:
         ap.error(f"unrecognized arguments: {argv[0]} (before the command: track, eval or demo)")
     args = ap.parse_args(argv)
     saved_format = warnings.formatwarning

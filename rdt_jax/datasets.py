@@ -238,7 +238,7 @@ def parse_boxes(path: PathLike) -> np.ndarray:
     boxes = np.stack([_parse_line(ln) for ln in lines]).astype(np.float64)
     if np.isnan(boxes).all() and not any(_numeric(ln) for ln in lines):
         first = next(ln for ln in lines if ln.strip()) if any(ln.strip() for ln in lines) else ""
-        raise DatasetError(f"annotation file {path} has no line of numbers (line 1 reads "
+        raise DatasetError(f"annotation file {path} has no line of numbers (its first line reads "
                            f"{first.strip()[:40]!r}; expected x,y,w,h or polygon corners)")
     return boxes
 
@@ -393,7 +393,16 @@ def otb_targets(seq_dir: PathLike) -> list[Path]:
     sequences, two for Jogging and Skating2; Human4's empty ``groundtruth_rect.1.txt`` is
     left out, as the got10k toolkit does."""
     files = _otb_annotation_files(Path(seq_dir))
-    return [p for p in files if len(parse_boxes(p))]
+    return [p for p in files if _holds_lines(p)]
+
+
+def _holds_lines(p: Path) -> bool:
+    """Whether an annotation file has lines (an unreadable one is kept: its loader reports
+    it for that sequence alone, instead of failing the listing of a whole root)."""
+    try:
+        return len(parse_boxes(p)) > 0
+    except DatasetError:
+        return True
 
 
 def _otb_target_name(d: Path, targets: list[Path], gt_file: Path) -> str:

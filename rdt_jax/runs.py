@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable, Mapping, Optional
 
 from rdt_jax.errors import InputError
 
@@ -35,12 +35,14 @@ def has_checkpoint(folder: Path) -> bool:
     return folder.is_dir() and any(p.is_dir() and p.name.isdigit() for p in folder.iterdir())
 
 
-def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str) -> None:
+def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str,
+                 added: Optional[Mapping[str, Any]] = None) -> None:
     """An ``InputError`` when ``work`` holds a checkpoint (in ``work/checkpoints``) of a run
     started with other settings than ``cfg`` (a ConfigDict) in any key but ``resumable``,
     as its ``config.json`` records them: resuming would mix two runs' settings, or fail on
     another shape. A workdir without a checkpoint (a run that failed before its first save)
-    starts afresh."""
+    starts afresh. ``added``: keys newer than some runs, with the value a run whose
+    ``config.json`` lacks them was made with (such a run resumed with another is refused)."""
     work = Path(work)
     f = work / "config.json"
     if not f.is_file() or not has_checkpoint(work / checkpoints):
@@ -51,6 +53,8 @@ def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str) ->
         return
     new = json.loads(cfg.to_json())
     keep = set(resumable)
+    for k, v in (added or {}).items():
+        old.setdefault(k, v)
     diff = [k for k in sorted(set(old) & set(new)) if k not in keep and old[k] != new[k]]
     if diff:
         said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])

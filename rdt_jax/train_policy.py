@@ -116,11 +116,9 @@ def augment_canvas(rs: np.random.RandomState, c: Canvas, reverse_prob: float,
     rev, flip = rs.rand() < reverse_prob, rs.rand() < flip_prob
     if not (rev or flip):
         return c
-    frames, gt = c.frames, np.array(c.gt, np.float32)
-    if rev:
-        frames, gt = frames[::-1], gt[::-1].copy()
+    gt = np.array(c.gt[::-1] if rev else c.gt, np.float32)
+    frames = c.frames[::-1 if rev else 1, :, ::-1 if flip else 1]     # one copy of the frames
     if flip:
-        frames = frames[:, :, ::-1]
         gt[:, 0] = frames.shape[2] - gt[:, 0] - gt[:, 2]
     tag = "~" + "r" * rev + "f" * flip
     return Canvas(c.name + tag, frames, gt)
@@ -365,9 +363,13 @@ def check_config(cfg) -> None:
         raise InputError(str(e)) from None
 
 
+# keys newer than some runs, with the value such a run was made with
+ADDED_KEYS = {"reverse_prob": 0.0, "flip_prob": 0.0}
+
+
 def check_resume(work: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
     """``runs.check_resume`` for a policy run (checkpoints in ``work/ckpt``)."""
-    runs.check_resume(work, cfg, resumable, "ckpt")
+    runs.check_resume(work, cfg, resumable, "ckpt", ADDED_KEYS)
 
 
 def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:

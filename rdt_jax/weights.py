@@ -83,7 +83,7 @@ def resolve(path) -> Path:
     if p.exists() or p.is_absolute():
         return p
     shipped = SHIPPED_DIR / p.name
-    if shipped.is_file() and (len(p.parts) == 1 or p.parts[-3:-1] == ("rdt_jax", "weights")):
+    if shipped.is_file() and (len(p.parts) == 1 or p.parts[:-1] == ("rdt_jax", "weights")):
         return shipped
     return p
 

@@ -63,7 +63,7 @@ def test_rand_boxes_do_not_depend_on_the_sequences_tracked_before(seq):
         chosen_other.append(int(reseeded.info.chosen))
     assert chosen_other != chosen_first
     ml = Tracker(matcher="ncc", variant="ml")
-    assert ml.fingerprint() == _fingerprint(ml)                 # deterministic: keys kept
+    assert ml.fingerprint() == _fingerprint(ml)                 # deterministic: no rng revision
     assert fresh.fingerprint() == _fingerprint(fresh, rng_revision=2)
     assert fresh.fingerprint() != _fingerprint(fresh)
 
@@ -78,6 +78,8 @@ def _fingerprint(t, **extra):
     from rdt_jax import api
     key = {"matcher": t.matcher.name, "config": t.config.to_dict(), "policy": repr(t.policy_net),
            "seed": t.seed, "revision": api.BOXES_REVISION, **extra}
+    if t.matcher.name in api.MATCHER_REVISION:       # a matcher's own box revision (ncc: 2)
+        key["matcher_revision"] = api.MATCHER_REVISION[t.matcher.name]
     h = hashlib.sha1(json.dumps(key, sort_keys=True).encode())
     for leaf in jax.tree_util.tree_leaves(t.params):
         a = np.asarray(leaf)

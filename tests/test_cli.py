@@ -116,6 +116,7 @@ def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
     s = json.loads((tmp_path / "ml" / "summary_tre.json").read_text())
     gt = datasets.load_sequence(seqdir / "syn1").gt
     assert s["protocol"] == "tre" and s["sequences"]["syn1"]["runs"] == len(benchmark.tre_starts(gt))
+    assert "ao" not in s and "ao" not in s["sequences"]["syn1"]    # GOT-10k's metrics: one pass only
     assert (tmp_path / "ml" / "tre" / "syn1.npz").is_file()
     r2 = run_in(*args)                   # --force is checked in test_benchmark (cached_run)
     assert r2.returncode == 0 and "from the cache" in r2.stdout
@@ -206,6 +207,8 @@ def _check_one_line_error(runner, seqdir, tmp_path, args, needle):
 def test_version():
     from rdt_jax import __version__
     r = run("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"rdt-jax {__version__}", (r.stdout, r.stderr)
+    r = run_in("--vers")                          # a prefix, as argparse takes it
     assert r.returncode == 0 and r.stdout.strip() == f"rdt-jax {__version__}", (r.stdout, r.stderr)
 
 
@@ -475,5 +478,5 @@ def test_eval_of_a_got10k_folder_prints_its_ao_and_success_rates(seqdir, tmp_pat
     s = json.loads((tmp_path / "o" / "single" / "summary.json").read_text())
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("GOT-10k AO")]
     assert line == [f"GOT-10k AO {s['ao']:.3f}  SR0.5 {s['sr50']:.3f}  SR0.75 {s['sr75']:.3f} "
-                    "(every tracked frame pooled; summary.json: ao, sr50, sr75)"], r.stdout
+                    "(1 GOT-10k sequence, every tracked frame pooled)"], r.stdout
     assert s["sequences"]["GOT-10k_Val_000001"]["ao"] == pytest.approx(s["ao"])   # one sequence

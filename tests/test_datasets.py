@@ -580,3 +580,22 @@ def test_uav123_frame_table_is_the_got10k_toolkits():
     for v, table in theirs.items():
         assert ours[v] == {k: (e["folder_name"], e["start_frame"], e["end_frame"])
                            for k, e in table.items()}
+
+
+def test_a_folder_whose_annotation_is_not_numbers_fails_alone(tmp_path):
+    """Listing a root does not fail on one bad annotation file: that sequence's loader
+    says what is wrong, and the others load."""
+    from rdt_jax import synthetic
+    for n in ("Good", "Bad"):
+        synthetic.write_sequence(synthetic.make_sequence(1, n_frames=3, size=(40, 30),
+                                                         target_size=(8, 8), name=n), tmp_path / n)
+    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("x,y,w,h\n" * 3)
+    assert [p.name for p in D.find_sequences(tmp_path)] == ["Bad", "Good"]
+    assert D.sequence_name(tmp_path / "Bad") == "Bad"
+    with pytest.raises(D.DatasetError, match=r"groundtruth_rect\.txt has no line of numbers \(its "
+                                             r"first line reads 'x,y,w,h'"):
+        D.load_sequence(tmp_path / "Bad")
+    assert len(D.load_sequence(tmp_path / "Good")) == 3
+    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("x,y,w,h\n1,2,3,4\nNaN,NaN,NaN,NaN\n")
+    s = D.load_sequence(tmp_path / "Bad")         # a header line is one invalid frame
+    assert s.valid.tolist() == [False, True, False]

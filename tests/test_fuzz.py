@@ -111,7 +111,7 @@ def make_cli_cases(root: Path):
 
     d = write_seq(root / "text_gt")
     (d / "groundtruth_rect.txt").write_text("x,y,w,h\n" * 12)
-    c["non_numeric_gt"] = ([d, "--output", out / "x.txt"], ("error", "has no line of numbers (line 1 reads 'x,y,w,h'"))
+    c["non_numeric_gt"] = ([d, "--output", out / "x.txt"], ("error", "has no line of numbers (its first line reads 'x,y,w,h'"))
 
     d = write_seq(root / "blank_gt")
     (d / "groundtruth_rect.txt").write_text("\n\n")

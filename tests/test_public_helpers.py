@@ -558,6 +558,13 @@ def test_run_folders_checkpoint_and_resume_check(tmp_path):
         runs.check_resume(tmp_path, other, ["episodes"], "ckpt")
     runs.check_resume(tmp_path, ml_collections.ConfigDict({"lr": 0.1, "episodes": 8, "seqs": ("a", "b")}),
                       ["episodes"], "ckpt")                          # only a resumable key differs
+    # a key newer than the run: its config.json lacks it, and it was made with the old value
+    newer = ml_collections.ConfigDict({"lr": 0.1, "episodes": 4, "seqs": ("a", "b"), "flip": 0.5})
+    runs.check_resume(tmp_path, newer, ["episodes"], "ckpt")        # not told: not compared
+    with pytest.raises(InputError, match=r"started with flip=0.0 \(now 0.5\)"):
+        runs.check_resume(tmp_path, newer, ["episodes"], "ckpt", {"flip": 0.0})
+    newer.flip = 0.0
+    runs.check_resume(tmp_path, newer, ["episodes"], "ckpt", {"flip": 0.0})
 
 
 def test_truncate_log_drops_records_past_the_step(tmp_path):

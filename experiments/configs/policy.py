@@ -42,7 +42,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.appearance_drift = 0.0    # > 0: the frames' colour and sharpness drift over each episode (train_policy.drift_frames)
     c.drift_kind = "colour"     # appearance_drift > 0: "colour" (drift_frames) or "rotation" (rotate_frames)
     c.reverse_prob = 0.0        # > 0: an update's sequence is played backwards with this probability
-    c.flip_prob = 0.0           # > 0: ... and mirrored left-right with this probability
+    c.flip_prob = 0.0           # > 0: mirrored left-right with this probability (drawn apart from reversal)
     c.iou_replay = 0            # reward="iou": past decisions drawn from each memory per step (0: none)
     c.rollout_mode = "auto"     # reinforce.rollout_mode: "map" on a CPU, "vmap" (lockstep) on an accelerator
     c.devices = 1               # local devices the batch's episodes are split over (0: all; batch must divide)
