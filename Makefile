@@ -75,20 +75,24 @@ internal-comparison: $(STAMP)
 ablation-interval: $(STAMP)
 	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag K$$k $(if $(POLICY),--policy-weights $(POLICY)) || exit 1; done
 
-## make policy-seeds [MATCHER=xcorr_nano SEEDS="0 1 2 3 4" EPISODES=80 SEED_ARGS="key=value ..."]:
-## the shipped policies' recipe once per seed (runs/policy-M-seedS; resumable: rerun to go
-## on), the seeds' policies stacked into one ensemble (runs/policy-M-ensemble.npz), then
-## `rdt` on validation for every seed and for the ensemble (reports/internal_M_seedS, _ensemble)
+## make policy-seeds [MATCHER=xcorr_nano SEEDS="0 1 2 3 4" EPISODES=80 SEED_ARGS="key=value ..." SEED_TAG=T]:
+## the shipped policies' recipe once per seed (runs/policy-M[-T]-seedS; resumable: rerun to go
+## on), the seeds' policies stacked into one ensemble (runs/policy-M[-T]-ensemble.npz), then
+## `rdt` on validation for every seed and for the ensemble (reports/internal_M_[T_]seedS, _ensemble);
+## SEED_TAG names a variant of the recipe (its own runs and reports)
 SEEDS     ?= 0 1 2 3 4
 EPISODES  ?= 80
 SEED_ARGS ?= lr=0.003 policy_extra=3 reward=iou policy_softmax=True iou_steps=8
+SEED_TAG  ?=
 SMATCHER  ?= $(or $(MATCHER),xcorr_nano)
+SRUN      := runs/policy-$(SMATCHER)$(if $(SEED_TAG),-$(SEED_TAG))
+STAG      := $(if $(SEED_TAG),$(SEED_TAG)_)
 .PHONY: policy-seeds
 policy-seeds: $(STAMP)
-	for s in $(SEEDS); do $(PY) experiments/train_policy.py --workdir runs/policy-$(SMATCHER)-seed$$s matcher=$(SMATCHER) $(SEED_ARGS) episodes=$(EPISODES) seed=$$s || exit 1; done
-	$(PY) experiments/average_policy.py --ensemble --out runs/policy-$(SMATCHER)-ensemble.npz $(foreach s,$(SEEDS),runs/policy-$(SMATCHER)-seed$(s)/policy_$(SMATCHER).npz)
-	for s in $(SEEDS); do $(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights runs/policy-$(SMATCHER)-seed$$s/policy_$(SMATCHER).npz --tag seed$$s || exit 1; done
-	$(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights runs/policy-$(SMATCHER)-ensemble.npz --tag ensemble
+	for s in $(SEEDS); do $(PY) experiments/train_policy.py --workdir $(SRUN)-seed$$s matcher=$(SMATCHER) $(SEED_ARGS) episodes=$(EPISODES) seed=$$s || exit 1; done
+	$(PY) experiments/average_policy.py --ensemble --out $(SRUN)-ensemble.npz $(foreach s,$(SEEDS),$(SRUN)-seed$(s)/policy_$(SMATCHER).npz)
+	for s in $(SEEDS); do $(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-seed$$s/policy_$(SMATCHER).npz --tag $(STAG)seed$$s || exit 1; done
+	$(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-ensemble.npz --tag $(STAG)ensemble
 
 ## make vot-test: `vot test rdt` (VOT toolkit 0.9, TraX) in its own venv, .venv-vot (Python 3.11)
 PYTHON311 ?= python3.11
