@@ -10,9 +10,14 @@ colon (``reports/internal_xcorr_nano.json:ml``). Both must cover the same sequen
 The overall AUC is the mean of the per-sequence AUCs, each sequence weighing the same (as
 ``metrics.aggregate`` and the got10k toolkit average them), and the sequences are resampled
 with replacement (a paired bootstrap: the sequence is the unit that varies from one
-benchmark to another). Prints the difference
-A - B, its 95 % bootstrap interval, the share of resamples where A is ahead, and the
-sequences where A wins or loses by more than ``--margin``. ``--out F`` writes it as JSON.
+benchmark to another). Prints the difference A - B with two 95 % intervals: Student's t
+over the per-sequence differences (the main one) and the percentile bootstrap (which, over
+as few as 8 sequences, is about a quarter narrower than it should be: it covered the true
+difference 88 % of the time in a synthetic check, the t interval 95 %); the two-sided
+p-value of an exact sign-flip test (every one of the 2**n sign patterns of the differences;
+n <= 20, else 100,000 random ones); the share of resamples where A is ahead, and the
+sequences where A wins or loses by more than ``--margin``. Both files must be of one
+protocol (an ``internal_comparison.py`` report is one-pass). ``--out F`` writes it as JSON.
 """
 from __future__ import annotations
 
@@ -27,8 +32,8 @@ import numpy as np
 from common import one_line_errors, write_json
 
 
-def load_side(spec: str) -> Tuple[Dict[str, float], float]:
-    """``(auc per sequence, the file's overall AUC)`` of a result spec."""
+def load_side(spec: str) -> Tuple[Dict[str, float], float, str]:
+    """``(auc per sequence, the file's overall AUC, its protocol)`` of a result spec."""
     from rdt_jax.errors import InputError
     path, _, variant = spec.partition(":") if not Path(spec).is_file() else (spec, "", "")
     p = Path(path)
@@ -44,9 +49,12 @@ def load_side(spec: str) -> Tuple[Dict[str, float], float]:
                 raise InputError(f"{path}: give the variant as {path}:V, one of {sorted(d['results'])}")
             r = d["results"][variant]
             per, overall = {k: float(v) for k, v in r["per_sequence"].items()}, float(r["auc"])
+            protocol = "ope"                                   # its runs are one-pass
         elif isinstance(d, dict) and isinstance(d.get("sequences"), dict):   # rdt eval summary
             per = {k: float(v["auc"]) for k, v in d["sequences"].items()}
             overall = float(d["auc"])
+            protocol = str(d.get("protocol") or ("tre" if p.name == "summary_tre.json" else
+                                                 "sre" if p.name == "summary_sre.json" else "ope"))
         else:
             raise InputError(f"{path}: neither an rdt eval summary nor an internal_comparison report")
     except (KeyError, TypeError, ValueError, AttributeError) as e:
@@ -56,14 +64,38 @@ def load_side(spec: str) -> Tuple[Dict[str, float], float]:
     per = {k: v for k, v in per.items() if np.isfinite(v)}      # a sequence with nothing scored
     if not per:
         raise InputError(f"{path}: no sequence with a score")
-    return per, overall
+    return per, overall, protocol
+
+
+def sign_flip_p(d: np.ndarray, exact_max: int = 20, draws: int = 100_000, seed: int = 0) -> float:
+    """Two-sided p-value of the paired sign-flip (permutation) test of mean(d) = 0: the
+    share of sign patterns of ``d`` whose mean is at least as far from 0 as the observed."""
+    d = np.asarray(d, np.float64)
+    n = len(d)
+    if n <= exact_max:
+        signs = 1 - 2 * ((np.arange(2 ** n)[:, None] >> np.arange(n)[None, :]) & 1)
+    else:
+        signs = np.random.default_rng(seed).choice([-1, 1], size=(draws, n))
+    means = np.abs((signs * d[None, :]).mean(1))
+    return float(np.mean(means >= abs(d.mean()) - 1e-12))
+
+
+def t_interval(d: np.ndarray, level: float = 0.95) -> Tuple[float, float]:
+    """Student's t interval of mean(d) (n - 1 degrees of freedom); a point for n = 1."""
+    from scipy import stats
+    d = np.asarray(d, np.float64)
+    if len(d) < 2:
+        return float(d.mean()), float(d.mean())
+    half = stats.t.ppf(0.5 + level / 2, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
+    return float(d.mean() - half), float(d.mean() + half)
 
 
 def paired(a: Dict[str, float], b: Dict[str, float], boot: int = 10000, seed: int = 0,
            margin: float = 0.01) -> dict:
     """The paired comparison of two ``{sequence: AUC}`` tables over the same sequences:
-    means, A - B, its 95 % bootstrap interval and ``p_ahead`` (share of resamples with
-    A - B > 0), and the sequences A wins / loses by more than ``margin``."""
+    means, A - B, its 95 % t interval (``ci95``) and bootstrap interval (``ci95_bootstrap``),
+    the sign-flip test's ``p_sign_flip``, ``p_ahead`` (share of resamples with A - B > 0),
+    and the sequences A wins / loses by more than ``margin``."""
     names = sorted(a)
     A = np.array([a[n] for n in names]); B = np.array([b[n] for n in names])
     d = A - B
@@ -71,7 +103,8 @@ def paired(a: Dict[str, float], b: Dict[str, float], boot: int = 10000, seed: in
     diffs = d[rng.integers(0, len(names), size=(boot, len(names)))].mean(1)
     lo, hi = np.percentile(diffs, [2.5, 97.5])
     return {"a": float(A.mean()), "b": float(B.mean()), "diff": float(d.mean()),
-            "ci95": [float(lo), float(hi)], "p_ahead": float((diffs > 0).mean()),
+            "ci95": list(t_interval(d)), "ci95_bootstrap": [float(lo), float(hi)],
+            "p_sign_flip": sign_flip_p(d), "p_ahead": float((diffs > 0).mean()),
             "wins": [n for n, x in zip(names, d) if x > margin],
             "losses": [n for n, x in zip(names, d) if x < -margin],
             "per_sequence": {n: float(x) for n, x in zip(names, d)}, "sequences": len(names)}
@@ -87,7 +120,10 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    (a, fa), (b, fb) = load_side(args.a), load_side(args.b)
+    (a, fa, pa), (b, fb, pb) = load_side(args.a), load_side(args.b)
+    if pa != pb:
+        raise InputError(f"A is a {pa.upper()} result and B a {pb.upper()} one: compare files of one "
+                         f"protocol (an internal_comparison report is one-pass)")
     if sorted(a) != sorted(b):
         raise InputError(f"the two files cover different sequences: {sorted(set(a) ^ set(b))}")
     if args.boot < 1:
@@ -98,8 +134,9 @@ def main(argv=None):
             print(f"note: {name}'s overall AUC recomputed as {r[side]:.4f}, the file says {f:.4f}",
                   file=sys.stderr)
     print(f"A {r['a']:.3f}  B {r['b']:.3f}  A - B {r['diff']:+.3f}  "
-          f"95 % interval [{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}] over {r['sequences']} sequences; "
-          f"A ahead in {100 * r['p_ahead']:.1f} % of resamples")
+          f"95 % interval (t) [{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}], bootstrap "
+          f"[{r['ci95_bootstrap'][0]:+.3f}, {r['ci95_bootstrap'][1]:+.3f}] over {r['sequences']} "
+          f"sequences; sign-flip p = {r['p_sign_flip']:.3f}; A ahead in {100 * r['p_ahead']:.1f} % of resamples")
     print(f"A wins by > {args.margin}: {', '.join(r['wins']) or 'none'}; "
           f"loses by > {args.margin}: {', '.join(r['losses']) or 'none'}")
     if args.out:

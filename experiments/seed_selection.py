@@ -44,11 +44,36 @@ def parse_candidate(spec: str):
     return label, train, val
 
 
+def report_sequences(path) -> tuple:
+    """The sequences an ``internal_comparison.py`` report covers (its ``per_sequence``)."""
+    import json
+    from rdt_jax.errors import InputError
+    try:
+        d = json.loads(open(path).read())
+        return tuple(sorted(next(iter(d["results"].values()))["per_sequence"]))
+    except (OSError, ValueError, KeyError, TypeError, StopIteration, AttributeError):
+        raise InputError(f"{path}: no per-sequence AUCs") from None
+
+
 def select(candidates, variant: str = "rdt") -> dict:
     """``candidates``: ``[(label, train_report, val_report)]``. Returns the table, the
-    rank correlation and the pick (highest training AUC)."""
+    rank correlation and the pick (highest training AUC). Every training report must cover
+    the same sequences, every validation report the same ones, and the two sets must not
+    overlap; every AUC must be a number."""
+    from rdt_jax.errors import InputError
     rows = [{"label": lab, "train": report_auc(tr, variant), "val": report_auc(va, variant)}
             for lab, tr, va in candidates]
+    for k, col in ((1, "training"), (2, "validation")):
+        sets = {report_sequences(c[k]) for c in candidates}
+        if len(sets) > 1:
+            raise InputError(f"the {col} reports cover different sequences: "
+                             f"{' / '.join(','.join(s) for s in sorted(sets))}")
+    both = set(report_sequences(candidates[0][1])) & set(report_sequences(candidates[0][2]))
+    if both:
+        raise InputError(f"the training and validation reports share sequences: {', '.join(sorted(both))}")
+    bad = [r["label"] for r in rows if not (np.isfinite(r["train"]) and np.isfinite(r["val"]))]
+    if bad:
+        raise InputError(f"no AUC (NaN) for {', '.join(bad)}")
     tr = [r["train"] for r in rows]
     va = [r["val"] for r in rows]
     pick = rows[int(np.argmax(tr))]

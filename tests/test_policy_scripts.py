@@ -10,6 +10,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 
 from conftest import run_script, synthetic_sequences
 from rdt_jax import policy, weights
@@ -100,9 +101,11 @@ def test_seed_selection_ranks_and_picks_by_training_auc(tmp_path):
     np.testing.assert_allclose(seed_selection.spearman([1, 2, 3, 4], [0.2, 0.1, 0.4, 0.3]), 0.6)
     assert np.isnan(seed_selection.spearman([1, 1], [1, 2]))
 
-    def rep(name, auc):
+    def rep(name, auc, seqs=None):
+        seqs = seqs or (("a", "b") if name.startswith("t") else ("c",))
         path = tmp_path / f"{name}.json"
-        path.write_text(json.dumps({"results": {"rdt": {"auc": auc}}}))
+        path.write_text(json.dumps({"results": {"rdt": {"auc": auc, "per_sequence":
+                                                        {s: auc for s in seqs}}}}))
         return str(path)
 
     cands = [f"s{k}={rep(f't{k}', t)}:{rep(f'v{k}', v)}" for k, (t, v) in
@@ -115,10 +118,17 @@ def test_seed_selection_ranks_and_picks_by_training_auc(tmp_path):
     assert res["pick"] == "s1" and res["pick_val"] == 0.58          # highest training AUC, not validation
     np.testing.assert_allclose(res["mean_val"], (0.60 + 0.58 + 0.66) / 3)
     np.testing.assert_allclose(res["spearman"], -0.5)                # ranks (1,3,2) vs (2,1,3)
-    for bad in (["s0=only_one.json"], [f"s0={rep('t9', 0.5)}:{tmp_path / 'none.json'}"]):
+    for bad, msg in ((["s0=only_one.json"], "expected LABEL"),
+                     ([f"s0={rep('t9', 0.5)}:{tmp_path / 'none.json'}"], "no report"),
+                     # a training report over other sequences, a NaN training AUC, overlap
+                     ([cands[0], f"s9={rep('t8', 0.9, ('a',))}:{rep('v8', 0.6)}"],
+                      "the training reports cover different sequences"),
+                     ([cands[0], f"s9={rep('t7', float('nan'))}:{rep('v7', 0.6)}"], "no AUC (NaN) for s9"),
+                     ([f"s9={rep('t6', 0.5)}:{rep('v6', 0.6, ('a', 'c'))}"], "share sequences: a")):
         p = subprocess.run([sys.executable, str(ROOT / "experiments/seed_selection.py"), *bad],
                            capture_output=True, text=True, cwd=ROOT)
         assert p.returncode == 2 and p.stderr.startswith("error:") and "Traceback" not in p.stderr
+        assert msg in p.stderr, p.stderr
 
 
 def test_paired_compare_by_hand_and_errors(tmp_path):
@@ -127,12 +137,24 @@ def test_paired_compare_by_hand_and_errors(tmp_path):
     r = paired_compare.paired(a, b, boot=4000, seed=0)
     assert np.isclose(r["a"], 0.6) and np.isclose(r["b"], 0.55) and np.isclose(r["diff"], 0.05)
     assert r["wins"] == ["x"] and r["losses"] == [] and r["sequences"] == 2
-    assert 0.0 <= r["ci95"][0] <= r["ci95"][1] <= 0.1 + 1e-12
+    assert 0.0 <= r["ci95_bootstrap"][0] <= r["ci95_bootstrap"][1] <= 0.1 + 1e-12
     assert abs(r["p_ahead"] - 0.75) < 0.03          # A - B > 0 unless both draws are y
+    # t interval by hand: d = (0.1, 0), mean 0.05, sd 0.0707, t(0.975, 1) = 12.706
+    half = 12.7062 * np.std([0.1, 0.0], ddof=1) / np.sqrt(2)
+    np.testing.assert_allclose(r["ci95"], [0.05 - half, 0.05 + half], atol=1e-4)
+    # sign flips of (0.1, 0): means 0.05, 0.05, -0.05, -0.05 -> all as far out: p = 1
+    assert r["p_sign_flip"] == 1.0
+    d = np.array([0.02, 0.01, 0.03, 0.015, 0.025, 0.01, 0.02, 0.005])   # 8 positive: 2 of 256
+    assert paired_compare.sign_flip_p(d) == pytest.approx(2 / 256)
+    assert paired_compare.sign_flip_p(-d) == pytest.approx(2 / 256)          # two-sided
+    d[0] = -0.02                                      # patterns as extreme: 2 of 256 still?
+    exact = np.mean([abs(np.mean(d * s)) >= abs(d.mean()) - 1e-12 for s in
+                     (1 - 2 * ((np.arange(256)[:, None] >> np.arange(8)) & 1))])
+    assert paired_compare.sign_flip_p(d) == pytest.approx(exact) and exact > 2 / 256
     back = paired_compare.paired(b, a, boot=4000, seed=0)
     assert np.isclose(back["diff"], -0.05) and back["losses"] == ["x"] and back["p_ahead"] == 0.0
     # both file kinds: an rdt eval summary and an internal_comparison report with its variant
-    summ = tmp_path / "summary_tre.json"
+    summ = tmp_path / "summary.json"
     summ.write_text(json.dumps({"auc": 0.6, "sequences": {"x": {"auc": 0.5, "frames": 10},
                                                           "y": {"auc": 0.7, "frames": 90}}}))
     rep = tmp_path / "internal.json"
@@ -146,6 +168,11 @@ def test_paired_compare_by_hand_and_errors(tmp_path):
     assert json.loads(out.read_text())["wins"] == ["x"]
     other = tmp_path / "other.json"
     other.write_text(json.dumps({"auc": 0.5, "sequences": {"x": {"auc": 0.5}}}))
+    tre = tmp_path / "summary_tre.json"
+    tre.write_text(json.dumps({"protocol": "tre", "auc": 0.6, "sequences": {"x": {"auc": 0.5},
+                                                                            "y": {"auc": 0.7}}}))
+    p = subprocess.run([sys.executable, script, str(tre), f"{rep}:ml"], capture_output=True, text=True)
+    assert p.returncode == 2 and "A is a TRE result and B a OPE one" in p.stderr, p.stderr
     for bad in ([str(tmp_path / "missing.json"), str(summ)], [str(summ), str(rep)],
                 [str(summ), str(other)]):
         p = subprocess.run([sys.executable, script, *bad], capture_output=True, text=True)
