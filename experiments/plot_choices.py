@@ -32,6 +32,7 @@ def main():
         t.init(seq.frame(0), seq.gt[0])
         boxes, chosen, score, ages = [seq.gt[0]], [0], [np.nan], [0]
         pairs = []   # (pi, IoU of that template's box with GT) for every valid template
+        choice = []  # frames with two or more templates: (initial chosen, top-pi has the best IoU, 1 / n)
         for i in range(1, len(seq)):
             boxes.append(t.update(seq.frame(i)))
             c = int(t.info.chosen)
@@ -44,13 +45,21 @@ def main():
                 v = np.asarray(t.info.valid)
                 if v.sum() > 1:
                     pairs += [(float(t.info.probs[k]), float(ious[k]), k == c, k == 0) for k in np.where(v)[0]]
+                    idx = np.where(v)[0]
+                    top = idx[np.argmax(np.asarray(t.info.probs)[idx])]
+                    choice.append((c == 0, ious[top] >= ious[idx].max() - 1e-9, 1.0 / len(idx)))
         sc = metrics.evaluate_sequence(np.asarray(boxes), seq.gt, seq.valid)
         runs[variant] = (np.asarray(chosen), np.asarray(score), sc)
         ch = np.asarray(chosen[1:])
         pr = np.asarray(pairs) if pairs else np.zeros((0, 4))
         corr = np.corrcoef(pr[:, 0], pr[:, 1])[0, 1] if len(pr) > 2 else float("nan")
-        print(f"{variant}: AUC {sc.auc:.3f}; initial template chosen in {np.mean(ch == 0):.1%} of frames; "
-              f"corr(pi, IoU of the template's box) over {len(pr)} template-frames = {corr:.3f}")
+        cf = np.asarray(choice, np.float64).reshape(-1, 3)
+        print(f"{variant}: AUC {sc.auc:.3f}; initial template chosen in {np.mean(ch == 0):.1%} of frames, "
+              f"{np.mean(cf[:, 0]) if len(cf) else float('nan'):.1%} of the {len(cf)} with a choice; "
+              f"there, the highest-pi template has the best IoU in "
+              f"{np.mean(cf[:, 1]) if len(cf) else float('nan'):.1%} (a random pick: "
+              f"{np.mean(cf[:, 2]) if len(cf) else float('nan'):.1%}); pooled corr(pi, IoU of the "
+              f"template's box) over {len(pr)} template-frames = {corr:.3f}")
     fig, ax = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True)
     for variant, (chosen, score, sc) in runs.items():
         ax[0].step(np.arange(len(chosen)), chosen, where="post", label=f"{variant}")
