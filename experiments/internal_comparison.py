@@ -50,7 +50,8 @@ def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=
         fps.append(benchmark.fps_of([r]))
     agg = metrics.aggregate(scores)
     return {"auc": float(agg["auc"]), "precision20": float(agg["precision20"]),
-            "fps": float(np.median(fps)), "per_sequence": per, "description": t.description}
+            "fps": float(np.median(fps)), "per_sequence": per, "description": t.description,
+            "fingerprint": key, "config": t.config.to_dict(), "seed": t.seed}
 
 
 @one_line_errors
@@ -88,8 +89,10 @@ def main():
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     name = f"internal_{a.matcher}{('_' + a.tag) if a.tag else ''}"
+    interval = next(iter(trackers.values())).config.interval      # the trackers' own K
     (out / f"{name}.json").write_text(json.dumps({"matcher": a.matcher, "sequences": a.sequences,
-                                                   "interval": a.interval or 50, "results": res}, indent=2))
+                                                   "interval": interval, "protocol": "ope",
+                                                   "results": res}, indent=2))
     lines = ["| variant | AUC | P@20 | fps |", "|---|---|---|---|"]
     lines += [f"| {v} | {r['auc']:.3f} | {r['precision20']:.3f} | {r['fps']:.1f} |" for v, r in res.items()]
     (out / f"{name}.md").write_text("\n".join(lines) + "\n")
