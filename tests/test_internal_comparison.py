@@ -16,10 +16,14 @@ def test_table_for_the_variants_and_one_line_errors(tmp_path):
     data = synthetic_sequences(tmp_path / "data", seeds=(1,), n_frames=20)
     common = ["--matcher", "ncc", "--data", str(data), "--sequences", "syn1", "--out", str(tmp_path / "out"),
               "--cache", str(tmp_path / "cache")]
-    p = _run(*common, "--variants", "single", "ml", "--tag", "t", "--force")
+    p = _run(*common, "--variants", "single", "ml", "--tag", "t", "--force", "--interval", "7")
     assert p.returncode == 0, p.stderr
-    res = json.loads((tmp_path / "out/internal_ncc_t.json").read_text())["results"]
+    rep = json.loads((tmp_path / "out/internal_ncc_t.json").read_text())
+    assert rep["interval"] == 7 and rep["protocol"] == "ope"        # what the runs were made with
+    res = rep["results"]
     assert set(res) == {"single", "ml"} and all(0.0 <= r["auc"] <= 1.0 for r in res.values())
+    assert res["ml"]["config"]["interval"] == 7 and res["ml"]["config"]["variant"] == "ml"
+    assert res["ml"]["fingerprint"] != res["single"]["fingerprint"] and res["ml"]["seed"] == 0
     table = (tmp_path / "out/internal_ncc_t.md").read_text().splitlines()
     assert table[0] == "| variant | AUC | P@20 | fps |" and len(table) == 4
     assert any((tmp_path / "cache").rglob("*.npz"))
