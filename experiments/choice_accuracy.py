@@ -76,7 +76,7 @@ def main():
     ap.add_argument("--margin", type=float, default=0.1)
     ap.add_argument("--out", default=str(ROOT / "reports"))
     a = ap.parse_args()
-    paths = sequence_paths(a.data, a.sequences)
+    paths = sequence_paths(a.data, splits.resolve(a.sequences))
     res = {}
     for w in a.policy_weights:
         r = judge(a.matcher, w, paths, a.margin)

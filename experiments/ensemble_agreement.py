@@ -68,7 +68,7 @@ def main():
     ap.add_argument("--interval", type=int, default=50, help="template update interval K")
     ap.add_argument("--out", default=str(ROOT / "reports"))
     a = ap.parse_args()
-    paths = sequence_paths(a.data, a.sequences)
+    paths = sequence_paths(a.data, splits.resolve(a.sequences))
     t = Tracker.from_pretrained(matcher=a.matcher, variant="rdt", policy_weights=a.follow or a.members[0],
                                 interval=a.interval)
     members = [load_member(p, t.policy_net.n_extra) for p in a.members]

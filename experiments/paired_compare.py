@@ -33,7 +33,8 @@ from common import one_line_errors, write_json
 
 
 def load_side(spec: str) -> Tuple[Dict[str, float], float, str]:
-    """``(auc per sequence, the file's overall AUC, its protocol)`` of a result spec."""
+    """``(auc per sequence, the file's overall AUC, its protocol)`` of a result spec; a
+    sequence with no score, or one the file lists as failed, is left out with a note."""
     from rdt_jax.errors import InputError
     path, _, variant = spec.partition(":") if not Path(spec).is_file() else (spec, "", "")
     p = Path(path)
@@ -61,6 +62,11 @@ def load_side(spec: str) -> Tuple[Dict[str, float], float, str]:
         if isinstance(e, InputError):
             raise
         raise InputError(f"{path}: no AUC per sequence ({type(e).__name__}: {e})") from None
+    unscored = sorted(k for k, v in per.items() if not np.isfinite(v))
+    failed = sorted(d.get("failed") or []) if isinstance(d, dict) and "sequences" in d else []
+    if unscored or failed:
+        print(f"note: {path} leaves out {', '.join(unscored + failed)} (no score"
+              f"{'; failed' if failed else ''})", file=sys.stderr)
     per = {k: v for k, v in per.items() if np.isfinite(v)}      # a sequence with nothing scored
     if not per:
         raise InputError(f"{path}: no sequence with a score")

@@ -41,3 +41,17 @@ def test_table_for_the_variants_and_one_line_errors(tmp_path):
     p = _run("--matcher", "ncc", "--data", str(tmp_path / "empty"), "--sequences", "TRAIN")
     assert p.returncode == 2 and "missing sequences" in p.stderr      # the split's names, resolved
     assert "Bird1" in p.stderr and "Couple" not in p.stderr and "TRAIN" not in p.stderr
+
+
+def test_split_names_resolve_and_a_name_counts_once(tmp_path):
+    import pytest
+    from experiments.configs import splits
+    assert splits.resolve(["TRAIN"]) == list(splits.TRAIN) and len(splits.TRAIN) == 24
+    assert splits.resolve(["validation"]) == list(splits.VALIDATION) and len(splits.VALIDATION) == 8
+    assert not set(splits.TRAIN) & set(splits.VALIDATION)
+    assert splits.resolve(["Woman", "Girl", "Woman"]) == ["Woman", "Girl"]
+    with pytest.raises(ValueError, match="ATTRIBUTED needs an attribute file"):
+        splits.resolve(["ATTRIBUTED"])
+    f = tmp_path / "attr.csv"
+    f.write_text("sequence,IV\nGirl,1\nWoman,0\n")
+    assert splits.resolve(["ATTRIBUTED"], f) == ["Girl", "Woman"]

@@ -20,7 +20,8 @@ TRAIN = tuple(s for s in ALL if s not in VALIDATION)
 
 def resolve(spec, attributes=None) -> list:
     """Sequence names from a command line: ``["VALIDATION"]``, ``["TRAIN"]``, ``["ALL"]``,
-    ``["ATTRIBUTED"]`` (the sequences listed in the attribute CSV ``attributes``) or names."""
+    ``["ATTRIBUTED"]`` (the sequences listed in the attribute CSV ``attributes``) or names
+    (a name given twice counts once)."""
     spec = list(spec)
     key = spec[0].upper() if len(spec) == 1 else ""
     if key in ("VALIDATION", "TRAIN", "ALL"):
@@ -30,4 +31,4 @@ def resolve(spec, attributes=None) -> list:
         if attributes is None:
             raise ValueError("ATTRIBUTED needs an attribute file")
         return list(benchmark.load_attributes(attributes))
-    return spec
+    return list(dict.fromkeys(spec))
