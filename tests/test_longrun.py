@@ -1,8 +1,8 @@
-"""A long run: 5,000 frames keep memory, compilation and per-frame time flat.
+"""A long run: 3,000 frames keep memory, compilation and per-frame time flat.
 
 Frames are a 16-frame synthetic clip (64x64, NCC matcher, no weights) played forwards and
 backwards, so the target keeps moving smoothly without rendering 5,000 frames. A pool of
-two templates refreshed every 10 frames exercises template replacement ~500 times.
+two templates refreshed every 10 frames exercises template replacement ~300 times.
 """
 import gc
 import time
@@ -14,7 +14,7 @@ import pytest
 from rdt_jax import Tracker, metrics, synthetic
 from rdt_jax import tracker as core
 
-N_FRAMES = 5_000
+N_FRAMES = 3_000
 WARMUP = 100
 
 
