@@ -177,6 +177,12 @@ def check_protocol(protocol: str) -> str:
 
 
 # ----------------------------------------------------------------------------- scoring
+def _run_frames(boxes, run: Run, gt: np.ndarray, valid: np.ndarray):
+    """A run's boxes with the ground truth and validity of the frames they cover."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)[: len(gt) - run.start]
+    return boxes, gt[run.start: run.start + len(boxes)], valid[run.start: run.start + len(boxes)]
+
+
 def score_runs(run_boxes: Sequence[np.ndarray], runs: Sequence[Run], gt: np.ndarray,
                valid: np.ndarray, name: str = "") -> metrics.SeqScore:
     """One sequence's score over all its runs, pooled as ``genPerfMat.m`` does: every
@@ -186,9 +192,7 @@ def score_runs(run_boxes: Sequence[np.ndarray], runs: Sequence[Run], gt: np.ndar
     valid = np.asarray(valid, bool)
     ious, errs = [], []
     for boxes, run in zip(run_boxes, runs):
-        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)[: len(gt) - run.start]
-        g = gt[run.start: run.start + len(boxes)]
-        v = valid[run.start: run.start + len(boxes)]
+        boxes, g, v = _run_frames(boxes, run, gt, valid)
         sc = metrics.evaluate_sequence(boxes, g, v)
         ok = metrics.scored_mask(g, v, first_given=True)
         ious.append(np.nan_to_num(sc.ious[ok], nan=-1.0))  # NaN prediction -> failure
@@ -211,9 +215,8 @@ def tracked_ious(run_boxes: Sequence[np.ndarray], runs: Sequence[Run], gt: np.nd
     valid = np.asarray(valid, bool)
     out = []
     for boxes, run in zip(run_boxes, runs):
-        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)[: len(gt) - run.start]
-        g = gt[run.start: run.start + len(boxes)]
-        ok = metrics.scored_mask(g, valid[run.start: run.start + len(boxes)], first_given=True)
+        boxes, g, v = _run_frames(boxes, run, gt, valid)
+        ok = metrics.scored_mask(g, v, first_given=True)
         ok[:1] = False
         with np.errstate(invalid="ignore"):
             out.append(metrics.iou(boxes[ok], g[ok]))

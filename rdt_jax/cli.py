@@ -622,10 +622,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = [f"--init={argv[k + 1]}" if a == "--init" and k + 1 < len(argv) else a
             for k, a in enumerate(argv) if not (k > 0 and argv[k - 1] == "--init")]
     # an option before the command ("rdt --bogus"): argparse would only ask for a command
-    top = ("-h", "--help", "--version")           # argparse also takes a prefix (--vers)
-    if argv and argv[0].startswith("-") and argv[0] != "--" and \
-            not (argv[0].startswith("--") and any(o.startswith(argv[0]) for o in top[1:])) and \
-            argv[0] not in top:
+    first = argv[0] if argv else ""                 # argparse also takes a prefix (--vers, --)
+    long_prefix = first.startswith("--") and any(o.startswith(first) for o in ("--help", "--version"))
+    if first.startswith("-") and first != "-h" and not long_prefix:
         ap.error(f"unrecognized arguments: {argv[0]} (before the command: track, eval or demo)")
     args = ap.parse_args(argv)
     saved_format = warnings.formatwarning

@@ -19,6 +19,7 @@ Conventions
 """
 from __future__ import annotations
 
+import functools
 import os
 import re
 import warnings
@@ -237,7 +238,7 @@ def parse_boxes(path: PathLike) -> np.ndarray:
         return np.zeros((0, 4), dtype=np.float64)
     boxes = np.stack([_parse_line(ln) for ln in lines]).astype(np.float64)
     if np.isnan(boxes).all() and not any(_numeric(ln) for ln in lines):
-        first = next(ln for ln in lines if ln.strip()) if any(ln.strip() for ln in lines) else ""
+        first = next((ln for ln in lines if ln.strip()), "")
         raise DatasetError(f"annotation file {path} has no line of numbers (its first line reads "
                            f"{first.strip()[:40]!r}; expected x,y,w,h or polygon corners)")
     return boxes
@@ -397,11 +398,12 @@ def otb_targets(seq_dir: PathLike) -> list[Path]:
 
 
 def _holds_lines(p: Path) -> bool:
-    """Whether an annotation file has lines (an unreadable one is kept: its loader reports
-    it for that sequence alone, instead of failing the listing of a whole root)."""
+    """Whether an annotation file has a non-blank line (what ``parse_boxes`` turns into rows;
+    read, not parsed: the loader parses the one it loads, and reports a bad one for that
+    sequence alone). An unreadable file is kept, for its loader to report."""
     try:
-        return len(parse_boxes(p)) > 0
-    except DatasetError:
+        return bool(p.read_text(encoding="utf-8", errors="replace").lstrip("\ufeff").strip())
+    except OSError:
         return True
 
 
@@ -564,19 +566,16 @@ def _uav123_frames_dir(anno: Path) -> Optional[Path]:
 
 
 UAV123_TABLE = Path(__file__).resolve().parent / "assets" / "uav123_frames.json"
-_uav_table_cache: dict = {}
 
 
+@functools.lru_cache(maxsize=None)
 def uav123_frame_table() -> dict:
     """The UAV123 benchmark's frame table: ``{"UAV123": {name: (folder, start, end)},
     "UAV20L": ...}``, 1-based inclusive frame ranges inside ``data_seq/UAV123/folder``
     (the got10k toolkit's ``uav123.json``, MIT; ``rdt_jax/LICENSES/NOTICE``)."""
-    if not _uav_table_cache:
-        import json
-        raw = json.loads(UAV123_TABLE.read_text())
-        _uav_table_cache.update({v: {k: (e[0], int(e[1]), int(e[2])) for k, e in t.items()}
-                                 for v, t in raw.items()})
-    return _uav_table_cache
+    import json
+    raw = json.loads(UAV123_TABLE.read_text())
+    return {v: {k: (e[0], int(e[1]), int(e[2])) for k, e in t.items()} for v, t in raw.items()}
 
 
 def load_uav123_annotation(anno_file: PathLike) -> Sequence:
