@@ -109,6 +109,15 @@ def test_pair_options_takes_known_fields_and_sets_augment():
     assert train_matching.pair_options(cfg).augment is True
 
 
+def test_matching_config_holds_the_papers_numbers():
+    import optax
+    from rdt_jax.matchers.ycnn import YCNNMatcher
+    c = _matching_config()
+    assert (c.batch_size, c.learning_rate, c.pairs.sigma) == (64, 1e-4, 1.5)    # SPEC.md
+    assert YCNNMatcher().dropout_rate == 0.2                                    # keep 0.8
+    assert isinstance(train_matching._adam(1e-4).init({"w": np.zeros(2)})[0], optax.ScaleByAdamState)
+
+
 def test_pair_options_of_the_matching_config():
     cfg = _matching_config()
     o = train_matching.pair_options(cfg)

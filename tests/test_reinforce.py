@@ -24,6 +24,15 @@ def test_success_criterion_last_20():
     assert not bool(reinforce.success_of(jnp.full(60, 0.19), mask))
 
 
+def test_success_is_mean_iou_of_the_last_20_at_least_0_2():
+    assert (reinforce.LAST_N, reinforce.SUCCESS_IOU) == (20, 0.2)     # SPEC.md
+    ones = jnp.ones(25, bool)
+    assert bool(reinforce.success_of(jnp.concatenate([jnp.zeros(5), jnp.full(20, 0.201)]), ones))
+    assert not bool(reinforce.success_of(jnp.concatenate([jnp.zeros(5), jnp.full(20, 0.199)]), ones))
+    # (above: a window of 21 or more would fall under 0.2; here one of 19 or fewer would pass)
+    assert not bool(reinforce.success_of(jnp.concatenate([jnp.zeros(6), jnp.full(19, 0.205)]), ones))
+
+
 def test_success_skips_frames_without_ground_truth():
     # an episode that ends out of view is judged on the last 20 annotated boxes before
     ious = jnp.concatenate([jnp.full(40, 0.9), jnp.full(20, jnp.nan)])
@@ -84,6 +93,25 @@ def _one_decision_rollout(success: bool):
                              jnp.ones((1, 1), bool), jnp.zeros((1, 1, 4, 3)), jnp.zeros((1, 1, 4)),
                              jnp.ones((1, 1)),
                              jnp.array([success]))
+
+
+def test_a_replayed_failure_lowers_the_probability_of_its_action():
+    opt = reinforce.make_optimizer(0.05)
+    ts = reinforce.init_train_state(jax.random.PRNGKey(0), opt, pool=4, capacity_success=8,
+                                    capacity_failure=8)
+    ts, _ = reinforce.update(ts, _one_decision_rollout(False), opt, 0.95, 0, dropout=False)
+    assert int(ts.replay.failure.size) == 1
+    ro = _one_decision_rollout(True)._replace(mask=jnp.zeros((1, 1), bool))   # no fresh decision
+    lp = lambda p: float(policy.log_prob(p, ro.maps[0, 0], ro.valid[0, 0], 2))
+    before = lp(ts.params)
+    ts, _ = reinforce.update(ts, ro, opt, 0.95, 40, dropout=False)       # only the replay acts
+    assert lp(ts.params) < before
+
+
+def test_the_optimiser_is_adagrad():
+    import optax
+    state = reinforce.make_optimizer(1e-4).init({"w": jnp.zeros(2)})
+    assert isinstance(state[0], optax.ScaleByRssState)      # Adagrad's sum of squares
 
 
 @pytest.mark.parametrize("success", [True, False])

@@ -17,7 +17,7 @@ def test_paper_numbers():
     assert c.pool_size == 4
     assert c.interval == 50
     assert c.scales == pytest.approx((1.05, 1.0, 1 / 1.05))
-    assert c.shift == 0.2
+    assert c.shift == 0.2 and c.shift_include_center is False   # four shifted crops averaged
     assert c.keep_initial is True
     assert c.variant == "rdt"
     assert c.scale_lr == 1.0 and c.scale_penalty == 1.0 and c.subcell is False

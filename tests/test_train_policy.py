@@ -16,6 +16,16 @@ def _synthetic_data(tmp_path):
     return synthetic_sequences(tmp_path / "data")
 
 
+def test_default_and_paper_configs_hold_the_papers_numbers():
+    c = load_config(str(ROOT / "experiments/configs/policy.py"), [])
+    assert (c.lr, c.beta, c.replay_success, c.replay_failure, c.replay_samples, c.min_len,
+            c.max_len, c.pool_size, c.interval) == (1e-4, 0.95, 5000, 5000, 40, 30, 300, 4, 50)
+    assert (c.policy_softmax, c.reward, c.policy_extra) == (False, "episode", 0)   # the paper's policy
+    p = load_config(str(ROOT / "experiments/configs/policy_paper.py"), [])
+    assert p.episodes == 50_000 and {**p.to_dict(), "episodes": c.episodes,
+                                   "snapshot_every": c.snapshot_every} == c.to_dict()
+
+
 def test_smoke_run_and_resume(tmp_path):
     data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=2"])

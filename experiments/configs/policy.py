@@ -1,8 +1,11 @@
 """Policy training, default setting: finishes within about 60 minutes on 2 CPU cores.
 
 Paper values: Adagrad 1e-4, beta 0.95, replay 5000 + 5000, 40 samples from each memory,
-episodes 30-300 frames, K = 50, pool of 4. Only the episode count (and hence wall time)
-is smaller than the paper's 50,000 (see policy_paper.py).
+episodes 30-300 frames, K = 50, pool of 4. Two things differ from the paper: the episode
+count (and hence wall time) is smaller than its 50,000 (see policy_paper.py), and one
+update covers ``batch`` = 8 episodes tracked in lockstep, where the paper updates once per
+episode, so the 40 + 40 replayed decisions weigh less beside the batch's own decisions
+(``batch=1`` is the paper's once-per-episode update; docs/policy.md).
 """
 import ml_collections
 

@@ -1,4 +1,5 @@
-"""The paper's setting: 50,000 episodes (everything else as policy.py)."""
+"""The paper's episode count, 50,000 (everything else as policy.py, including its batch of
+8 episodes per update; add ``batch=1`` for the paper's update after every episode)."""
 from experiments.configs import policy
 
 
