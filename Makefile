@@ -51,7 +51,17 @@ POLICY_CONFIG ?= experiments/configs/policy.py
 PMATCHER ?= $(or $(MATCHER),ncc)
 POLICY_WORKDIR ?= runs/policy-$(PMATCHER)
 train-policy: $(STAMP)
-	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir "$(POLICY_WORKDIR)" matcher=$(PMATCHER) $(POLICY_ARGS)
+	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir "$(POLICY_WORKDIR)" --data "$(DATA)" matcher=$(PMATCHER) $(POLICY_ARGS)
+
+## make smoke: seconds-long matching and policy training on synthetic sequences (the configs
+## the tests use) -> runs/smoke-matching, runs/smoke-policy; a rerun resumes them (and ends
+## at once when they finished); a first look at the trainers' output before a long run
+SMOKE_DATA := $(OUT)/smoke-data
+.PHONY: smoke
+smoke: $(STAMP)
+	$(PY) -c "from rdt_jax import synthetic as s; [s.write_sequence(s.make_sequence(i, n_frames=30, size=(128, 96), target_size=(24, 24), name=f'syn{i}'), '$(SMOKE_DATA)/syn%d' % i) for i in (1, 2)]"
+	$(PY) experiments/train_matching.py --config=experiments/configs/matching_smoke.py --workdir=runs/smoke-matching
+	$(PY) experiments/train_policy.py --config experiments/configs/policy_smoke.py --workdir runs/smoke-policy --data "$(SMOKE_DATA)"
 
 ## make policy-bank [MATCHER=xcorr_nano ROLLOUTS=20 BANK_ARGS="key=value ..." FIT_ARGS="--steps 3000 ..."]:
 ## collect an offline state bank by rollouts on the training sequences (resumable: rerun to
@@ -113,20 +123,22 @@ vot-test: $(VOT_STAMP)
 	    echo "vot-test: FAILED (log: $(VOT_VENV)/vot-test.log)"; exit 1; fi; \
 	  echo "vot-test: OK (log: $(VOT_VENV)/vot-test.log)"
 
-## make train-matching [MATCHER=xcorr|ycnn] [TRAIN_ARGS='--config.max_minutes=30']: train the
+## make train-matching [MATCHER=xcorr|ycnn] [TRAIN_ARGS='--config.max_minutes=30']
+##                      [MATCHING_CONFIG=experiments/configs/matching.py]: train the
 ## matching network; resumes from the latest checkpoint in runs/matching-$(MATCHER)/
 .PHONY: export-matching
 TRAIN_MATCHER = $(or $(MATCHER),xcorr)
 TRAIN_ARGS ?=
+MATCHING_CONFIG ?= experiments/configs/matching.py
 train-matching: $(STAMP)
-	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) $(TRAIN_ARGS)
+	$(PY) experiments/train_matching.py --config=$(MATCHING_CONFIG) --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) $(TRAIN_ARGS)
 
 ## make export-matching [MATCHER=xcorr|ycnn] [FORCE=1]: weights of the latest checkpoint to
 ## runs/matching-$(MATCHER)/$(MATCHER)_last.npz, and the best-validation weights to
 ## rdt_jax/weights/$(MATCHER).npz if they beat NCC on the validation sequences
 export-matching: $(STAMP)
-	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --export_only
-	$(PY) experiments/train_matching.py --config=experiments/configs/matching.py --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --ship $(if $(FORCE),--force)
+	$(PY) experiments/train_matching.py --config=$(MATCHING_CONFIG) --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --export_only
+	$(PY) experiments/train_matching.py --config=$(MATCHING_CONFIG) --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --ship $(if $(FORCE),--force)
 
 ## make peers: OpenCV's trackers (CSRT, KCF, MIL, MOSSE, MedianFlow, TLD, TrackerNano) through
 ## our evaluator on the validation sequences, in their own venv (.venv-peers: no JAX needed)

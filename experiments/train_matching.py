@@ -58,6 +58,8 @@ def ship(cfg, work: Path, force: bool) -> int:
 @one_line_errors
 def main(argv):
     del argv
+    from absl import logging
+    logging.set_verbosity(logging.WARNING)     # orbax's per-checkpoint INFO lines
     cfg = FLAGS.config
     from rdt_jax import train_matching
     work = Path(FLAGS.workdir or cfg.workdir or ROOT / "runs" / f"matching-{cfg.matcher}")

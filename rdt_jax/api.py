@@ -39,6 +39,30 @@ RNG_REVISION = 2
 MATCHER_REVISION = {"ncc": 2}
 
 
+def _outside_source(cls: type) -> str:
+    """Digest of the source of every class in ``cls``'s MRO defined outside ``rdt_jax``
+    (the whole module, so helpers it calls count), or "" for the package's own matchers,
+    whose changes are keyed by ``MATCHER_REVISION`` (a comment or a speed-up then leaves
+    their caches alone)."""
+    import hashlib
+    import inspect
+    import sys
+    h, outside = hashlib.sha1(), False
+    for k in cls.__mro__:
+        mod = k.__module__ or ""
+        if mod == "builtins" or mod == "rdt_jax" or mod.startswith("rdt_jax."):
+            continue
+        outside = True
+        try:
+            h.update(Path(inspect.getsourcefile(sys.modules[mod])).read_bytes())
+        except (TypeError, OSError, KeyError):     # defined in a notebook or a REPL
+            try:
+                h.update(inspect.getsource(k).encode())
+            except (TypeError, OSError):
+                h.update(f"{mod}.{k.__qualname__}".encode())
+    return h.hexdigest()[:12] if outside else ""
+
+
 def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
     """Validate an image and return it as ``(H, W, 3)`` uint8 RGB.
 
@@ -168,6 +192,12 @@ def matcher_for(name: str, path=None) -> matchers.Matcher:
     except TypeError as e:
         raise InputError(f"weights file {p}: matcher options do not fit {name!r} ({e})") from None
 
+
+
+class RandomWeightsWarning(UserWarning):
+    """A tracker was built with randomly initialised weights (none shipped or given for a
+    learned matcher, or no policy for ``rdt``): its boxes mean nothing. ``rdt`` prints the
+    same in its "rdt: matcher=..." line and does not repeat it."""
 
 class Tracker:
     """RDT tracker over any registered matcher.
@@ -313,6 +343,10 @@ class Tracker:
         elif self.config.variant == "rdt":
             p_params = ref_p
             self.weights_note += ("; " if self.weights_note else "") + "policy with RANDOM weights (none shipped)"
+        if "RANDOM" in self.weights_note:
+            random = "; ".join(x for x in self.weights_note.split("; ") if "RANDOM" in x)
+            warnings.warn(f"{random}: the boxes mean nothing; pass weights= (or policy_weights=)",
+                          RandomWeightsWarning, stacklevel=3)
         to_j = lambda t: jax.tree_util.tree_map(jnp.asarray, t) if t is not None else None
         return tracker.Params(to_j(m_params), to_j(p_params))
 
@@ -324,6 +358,10 @@ class Tracker:
         self.state, self.info = None, None
         img = as_rgb_uint8(image, self.color)
         b = check_box(box, img.shape[:2])
+        lo = self.config.min_size
+        if min(b[2], b[3]) < lo:
+            warnings.warn(f"box {b[2]:g}x{b[3]:g} is smaller than min_size ({lo:g} px): the boxes "
+                          f"from the first update on are at least {lo:g} px a side", stacklevel=2)
         self._size = img.shape[:2]
         k = jax.random.split(self._rng)[1]   # the same key at every init: order-independent
         self.state = tracker.init_state(self.params, self._on_device(img), jnp.asarray(b), k,
@@ -414,6 +452,9 @@ class Tracker:
                "seed": self.seed, "revision": BOXES_REVISION}
         if m.name in MATCHER_REVISION:
             key["matcher_revision"] = MATCHER_REVISION[m.name]
+        source = _outside_source(type(m))
+        if source:          # a matcher from outside the package: an edit of its code recomputes
+            key["matcher_source"] = source
         if self.config.variant == "rand" or self.config.sample:
             key["rng_revision"] = RNG_REVISION   # keeps the deterministic variants' keys
         h = hashlib.sha1(json.dumps(key, sort_keys=True).encode())

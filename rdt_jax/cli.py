@@ -75,7 +75,8 @@ def config_overrides(args) -> dict:
 
 def _add_tracker_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", default=None,
-                   help="ncc | ycnn | xcorr | xcorr_nano | nanotrack (default: the best shipped one)")
+                   help="ncc | ycnn | xcorr | xcorr_nano | nanotrack, or an installed plug-in "
+                        "(default: the best shipped one)")
     p.add_argument("--variant", default=None,
                    help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
     p.add_argument("--weights", default=None,
@@ -234,6 +235,7 @@ def _eval_worker_init(args) -> None:
     import threading
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.formatwarning = _warning_format
+    _quiet_random_weights()
     parent = multiprocessing.parent_process()
     if parent is not None:
         def watch():
@@ -241,6 +243,11 @@ def _eval_worker_init(args) -> None:
             os._exit(1)
         threading.Thread(target=watch, daemon=True).start()
     _WORKER["tracker"] = _make_tracker(args, worker=True)
+
+
+def _quiet_random_weights() -> None:
+    from rdt_jax.api import RandomWeightsWarning      # the "rdt: matcher=..." line says it
+    warnings.filterwarnings("ignore", category=RandomWeightsWarning)
 
 
 def _warning_format(message, category, *a, **k) -> str:
@@ -633,7 +640,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         from rdt_jax.datasets import DatasetError, FrameError
         from rdt_jax.errors import InputError
         try:
-            with interrupts.deferred():      # Ctrl-C acted on between frames
+            with interrupts.deferred(), warnings.catch_warnings():   # Ctrl-C acted on between frames
+                _quiet_random_weights()
                 code = args.func(args)
             if code == 130 and as_program:   # interrupted, what finished written
                 _exit_interrupted()

@@ -5,6 +5,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 from typing import Tuple
 
 from rdt_jax.errors import InputError
@@ -63,6 +64,7 @@ class TrackerConfig:
     min_size: float = 4.0                   # pixels; boxes never shrink below this
 
     def __post_init__(self):
+        self._check_types()
         if self.variant not in VARIANTS:
             raise InputError(f"unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
         if self.scale_from not in SCALE_FROM:
@@ -94,6 +96,28 @@ class TrackerConfig:
         if not 0.0 < self.min_size < math.inf:
             raise InputError(f"min_size must be a positive number, not {self.min_size}")
         object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
+
+    def _check_types(self) -> None:
+        """Each field of its declared kind (numpy scalars taken as Python ones), so that
+        ``interval="20"`` or ``interval=2.5`` is one line naming the field."""
+        for f in dataclasses.fields(self):
+            v, kind = getattr(self, f.name), f.type
+            if kind == "int":
+                ok = isinstance(v, numbers.Integral) and type(v).__name__ not in ("bool", "bool_")
+                want, cast = "an integer", int
+            elif kind == "float":
+                ok = isinstance(v, numbers.Real) and type(v).__name__ not in ("bool", "bool_")
+                want, cast = "a number", float
+            elif kind == "bool":
+                ok = type(v).__name__ in ("bool", "bool_")
+                want, cast = "True or False", bool
+            elif kind == "str":
+                ok, want, cast = isinstance(v, str), "a string", str
+            else:
+                continue
+            if not ok:
+                raise InputError(f"{f.name} must be {want}, not {v!r}")
+            object.__setattr__(self, f.name, cast(v))
 
     def replace(self, **kw) -> "TrackerConfig":
         return dataclasses.replace(self, **kw)

@@ -30,6 +30,7 @@ import math
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 import warnings
@@ -56,7 +57,15 @@ def make_matcher(cfg):
     kw = dict(cfg.get("matcher_kwargs", {}) or {})
     if "channels" in kw:
         kw["channels"] = tuple(kw["channels"])
-    return matchers.get(cfg.matcher, **kw)
+    try:
+        m = matchers.get(cfg.matcher, **kw)
+    except TypeError as e:   # kwargs of another matcher, e.g. a preset's, after --config.matcher=
+        raise InputError(f"matcher {cfg.matcher!r} does not take matcher_kwargs {sorted(kw)} ({e}); "
+                         f"choose the matcher with the config's argument instead "
+                         f"(--config=CONFIG.py:{cfg.matcher})") from None
+    if not m.learned:
+        raise InputError(f"matcher {cfg.matcher!r} has no trainable weights: nothing to train")
+    return m
 
 
 def matcher_kwargs(m) -> dict:
@@ -575,11 +584,11 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
     if workdir.exists() and not workdir.is_dir():
         raise InputError(f"workdir {workdir} is a file")
     check_resume(workdir, cfg)
+    matcher = make_matcher(cfg)             # a matcher that cannot train: before anything is written
     workdir.mkdir(parents=True, exist_ok=True)
     log = _Log(workdir / "metrics.jsonl")
     state_path = workdir / "state.json"
     saved = json.loads(state_path.read_text()) if state_path.is_file() else {}
-    matcher = make_matcher(cfg)
     rng = jax.random.PRNGKey(cfg.seed)
     state = create_state(matcher, cfg, rng)
     mngr = ocp.CheckpointManager(
@@ -599,6 +608,7 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
                               opt_state=restored["opt_state"])
         start = int(restored["step"])
         log.truncate(start)
+        print(f"resumed from step {start} ({workdir / 'checkpoints'})", file=sys.stderr)
     elif cfg.get("init_from"):
         state = state.replace(params=init_from_file(state.params, cfg.init_from))
     (workdir / "config.json").write_text(cfg.to_json(indent=2))

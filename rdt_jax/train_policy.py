@@ -213,7 +213,7 @@ def matcher_params(m, weights_path: Optional[str] = None):
     if w.is_file():
         return weights.load(w)[1]
     if m.learned:
-        raise ValueError(f"matcher {m.name} has no trained weights: give --weights")
+        raise InputError(f"matcher {m.name} has no trained weights: give matcher_weights=FILE")
     return m.init_params(jax.random.PRNGKey(0))
 
 
@@ -394,11 +394,11 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     if work.exists() and not work.is_dir():
         raise InputError(f"--workdir {work} is a file")
     check_resume(work, cfg)
-    work.mkdir(parents=True, exist_ok=True)
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
-    mparams = parallel.replicate(jax.tree_util.tree_map(
-        jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None)), mesh)
+    mparams = matcher_params(m, cfg.get("matcher_weights") or None)    # before anything is written
+    work.mkdir(parents=True, exist_ok=True)
+    mparams = parallel.replicate(jax.tree_util.tree_map(jnp.asarray, mparams), mesh)
     net = policy_net(cfg)
     opt = reinforce.make_optimizer(cfg.lr)
     mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))

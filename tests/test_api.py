@@ -156,9 +156,14 @@ def test_one_pixel_box_and_box_larger_than_frame():
     img = (np.random.RandomState(0).rand(60, 80, 3) * 255).astype(np.uint8)
     for box in [(10, 10, 1, 1), (-20, -20, 200, 200)]:
         t = Tracker(matcher="ncc", variant="ml")
-        t.init(img, box)
+        if box[2] < 4:
+            with pytest.warns(UserWarning, match=r"box 1x1 is smaller than min_size \(4 px\): the boxes "
+                                                 "from the first update on are at least 4 px a side"):
+                t.init(img, box)
+        else:
+            t.init(img, box)
         b = np.asarray(t.update(img))
-        assert np.all(np.isfinite(b)) and b[2] >= 1 and b[3] >= 1
+        assert np.all(np.isfinite(b)) and b[2] >= 4 and b[3] >= 4
 
 
 def test_bgr_input_matches_rgb():

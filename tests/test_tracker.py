@@ -30,6 +30,17 @@ def test_paper_numbers():
 def test_bad_config():
     with pytest.raises(InputError, match="unknown variant"):
         TrackerConfig(variant="best")
+    for kw, msg in [({"interval": "20"}, "interval must be an integer, not '20'"),
+                    ({"interval": 2.5}, "interval must be an integer, not 2.5"),
+                    ({"pool_size": True}, "pool_size must be an integer, not True"),
+                    ({"scale_lr": "0.5"}, "scale_lr must be a number"),
+                    ({"keep_initial": 1}, "keep_initial must be True or False, not 1"),
+                    ({"variant": 3}, "variant must be a string, not 3")]:
+        with pytest.raises(InputError, match=msg):
+            TrackerConfig(**kw)
+    c = TrackerConfig(interval=np.int64(20), scale_lr=np.float32(0.5), keep_initial=np.bool_(True))
+    assert type(c.interval) is int and type(c.scale_lr) is float and type(c.keep_initial) is bool
+    assert c.digest() == TrackerConfig(interval=20, scale_lr=0.5).digest()
     from rdt_jax.config import MAX_INTERVAL, MAX_POOL_SIZE
     for kw in ({"interval": 0}, {"interval": MAX_INTERVAL + 1}, {"interval": 2 ** 31}):
         with pytest.raises(InputError, match=r"interval must be in \[1, 10,000,000\] frames"):

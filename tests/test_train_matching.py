@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from rdt_jax import crops, matchers, pairs, synthetic, train_matching, weights
+from rdt_jax.errors import InputError
 from rdt_jax.matchers.xcorr import XCorrMatcher, XCorrNanoMatcher, correlate, resize_matrix
 
 REPO = Path(__file__).resolve().parents[1]
@@ -593,6 +594,20 @@ def test_script_reports_a_bad_override_on_one_line(tmp_path):
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-1500:]
         assert [ln for ln in r.stderr.splitlines() if ln.startswith("error:")] and msg in r.stderr
+
+
+@pytest.mark.parametrize("matcher, kwargs, msg", [
+    ("ycnn", {"channels": (8, 8, 8, 8)}, r"'ycnn' does not take matcher_kwargs \['channels'\].*"
+                                         r"--config=CONFIG.py:ycnn"),
+    ("ncc", {}, "'ncc' has no trainable weights: nothing to train")])
+def test_a_matcher_that_cannot_train_is_refused_before_anything_is_written(tmp_path, matcher,
+                                                                          kwargs, msg):
+    from conftest import load_module
+    cfg = load_module(REPO / "experiments/configs/matching_smoke.py").get_config()
+    cfg.matcher, cfg.matcher_kwargs = matcher, kwargs     # e.g. --config.matcher= after a preset
+    with pytest.raises(InputError, match=msg):
+        train_matching.train(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.parametrize("name", ["xcorr", "ycnn"])

@@ -3,6 +3,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from rdt_jax import synthetic, train_policy, weights
 
@@ -24,6 +25,14 @@ def test_default_and_paper_configs_hold_the_papers_numbers():
     p = load_config(str(ROOT / "experiments/configs/policy_paper.py"), [])
     assert p.episodes == 50_000 and {**p.to_dict(), "episodes": c.episodes,
                                    "snapshot_every": c.snapshot_every} == c.to_dict()
+
+
+def test_a_learned_matcher_without_weights_is_refused_before_anything_is_written(tmp_path):
+    from rdt_jax.errors import InputError
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["matcher=ycnn"])
+    with pytest.raises(InputError, match="matcher ycnn has no trained weights: give matcher_weights=FILE"):
+        train_policy.train(cfg, str(tmp_path / "run"), str(_synthetic_data(tmp_path)), progress=False)
+    assert not (tmp_path / "run").exists()
 
 
 def test_smoke_run_and_resume(tmp_path):

@@ -1,4 +1,5 @@
-"""Seconds-long smoke run on two synthetic sequences (used by the tests)."""
+"""Seconds-long smoke run on two synthetic sequences, ``syn1`` and ``syn2`` under ``--data``
+(used by the tests, which write them; ``make smoke`` writes them and runs this config)."""
 from experiments.configs import policy
 
 

@@ -2,7 +2,10 @@
 
 A matcher turns a template crop and a search crop into a confidence map. The tracker
 only ever calls the methods below, so a new matcher is one module under
-``rdt_jax/matchers`` and one line in the registry (``rdt_jax/matchers/__init__.py``).
+``rdt_jax/matchers`` and one line in the registry (``rdt_jax/matchers/__init__.py``), or,
+outside the package, ``matchers.register(name, cls)`` or an ``rdt_jax.matchers`` entry
+point (README, "Adding a matcher"). A change to a packaged matcher that moves its boxes
+raises its ``api.MATCHER_REVISION``, so cached results are recomputed.
 
 Conventions
 -----------
