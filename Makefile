@@ -45,13 +45,13 @@ clean:
 	rm -rf $(OUT) .pytest_cache
 
 ## make train-policy [MATCHER=ncc POLICY_CONFIG=experiments/configs/policy.py POLICY_ARGS="key=value ..."
-##                    POLICY_WORKDIR=runs/policy-M]: resumable (rerun to go on); a run of other
+##                    POLICY_WORKDIR=runs/policy-M DATA=root]: resumable (rerun to go on); a run of other
 ## settings needs its own POLICY_WORKDIR (a workdir holding another run's settings is refused)
 POLICY_CONFIG ?= experiments/configs/policy.py
 PMATCHER ?= $(or $(MATCHER),ncc)
 POLICY_WORKDIR ?= runs/policy-$(PMATCHER)
 train-policy: $(STAMP)
-	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir "$(POLICY_WORKDIR)" --data "$(DATA)" matcher=$(PMATCHER) $(POLICY_ARGS)
+	$(PY) experiments/train_policy.py --config $(POLICY_CONFIG) --workdir "$(POLICY_WORKDIR)" $(if $(filter command line environment,$(origin DATA)),--data "$(DATA)") matcher=$(PMATCHER) $(POLICY_ARGS)
 
 ## make smoke: seconds-long matching and policy training on synthetic sequences (the configs
 ## the tests use) -> runs/smoke-matching, runs/smoke-policy; a rerun resumes them (and ends

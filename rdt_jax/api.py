@@ -20,7 +20,7 @@ import numpy as np
 
 from rdt_jax import datasets, matchers, policy, tracker, weights
 from rdt_jax.config import TrackerConfig
-from rdt_jax.errors import InputError
+from rdt_jax.errors import InputError, RandomWeightsWarning  # noqa: F401 (re-exported)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -39,9 +39,20 @@ RNG_REVISION = 2
 MATCHER_REVISION = {"ncc": 2}
 
 
+def _caller_level() -> int:
+    """``stacklevel`` for a warning about the caller's call into this module: the first
+    frame outside ``api.py`` (``Tracker(...)``, ``from_pretrained``, ``from_weights``)."""
+    import sys
+    f, level = sys._getframe(1), 1
+    while f is not None and f.f_code.co_filename == __file__:
+        f, level = f.f_back, level + 1
+    return level
+
+
 def _outside_source(cls: type) -> str:
     """Digest of the source of every class in ``cls``'s MRO defined outside ``rdt_jax``
-    (the whole module, so helpers it calls count), or "" for the package's own matchers,
+    (each such class's whole module, so helpers in the same module count, not those of
+    other modules it imports), or "" for the package's own matchers,
     whose changes are keyed by ``MATCHER_REVISION`` (a comment or a speed-up then leaves
     their caches alone)."""
     import hashlib
@@ -193,12 +204,6 @@ def matcher_for(name: str, path=None) -> matchers.Matcher:
         raise InputError(f"weights file {p}: matcher options do not fit {name!r} ({e})") from None
 
 
-
-class RandomWeightsWarning(UserWarning):
-    """A tracker was built with randomly initialised weights (none shipped or given for a
-    learned matcher, or no policy for ``rdt``): its boxes mean nothing. ``rdt`` prints the
-    same in its "rdt: matcher=..." line and does not repeat it."""
-
 class Tracker:
     """RDT tracker over any registered matcher.
 
@@ -285,6 +290,7 @@ class Tracker:
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:
         m = self.matcher
         m_params, p_params, p_file = None, None, None
+        random = []                      # what was initialised at random (warned once)
         given = path is not None
         path = weights.resolve(path) if path else default_weights(m.name)
         if given and hasattr(m, "pretrained_params") and weights.is_foreign_npz(path):
@@ -321,8 +327,8 @@ class Tracker:
                 ref = m.init_params(k_m)
                 m_params = ref
                 if m.learned:
-                    self.weights_note += (("; " if self.weights_note else "")
-                                          + f"{m.name} with RANDOM weights (none shipped)")
+                    random.append(f"{m.name} with RANDOM weights (none shipped)")
+                    self.weights_note += ("; " if self.weights_note else "") + random[-1]
         elif m.learned and path is not None:   # (a converted foreign file was checked by its loader)
             weights.check_like(path, m.export_params(m.init_params(k_m)), m_params, "matcher")
         policy_path = weights.resolve(policy_path) if policy_path else (
@@ -342,11 +348,11 @@ class Tracker:
             weights.check_like(p_file, ref_p, p_params, "policy")
         elif self.config.variant == "rdt":
             p_params = ref_p
-            self.weights_note += ("; " if self.weights_note else "") + "policy with RANDOM weights (none shipped)"
-        if "RANDOM" in self.weights_note:
-            random = "; ".join(x for x in self.weights_note.split("; ") if "RANDOM" in x)
-            warnings.warn(f"{random}: the boxes mean nothing; pass weights= (or policy_weights=)",
-                          RandomWeightsWarning, stacklevel=3)
+            random.append("policy with RANDOM weights (none shipped)")
+            self.weights_note += ("; " if self.weights_note else "") + random[-1]
+        if random:
+            warnings.warn(f"{'; '.join(random)}: the boxes mean nothing; pass weights= (or "
+                          "policy_weights=)", RandomWeightsWarning, stacklevel=_caller_level())
         to_j = lambda t: jax.tree_util.tree_map(jnp.asarray, t) if t is not None else None
         return tracker.Params(to_j(m_params), to_j(p_params))
 
@@ -452,6 +458,10 @@ class Tracker:
                "seed": self.seed, "revision": BOXES_REVISION}
         if m.name in MATCHER_REVISION:
             key["matcher_revision"] = MATCHER_REVISION[m.name]
+        inherited = {n: MATCHER_REVISION[n] for n in (getattr(k, "name", None) for k in type(m).__mro__[1:])
+                     if n in MATCHER_REVISION and n != m.name}
+        if inherited:      # a subclass of a revised matcher (none of the shipped ones is)
+            key["inherited_revisions"] = inherited
         source = _outside_source(type(m))
         if source:          # a matcher from outside the package: an edit of its code recomputes
             key["matcher_source"] = source

@@ -246,7 +246,7 @@ def _eval_worker_init(args) -> None:
 
 
 def _quiet_random_weights() -> None:
-    from rdt_jax.api import RandomWeightsWarning      # the "rdt: matcher=..." line says it
+    from rdt_jax.errors import RandomWeightsWarning   # the "rdt: matcher=..." line says it
     warnings.filterwarnings("ignore", category=RandomWeightsWarning)
 
 

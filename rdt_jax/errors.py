@@ -3,3 +3,9 @@
 
 class InputError(ValueError):
     """Bad user input: an image, a box, a weights file, a path."""
+
+
+class RandomWeightsWarning(UserWarning):
+    """A tracker was built with randomly initialised weights (none shipped or given for a
+    learned matcher, or no policy for ``rdt``): its boxes mean nothing. ``rdt`` prints the
+    same in its "rdt: matcher=..." line and does not repeat it."""

@@ -60,6 +60,8 @@ def make_matcher(cfg):
     try:
         m = matchers.get(cfg.matcher, **kw)
     except TypeError as e:   # kwargs of another matcher, e.g. a preset's, after --config.matcher=
+        if not kw:
+            raise
         raise InputError(f"matcher {cfg.matcher!r} does not take matcher_kwargs {sorted(kw)} ({e}); "
                          f"choose the matcher with the config's argument instead "
                          f"(--config=CONFIG.py:{cfg.matcher})") from None

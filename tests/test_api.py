@@ -197,7 +197,8 @@ def test_mismatched_weights_named(tmp_path):
 def test_every_matcher_has_a_validated_default_variant():
     from rdt_jax import api, matchers
     from rdt_jax.config import VARIANTS
-    assert set(api.BEST_VARIANT) == set(matchers.names())
+    shipped = {n for n in matchers.names() if matchers._REGISTRY[n].__module__.startswith("rdt_jax.")}
+    assert set(api.BEST_VARIANT) == shipped          # (plug-ins installed here default to ml)
     assert all(v in VARIANTS and v != "oracle" for v in api.BEST_VARIANT.values())
     # a matcher that defaults to `rdt` ships its policy
     for name, v in api.BEST_VARIANT.items():

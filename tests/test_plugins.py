@@ -9,7 +9,6 @@ import warnings
 import numpy as np
 import pytest
 
-from conftest import call_main
 from rdt_jax import api, matchers, synthetic
 from rdt_jax.api import RandomWeightsWarning, Tracker
 from rdt_jax.errors import InputError
@@ -108,8 +107,21 @@ def test_random_weights_warn_in_python_and_not_twice_in_rdt(tmp_path, capsys):
     seq = synthetic.make_sequence(5, n_frames=4, size=(96, 72), target_size=(20, 20), name="s")
     synthetic.write_sequence(seq, tmp_path / "s")
     from rdt_jax import cli
-    r = call_main(lambda: cli.main(sys.argv[1:]), ["rdt", "track", str(tmp_path / "s"), "--output",
-                  str(tmp_path / "b.txt"), "--matcher", "ycnn", "--variant", "ml"], None)
-    assert r.returncode == 0, r.stderr
-    assert r.stderr.count("RANDOM") == 1 and "rdt: matcher=ycnn" in r.stderr   # the one line says it
-    assert not any(isinstance(f[2], type) and f[2] is RandomWeightsWarning for f in warnings.filters)
+    filters = list(warnings.filters)
+    capsys.readouterr()
+    code = cli.main(["track", str(tmp_path / "s"), "--output", str(tmp_path / "b.txt"),
+                     "--matcher", "ycnn", "--variant", "ml"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert err.count("RANDOM") == 1 and "rdt: matcher=ycnn" in err      # the one line says it
+    assert warnings.filters == filters                    # the CLI's filter does not outlive it
+    with pytest.warns(RandomWeightsWarning) as rec:       # it points at the caller's line
+        Tracker.from_pretrained(matcher="ycnn", variant="ml")
+    assert rec[0].filename == __file__
+
+
+def test_a_subclass_of_a_revised_matcher_is_keyed_by_that_revision(registry, monkeypatch):
+    matchers.register("toy_ncc", ToyMatcher)
+    key = Tracker(matcher="toy_ncc", variant="ml").fingerprint()
+    monkeypatch.setitem(api.MATCHER_REVISION, "ncc", api.MATCHER_REVISION["ncc"] + 1)
+    assert Tracker(matcher="toy_ncc", variant="ml").fingerprint() != key
