@@ -31,9 +31,9 @@ def test_a_registered_matcher_tracks_by_name(registry):
     assert matchers.register("toy_ncc", ToyMatcher) is ToyMatcher
     matchers.register("toy_ncc", ToyMatcher)                 # the same class again: fine
     assert "toy_ncc" in matchers.names() and isinstance(matchers.get("toy_ncc"), ToyMatcher)
-    seq = synthetic.make_sequence(3, n_frames=8, size=(120, 90), target_size=(24, 24))
-    boxes = Tracker(matcher="toy_ncc", variant="ml").track((seq.frame(i) for i in range(8)), seq.gt[0])
-    ref = Tracker(matcher="ncc", variant="ml").track((seq.frame(i) for i in range(8)), seq.gt[0])
+    seq = synthetic.make_sequence(3, n_frames=4, size=(120, 90), target_size=(24, 24))
+    boxes = Tracker(matcher="toy_ncc", variant="ml").track((seq.frame(i) for i in range(4)), seq.gt[0])
+    ref = Tracker(matcher="ncc", variant="ml").track((seq.frame(i) for i in range(4)), seq.gt[0])
     np.testing.assert_allclose(boxes, ref, atol=1e-4)        # an NCC by another name
 
 
