@@ -59,7 +59,7 @@ train-policy: $(STAMP)
 SMOKE_DATA := $(OUT)/smoke-data
 .PHONY: smoke
 smoke: $(STAMP)
-	$(PY) -c "from rdt_jax import synthetic as s; [s.write_sequence(s.make_sequence(i, n_frames=30, size=(128, 96), target_size=(24, 24), name=f'syn{i}'), '$(SMOKE_DATA)/syn%d' % i) for i in (1, 2)]"
+	$(PY) -c "from rdt_jax import synthetic; synthetic.write_smoke_sequences('$(SMOKE_DATA)')"
 	$(PY) experiments/train_matching.py --config=experiments/configs/matching_smoke.py --workdir=runs/smoke-matching
 	$(PY) experiments/train_policy.py --config experiments/configs/policy_smoke.py --workdir runs/smoke-policy --data "$(SMOKE_DATA)"
 

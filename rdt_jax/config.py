@@ -102,15 +102,13 @@ class TrackerConfig:
         ``interval="20"`` or ``interval=2.5`` is one line naming the field."""
         for f in dataclasses.fields(self):
             v, kind = getattr(self, f.name), f.type
+            is_bool = type(v).__name__ in ("bool", "bool_")     # Python's or numpy's
             if kind == "int":
-                ok = isinstance(v, numbers.Integral) and type(v).__name__ not in ("bool", "bool_")
-                want, cast = "an integer", int
+                ok, want, cast = isinstance(v, numbers.Integral) and not is_bool, "an integer", int
             elif kind == "float":
-                ok = isinstance(v, numbers.Real) and type(v).__name__ not in ("bool", "bool_")
-                want, cast = "a number", float
+                ok, want, cast = isinstance(v, numbers.Real) and not is_bool, "a number", float
             elif kind == "bool":
-                ok = type(v).__name__ in ("bool", "bool_")
-                want, cast = "True or False", bool
+                ok, want, cast = is_bool, "True or False", bool
             elif kind == "str":
                 ok, want, cast = isinstance(v, str), "a string", str
             else:

@@ -424,3 +424,14 @@ def write_sequence(seq, out_dir: Union[str, os.PathLike], ext: str = "jpg",
     lines = [",".join(_fmt(v) for v in row) for row in gt]
     (out / "groundtruth_rect.txt").write_text("\n".join(lines) + "\n")
     return out
+
+
+def write_smoke_sequences(root: Union[str, os.PathLike], seeds=(1, 2), n_frames: int = 30) -> Path:
+    """Small sequences ``syn<seed>`` (128×96, a 24×24 target) written under ``root``: the
+    training sequences of ``experiments/configs/policy_smoke.py``, written by ``make smoke``
+    and the tests. Returns ``Path(root)``."""
+    root = Path(root)
+    for s in seeds:
+        write_sequence(make_sequence(s, n_frames=n_frames, size=(128, 96), target_size=(24, 24),
+                                     name=f"syn{s}"), root / f"syn{s}")
+    return root

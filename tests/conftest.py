@@ -16,13 +16,9 @@ def shared_data() -> Path:
 
 def synthetic_sequences(root: Path, seeds=(1, 2), n_frames: int = 30) -> Path:
     """Small synthetic sequences ``syn<seed>`` written under ``root`` (the policy smoke
-    config's training sequences); returns ``root``."""
+    config's training sequences, ``synthetic.write_smoke_sequences``); returns ``root``."""
     from rdt_jax import synthetic
-    for s in seeds:
-        synthetic.write_sequence(synthetic.make_sequence(s, n_frames=n_frames, size=(128, 96),
-                                                         target_size=(24, 24), name=f"syn{s}"),
-                                 root / f"syn{s}")
-    return root
+    return synthetic.write_smoke_sequences(root, seeds, n_frames)
 
 
 

@@ -35,6 +35,15 @@ def test_a_learned_matcher_without_weights_is_refused_before_anything_is_written
     assert not (tmp_path / "run").exists()
 
 
+def test_smoke_sequences_are_the_smoke_configs_training_sequences(tmp_path):
+    from rdt_jax import datasets
+    root = synthetic.write_smoke_sequences(tmp_path / "d", n_frames=12)
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), [])
+    assert sorted(p.name for p in root.iterdir()) == sorted(cfg.train_sequences)
+    seq = datasets.load_sequence(root / "syn1")
+    assert len(seq) == 12 and seq.frame(0).shape == (96, 128, 3)
+
+
 def test_smoke_run_and_resume(tmp_path):
     data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=2"])
