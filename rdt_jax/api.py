@@ -250,8 +250,8 @@ class Tracker:
         self._rng, k_m, k_p = jax.random.split(rng, 3)
         self.policy_net = policy.PolicyNet()   # _load_params replaces it from the policy file
         self.params = params or self._load_params(weights, k_m, k_p, policy_weights)
-        self.state: Optional[tracker.TrackerState] = None
-        self.info: Optional[tracker.StepInfo] = None
+        self.state = None    # tracker.TrackerState, a leading target axis on every leaf
+        self.info = None     # tracker.StepInfo of the last update, likewise
 
     # ----- construction -------------------------------------------------------------
     @classmethod
@@ -478,3 +478,133 @@ class Tracker:
     def description(self) -> str:
         return f"matcher={self.matcher.name} variant={self.config.variant}" + (
             f" ({self.weights_note})" if self.weights_note else "")
+
+
+_tracker_mod = tracker     # MultiTracker's ``tracker`` argument shadows the module's name
+
+
+class MultiTracker:
+    """Several targets in one video, tracked by one vmapped step per frame.
+
+        from rdt_jax import MultiTracker
+        mt = MultiTracker.from_pretrained()     # the arguments of Tracker / from_pretrained
+        mt.init(image, [(x, y, w, h), (x2, y2, w2, h2)])
+        boxes = mt.update(next_image)           # (M, 4) float64, one row per target
+
+    Each target has its own pool, policy choices and box, as a ``Tracker`` tracking it
+    alone would (every target starts from the tracker's seed), and one compiled call
+    (``tracker.step_many``) tracks every target of a frame. ``batch`` picks how
+    (``tracker.batch_mode``): ``"map"``, the default on a CPU, runs the single-target step
+    for one target after another inside that call; ``"vmap"``, the default on an
+    accelerator, batches the targets. Either way a target's boxes are a ``Tracker``'s up
+    to float rounding: identical for ncc and xcorr_nano, while nanotrack's differ by
+    about 1e-4 px after the first updates and then drift apart, as any change of
+    rounding makes trajectories do. The step compiles once per number of targets and
+    frame size; ``init`` with other boxes starts over. ``info`` is the last frame's
+    ``StepInfo`` with a leading target axis.
+    """
+
+    def __init__(self, *args, tracker: Optional["Tracker"] = None, batch: str = "auto", **kw):
+        try:
+            self.batch = _tracker_mod.batch_mode(batch)
+        except ValueError as e:
+            raise InputError(str(e)) from None
+        self.tracker = tracker if tracker is not None else Tracker(*args, **kw)
+        self.state = None    # tracker.TrackerState, a leading target axis on every leaf
+        self.info = None     # tracker.StepInfo of the last update, likewise
+
+    @classmethod
+    def from_pretrained(cls, *args, batch: str = "auto", **kw) -> "MultiTracker":
+        """``Tracker.from_pretrained``'s tracker, for several targets."""
+        return cls(tracker=Tracker.from_pretrained(*args, **kw), batch=batch)
+
+    @classmethod
+    def from_weights(cls, *args, batch: str = "auto", **kw) -> "MultiTracker":
+        """``Tracker.from_weights``'s tracker, for several targets."""
+        return cls(tracker=Tracker.from_weights(*args, **kw), batch=batch)
+
+    @property
+    def config(self) -> TrackerConfig:
+        return self.tracker.config
+
+    @property
+    def description(self) -> str:
+        return self.tracker.description
+
+    def __len__(self) -> int:
+        """The number of targets (0 before ``init``)."""
+        return 0 if self.state is None else int(self.state.box.shape[0])
+
+    def init(self, image, boxes) -> None:
+        """Start tracking ``boxes``: ``(M, 4)`` rows of ``(x, y, w, h)`` (pixels, top-left),
+        ``M`` >= 1. A bad image or box raises ``InputError`` naming the target, and leaves
+        no targets."""
+        t = self.tracker
+        self.state, self.info = None, None
+        img = as_rgb_uint8(image, t.color)
+        try:
+            rows = list(boxes)
+        except TypeError:
+            raise InputError(f"boxes must be a list of (x, y, w, h) boxes, got {boxes!r}") from None
+        if not rows:
+            raise InputError("boxes is empty: give at least one (x, y, w, h) box")
+        checked = []
+        for i, b in enumerate(rows):
+            try:
+                checked.append(check_box(b, img.shape[:2]))
+            except InputError as e:
+                raise InputError(f"target {i}: {e}") from None
+        b = np.stack(checked)
+        lo = t.config.min_size
+        small = [i for i, r in enumerate(b) if min(r[2], r[3]) < lo]
+        if small:
+            warnings.warn(f"target(s) {', '.join(map(str, small))} smaller than min_size ({lo:g} px): "
+                          f"their boxes from the first update on are at least {lo:g} px a side",
+                          stacklevel=2)
+        t._size = img.shape[:2]
+        k = jax.random.split(t._rng)[1]       # Tracker.init's key, for every target
+        self.state = tracker.init_states(t.params, t._on_device(img), jnp.asarray(b), k,
+                                         t.matcher, t.config)
+        jax.block_until_ready(self.state)
+
+    def update(self, image, gt_boxes=None) -> np.ndarray:
+        """Track one frame; returns ``(M, 4)`` float64 ``(x, y, w, h)`` rows, in the order
+        of ``init``'s boxes. ``gt_boxes`` (``(M, 4)``) only for ``oracle``."""
+        t = self.tracker
+        if self.state is None:
+            raise RuntimeError("call init(image, boxes) before update(image)")
+        img = as_rgb_uint8(image, t.color)
+        if img.shape[:2] != t._size:
+            warnings.warn(f"frame size changed from {t._size[1]}x{t._size[0]} at init to "
+                          f"{img.shape[1]}x{img.shape[0]}; the boxes keep their pixel coordinates "
+                          "(resize frames before tracking, or init again)")
+            t._size = img.shape[:2]
+        gt = None
+        if t.config.variant == "oracle":
+            if gt_boxes is None:
+                raise InputError("variant 'oracle' picks templates by ground truth: pass gt_boxes")
+            g = np.nan_to_num(np.asarray(gt_boxes, np.float32))
+            if g.shape != (len(self), 4):
+                raise InputError(f"gt_boxes must be ({len(self)}, 4), got shape {g.shape}")
+            gt = jnp.asarray(g)
+        self.state, boxes, self.info = tracker.step_many(t.params, self.state, t._on_device(img),
+                                                         t.matcher, t.config, gt, t.policy_net,
+                                                         self.batch)
+        jax.block_until_ready((self.state, self.info))
+        return np.asarray(boxes, np.float64)
+
+    def track(self, frames: Iterable, boxes, gt: Optional[np.ndarray] = None) -> np.ndarray:
+        """Track every target through ``frames``; returns ``(N, M, 4)``, the first row being
+        ``boxes``. ``gt``: ``(N, M, 4)``, read by ``oracle`` only."""
+        if self.tracker.config.variant != "oracle":
+            gt = None
+        out = []
+        for i, frame in enumerate(frames):
+            if i == 0:
+                self.init(frame, boxes)
+                out.append(np.asarray(boxes, np.float64).reshape(-1, 4))
+            else:
+                if gt is not None and i >= len(gt):
+                    raise InputError(f"gt has {len(gt)} rows; frame {i} has none")
+                out.append(self.update(frame, gt[i] if gt is not None else None))
+        return np.stack(out) if out else np.zeros((0, 0, 4))

@@ -171,18 +171,23 @@ def cmd_track(args) -> int:
     src = Path(args.source)
     if not src.exists():
         raise CLIError(f"no such file or folder: {src}")
-    init = _parse_box(args.init) if args.init else None
+    inits = [_parse_box(b) for b in (args.init or [])]
     seq = None
     if datasets.detect_layout(src):
         seq = _all_frames(src)
     else:
         seq = datasets.load_frames_only(src)
-        if init is None:
+        if not inits:
             raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
-    if init is None:
-        init = evaluation.first_valid_box(seq)
+    if not inits:
+        inits = [evaluation.first_valid_box(seq)]
     from rdt_jax.api import check_box
-    check_box(init, seq.size[::-1])          # before any work: a bad box is the only line
+    from rdt_jax.errors import InputError
+    for k, b in enumerate(inits):     # before any work: a bad box is the only line
+        try:
+            check_box(b, seq.size[::-1])
+        except InputError as e:
+            raise CLIError(f"--init {k + 1}: {e}" if len(inits) > 1 else str(e)) from None
     out = Path(args.output)
     for flag, path in (("--output", out), ("--save-video", args.save_video)):
         if path is None:
@@ -193,20 +198,28 @@ def cmd_track(args) -> int:
         _check_writable_folder(path.parent, f"{flag} {path}")
     if args.save_video and Path(args.save_video).suffix.lower() != ".mp4":
         raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
+    many = len(inits) > 1
+    if many and args.variant == "oracle":
+        raise CLIError("variant oracle reads one target's ground truth: give one --init")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
     if use_gt and (getattr(seq, "gt", None) is None or not np.any(getattr(seq, "valid", False))):
         raise CLIError(f"variant oracle picks templates by ground truth, and {src} has none")
+    if many:
+        from rdt_jax.api import MultiTracker
+        trk = MultiTracker(tracker=trk)
+    init = np.asarray(inits if many else inits[0], np.float64)
     bar = _progress(len(seq) - 1, seq.name)
     try:
-        res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init), use_gt=use_gt,
+        res = evaluation.run_sequence(trk, seq, init_box=init, use_gt=use_gt,
                                       on_frame=lambda i: bar.update(1))
     finally:
         bar.close()
     evaluation.write_boxes(out, res.boxes)
-    msg = f"{seq.name}: {len(res.boxes)} frames, {_fps_text(res.fps)} -> {out}"
-    if getattr(seq, "gt", None) is not None and seq.valid.any():
+    targets = f"{len(inits)} targets, " if many else ""
+    msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
+    if not many and getattr(seq, "gt", None) is not None and seq.valid.any():
         from rdt_jax import metrics
         sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
         msg += (f" (AUC {sc.auc:.3f}, P@20 {sc.precision20:.3f})" if sc.n_scored
@@ -215,7 +228,7 @@ def cmd_track(args) -> int:
     if args.save_video:
         from rdt_jax import visualize
         visualize.write_video(seq, res.boxes, Path(args.save_video),
-                              gt=getattr(seq, "gt", None), label=trk.description)
+                              gt=None if many else getattr(seq, "gt", None), label=trk.description)
         print(f"video -> {args.save_video}")
     return 0
 
@@ -579,7 +592,9 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("track", help="track one sequence, video file or image folder")
     t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")
     t.add_argument("--output", required=True, help="boxes file: one x,y,w,h line per frame")
-    t.add_argument("--init", default=None, help="first box x,y,w,h (needed without ground truth)")
+    t.add_argument("--init", action="append", default=None,
+                   help="first box x,y,w,h (needed without ground truth); repeat it to track "
+                        "several targets (--output then has 4 numbers per target on each line)")
     t.add_argument("--save-video", default=None, help="write an annotated .mp4")
     _add_tracker_args(t)
     t.set_defaults(func=cmd_track)

@@ -45,12 +45,15 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
                  use_gt: bool = False, on_frame: Optional[Callable[[int], None]] = None) -> RunResult:
     """Track ``seq`` from frame ``start`` (default: its ground truth at ``start``).
 
+    ``tracker``: a ``Tracker``, or a ``MultiTracker`` with ``init_box`` ``(M, 4)``, whose
+    ``boxes`` are then ``(N, M, 4)``.
+
     A frame that cannot be decoded is skipped with a warning and the last box repeated.
     ``use_gt`` passes the ground truth to ``update`` (the ``oracle`` diagnostic only).
     """
     box = np.asarray(init_box if init_box is not None else seq.gt[start], np.float64)
     n = len(seq)
-    boxes = np.zeros((n - start, 4))
+    boxes = np.zeros((n - start,) + box.shape)
     boxes[0] = box
     times, bad = [], []
     first = seq.frame(start)
@@ -80,10 +83,12 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
 
 
 def write_boxes(path: Path, boxes: np.ndarray) -> None:
-    """One ``x,y,w,h`` line per frame (atomic write)."""
+    """One ``x,y,w,h`` line per frame (atomic write); ``(N, M, 4)`` boxes of ``M`` targets
+    give ``M`` such groups per line, target after target."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    np.savetxt(tmp, boxes, fmt="%.3f", delimiter=",")
+    boxes = np.asarray(boxes)
+    np.savetxt(tmp, boxes.reshape(len(boxes), -1), fmt="%.3f", delimiter=",")
     tmp.replace(path)
 
 

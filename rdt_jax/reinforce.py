@@ -84,18 +84,17 @@ def episode_weights(mask: jax.Array, success: jax.Array, beta: float) -> jax.Arr
     return jnp.where(mask, sign * w, 0.0)
 
 
-ROLLOUT_MODES = ("vmap", "map")
+ROLLOUT_MODES = tracker.BATCH_MODES
 
 
 def rollout_mode(mode: str = "auto") -> str:
     """``"auto"``: ``"map"`` on a CPU, where it measured faster (xcorr_nano's rollouts
     1.75x at equal lengths, more with padding; nanotrack's level), ``"vmap"`` on an
-    accelerator; any other value is checked and returned."""
-    if mode == "auto":
-        return "map" if jax.default_backend() == "cpu" else "vmap"
-    if mode not in ROLLOUT_MODES:
-        raise ValueError(f"unknown rollout mode {mode!r}; choose from auto, {', '.join(ROLLOUT_MODES)}")
-    return mode
+    accelerator; any other value is checked and returned (``tracker.batch_mode``)."""
+    try:
+        return tracker.batch_mode(mode)
+    except ValueError:
+        raise ValueError(f"unknown rollout mode {mode!r}; choose from auto, {', '.join(ROLLOUT_MODES)}") from None
 
 
 @functools.partial(jax.jit, static_argnames=("matcher", "cfg", "horizon", "policy_net", "mode",

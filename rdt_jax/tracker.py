@@ -187,15 +187,11 @@ def admit(params: Params, state: TrackerState, frame: jax.Array, box: jax.Array,
     return add_template(state, emb, crop, cfg)
 
 
-@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "policy_net"))
-def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher,
-         cfg: TrackerConfig, gt_box: jax.Array | None = None,
-         policy_net: policy.PolicyNet = policy.PolicyNet()):
-    """Track one frame. Returns ``(state, box_xywh (4,), StepInfo)``.
-
-    ``gt_box`` (``(x, y, w, h)``) is read only by the ``oracle`` variant.
-    """
-    f = prepare_frame(frame)
+def _track(params: Params, state: TrackerState, f: jax.Array, matcher: Matcher,
+           cfg: TrackerConfig, gt_box, policy_net: policy.PolicyNet):
+    """One frame of ``step`` before admission, on the prepared frame ``f``: the new state
+    (no template admitted yet), the box (centre form), the ``StepInfo`` and the box a new
+    template would be cut at (``TrackerConfig.admit_from``)."""
     fill = crops.padding_colour(f, matcher.crop_windows(state.box, cfg))
     rng, k_sel = jax.random.split(state.rng)
     out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)
@@ -219,14 +215,87 @@ def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher
     elif cfg.scale_from == "blend":
         box = box.at[2:].set(jnp.sqrt(jnp.abs(box[2:] * out.boxes[0, 2:])))
     box = sanitize_box(box, state.box, f.shape[:2], cfg.min_size)
-    idx = state.frame_index + 1
-    new = state.replace(box=box, frame_index=idx, ages=state.ages + 1, rng=rng)
-    if effective_pool_size(cfg) > 1:
-        def admit_here(s):      # cut at the box TrackerConfig.admit_from names
-            at = box if cfg.admit_from == "box" else sanitize_box(out.boxes[0], box, f.shape[:2], cfg.min_size)
-            fill_at = crops.padding_colour(f, matcher.template_windows(at))
-            return admit(params, s, f, at, fill_at, matcher, cfg)
-        new = jax.lax.cond(idx % cfg.interval == 0, admit_here, lambda s: s, new)
+    new = state.replace(box=box, frame_index=state.frame_index + 1, ages=state.ages + 1, rng=rng)
+    at = box if cfg.admit_from == "box" else sanitize_box(out.boxes[0], box, f.shape[:2], cfg.min_size)
     info = StepInfo(a, sc, pi, out.peaks, out.boxes,
                     out.maps, state.valid, extra)
+    return new, box, info, at
+
+
+def _admit_at(params: Params, state: TrackerState, f: jax.Array, at: jax.Array,
+              matcher: Matcher, cfg: TrackerConfig) -> TrackerState:
+    """``admit`` a template cut at ``at``, with the padding colour its window needs."""
+    fill_at = crops.padding_colour(f, matcher.template_windows(at))
+    return admit(params, state, f, at, fill_at, matcher, cfg)
+
+
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "policy_net"))
+def step(params: Params, state: TrackerState, frame: jax.Array, matcher: Matcher,
+         cfg: TrackerConfig, gt_box: jax.Array | None = None,
+         policy_net: policy.PolicyNet = policy.PolicyNet()):
+    """Track one frame. Returns ``(state, box_xywh (4,), StepInfo)``.
+
+    ``gt_box`` (``(x, y, w, h)``) is read only by the ``oracle`` variant.
+    """
+    f = prepare_frame(frame)
+    new, box, info, at = _track(params, state, f, matcher, cfg, gt_box, policy_net)
+    if effective_pool_size(cfg) > 1:
+        new = jax.lax.cond(new.frame_index % cfg.interval == 0,
+                           lambda s: _admit_at(params, s, f, at, matcher, cfg), lambda s: s, new)
+    return new, cxcywh_to_xywh(box), info
+
+
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg"))
+def init_states(params: Params, frame: jax.Array, boxes_xywh: jax.Array, rng: jax.Array,
+                matcher: Matcher, cfg: TrackerConfig) -> TrackerState:
+    """``init_state`` for ``M`` targets of one frame (``boxes_xywh``: ``(M, 4)``), vmapped:
+    every leaf gains a leading axis ``M``. Every target starts from the same ``rng``, so
+    each one's boxes are those ``init_state`` and ``step`` give it alone."""
+    return jax.vmap(lambda b: init_state(params, frame, b, rng, matcher, cfg))(boxes_xywh)
+
+
+BATCH_MODES = ("vmap", "map")
+
+
+def batch_mode(mode: str = "auto") -> str:
+    """How a step over several targets or episodes is batched: ``"vmap"`` (one batched
+    program) or ``"map"`` (``lax.map``: the unbatched step, one target after another,
+    inside one compiled call). ``"auto"``: ``"map"`` on a CPU, where it measured faster,
+    ``"vmap"`` on an accelerator; any other value is checked and returned."""
+    if mode == "auto":
+        return "map" if jax.default_backend() == "cpu" else "vmap"
+    if mode not in BATCH_MODES:
+        raise ValueError(f"unknown batch mode {mode!r}; choose from auto, {', '.join(BATCH_MODES)}")
+    return mode
+
+
+@functools.partial(jax.jit, static_argnames=("matcher", "cfg", "policy_net", "mode"))
+def step_many(params: Params, states: TrackerState, frame: jax.Array, matcher: Matcher,
+              cfg: TrackerConfig, gt_boxes: jax.Array | None = None,
+              policy_net: policy.PolicyNet = policy.PolicyNet(), mode: str = "map"):
+    """``step`` for ``M`` targets of one frame (``states`` from ``init_states``). Returns
+    ``(states, boxes_xywh (M, 4), StepInfo)`` with a leading axis ``M`` on every array;
+    ``gt_boxes`` (``(M, 4)``) only for ``oracle``.
+
+    ``mode`` (``batch_mode``): ``"map"`` runs ``step``'s computation for one target after
+    another inside this call, ``"vmap"`` batches the targets. A target's boxes are
+    ``step``'s up to float rounding (XLA compiles the step differently inside the batch:
+    ncc's and xcorr_nano's boxes are identical, nanotrack's differ by about 1e-4 px after
+    the first updates). The targets share their frame count, so the admission every
+    ``K`` frames is one ``lax.cond`` over all of them (a per-target condition under
+    ``vmap`` would cut and embed a template at every frame).
+    """
+    if mode not in BATCH_MODES:
+        raise ValueError(f"unknown batch mode {mode!r}; choose from {', '.join(BATCH_MODES)}")
+    f = prepare_frame(frame)
+    over = jax.vmap if mode == "vmap" else (lambda fn: lambda *xs: jax.lax.map(lambda x: fn(*x), xs))
+    if gt_boxes is None:
+        new, box, info, at = over(lambda s: _track(params, s, f, matcher, cfg, None, policy_net))(states)
+    else:
+        new, box, info, at = over(lambda s, g: _track(params, s, f, matcher, cfg, g, policy_net))(
+            states, gt_boxes)
+    if effective_pool_size(cfg) > 1:
+        admit_all = over(lambda s, b: _admit_at(params, s, f, b, matcher, cfg))
+        new = jax.lax.cond(new.frame_index[0] % cfg.interval == 0,
+                           lambda s: admit_all(s, at), lambda s: s, new)
     return new, cxcywh_to_xywh(box), info

@@ -16,8 +16,9 @@ GT = (0, 200, 0)     # BGR green
 
 def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "", scale: float = 1.0) -> np.ndarray:
     """BGR copy of ``frame_rgb`` with the predicted box (red) and ground truth (green);
-    ``scale`` resizes the frame first (the boxes with it), so that lines and text keep
-    their width on a frame shown larger than it is."""
+    ``box`` may be ``(M, 4)``, one box per target, each numbered. ``scale`` resizes the
+    frame first (the boxes with it), so that lines and text keep their width on a frame
+    shown larger than it is."""
     img = swap_red_blue(np.asarray(frame_rgb))
     if scale != 1.0:
         size = (max(1, int(round(img.shape[1] * scale))), max(1, int(round(img.shape[0] * scale))))
@@ -26,8 +27,13 @@ def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "", scale: float = 1.0
     if gt is not None and np.all(np.isfinite(gt)) and gt[2] > 0 and gt[3] > 0:
         x, y, w, h = [int(round(v * scale)) for v in gt]
         cv2.rectangle(img, (x, y), (x + w, y + h), GT, t)
-    x, y, w, h = [int(round(v * scale)) for v in box]
-    cv2.rectangle(img, (x, y), (x + w, y + h), PRED, t)
+    many = np.ndim(box) == 2
+    for k, b in enumerate(np.reshape(box, (-1, 4))):
+        x, y, w, h = [int(round(v * scale)) for v in b]
+        cv2.rectangle(img, (x, y), (x + w, y + h), PRED, t)
+        if many:
+            cv2.putText(img, str(k + 1), (x + 2, max(y - 3, 10 * t)), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.4 * t, PRED, t)
     if text:
         cv2.putText(img, text, (4, 14 * t), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * t, (255, 255, 255), t)
     return img

@@ -51,6 +51,26 @@ def test_track_writes_boxes(seqdir, tmp_path):
     np.testing.assert_allclose(boxes[0], gt[0], atol=1e-3)
 
 
+def test_track_several_targets(seqdir, tmp_path):
+    """Repeated --init: one line per frame with each target's x,y,w,h in --init's order,
+    the boxes a one-target run gives each (ncc), and a video of them all."""
+    seq = datasets.load_sequence(seqdir / "syn1")
+    a, b = seq.gt[0], seq.gt[0] + np.array([40.0, 30.0, 0.0, 0.0])
+    box = lambda v: ",".join(f"{x:g}" for x in v)
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "m.txt", "--matcher", "ncc",
+               "--variant", "ml", "--init", box(a), "--init", box(b), "--save-video", tmp_path / "m.mp4")
+    assert r.returncode == 0, r.stderr
+    assert "2 targets" in r.stdout and "AUC" not in r.stdout
+    both = np.loadtxt(tmp_path / "m.txt", delimiter=",")
+    assert both.shape == (25, 8)
+    np.testing.assert_allclose(both[0], np.r_[a, b], atol=1e-3)
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--matcher", "ncc",
+               "--variant", "ml", "--init", box(b))
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_array_equal(both[:, 4:], np.loadtxt(tmp_path / "b.txt", delimiter=","))
+    assert (tmp_path / "m.mp4").stat().st_size > 1000
+
+
 def test_eval_writes_results_and_summary(seqdir, tmp_path):
     r = run_in("eval", seqdir, "--matcher", "ncc", "--variant", "single", "--output-dir", tmp_path)
     assert r.returncode == 0, r.stderr
@@ -180,6 +200,10 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     (["track", "{seq}", "--output", "x.txt", "--weights", "{seq}/../foreign.npz"], "does not say which matcher"),
     (["track", "{seq}", "--output", "x.txt", "--weights", "nope.npz"], "shipped weights go by file name: "),
     (["demo", "--seq", "/no/such/clip.mp4"], "no such"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--init", "5,5,20,20", "--init", "900,9,5,5"],
+     "--init 2: box (900, 9, 5, 5) lies outside"),
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--variant", "oracle", "--init", "5,5,20,20",
+      "--init", "9,9,20,20"], "oracle reads one target's ground truth"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
     _check_one_line_error(run_in, seqdir, tmp_path, args, needle)

@@ -1,0 +1,119 @@
+"""Several targets of one video in one compiled step: ``tracker.init_states`` /
+``tracker.step_many`` and ``MultiTracker``."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rdt_jax import InputError, MultiTracker, Tracker, metrics, synthetic, tracker
+
+
+@pytest.fixture(scope="module")
+def seq():
+    return synthetic.make_sequence(7, n_frames=12, size=(200, 150), motion="walk", speed=3.0,
+                                   target_size=(28, 28))
+
+
+@pytest.fixture(scope="module")
+def frames(seq):
+    return [seq.frame(i) for i in range(len(seq))]
+
+
+def _boxes(seq):
+    g = seq.gt[0]
+    return [g, g + np.array([40.0, 30.0, 6.0, -4.0]), g + np.array([-30.0, 20.0, 0.0, 0.0])]
+
+
+CFG = dict(matcher="ncc", variant="ml", interval=4, pool_size=3)
+
+
+@pytest.mark.parametrize("batch", ["map", "vmap"])
+def test_each_target_gets_the_boxes_it_gets_alone(seq, frames, batch):
+    """ncc, ml, K = 4: every target's boxes (admissions included) are those of a Tracker
+    tracking it alone, in both batch modes; the target that is the synthetic object is
+    tracked well."""
+    boxes = _boxes(seq)
+    alone = np.stack([Tracker(**CFG).track(frames, b) for b in boxes], 1)
+    mt = MultiTracker(**CFG, batch=batch)
+    got = mt.track(frames, boxes)
+    assert got.shape == (len(frames), 3, 4) and len(mt) == 3
+    np.testing.assert_array_equal(got, alone)
+    np.testing.assert_array_equal(np.asarray(mt.state.valid.sum(axis=1)), [3, 3, 3])  # at 4, 8
+    assert metrics.evaluate_sequence(got[:, 0], seq.gt, seq.valid).auc > 0.5
+
+
+def test_a_target_does_not_depend_on_the_others(seq, frames):
+    boxes = _boxes(seq)
+    two = MultiTracker(matcher="ncc", variant="single").track(frames, boxes[:2])
+    one = MultiTracker(matcher="ncc", variant="single").track(frames, boxes[1:2])
+    np.testing.assert_array_equal(two[:, 1], one[:, 0])
+    assert not np.array_equal(two[:, 0], two[:, 1])
+
+
+def test_step_many_shapes_and_admission_at_k(seq, frames):
+    t = Tracker(**{**CFG, "interval": 3})
+    boxes = jnp.asarray(np.stack(_boxes(seq)), jnp.float32)
+    st = tracker.init_states(t.params, jnp.asarray(frames[0]), boxes, jax.random.PRNGKey(0),
+                             t.matcher, t.config)
+    assert st.box.shape == (3, 4) and st.valid.shape == (3, 3) and st.frame_index.shape == (3,)
+    np.testing.assert_array_equal(np.asarray(st.valid.sum(1)), [1, 1, 1])
+    for i in range(1, 4):
+        st, out, info = tracker.step_many(t.params, st, jnp.asarray(frames[i]), t.matcher,
+                                          t.config, None, t.policy_net, "vmap")
+        assert out.shape == (3, 4) and info.maps.shape == (3, 3, 31, 31)
+        assert info.chosen.shape == (3,) and info.boxes.shape == (3, 3, 4)
+        # slots fill at frame 3 (K = 3), for every target at once
+        np.testing.assert_array_equal(np.asarray(st.valid.sum(1)), [1 + (i >= 3)] * 3)
+    with pytest.raises(ValueError, match="batch mode"):
+        tracker.step_many(t.params, st, jnp.asarray(frames[4]), t.matcher, t.config, None,
+                          t.policy_net, "loop")
+
+
+def test_oracle_reads_one_ground_truth_box_per_target(seq, frames):
+    gt = np.repeat(seq.gt[:, None], 2, axis=1)
+    mt = MultiTracker(matcher="ncc", variant="oracle", interval=4, pool_size=2)
+    got = mt.track(frames[:8], [seq.gt[0], seq.gt[0]], gt=gt)
+    np.testing.assert_array_equal(got[:, 0], got[:, 1])
+    mt.init(frames[0], [seq.gt[0], seq.gt[0]])
+    with pytest.raises(InputError, match="pass gt_boxes"):
+        mt.update(frames[1])
+    with pytest.raises(InputError, match=r"gt_boxes must be \(2, 4\)"):
+        mt.update(frames[1], gt_boxes=seq.gt[1])
+
+
+def test_bad_input_is_one_line_naming_the_target(seq, frames):
+    mt = MultiTracker(matcher="ncc", variant="ml")
+    with pytest.raises(RuntimeError, match="before update"):
+        mt.update(frames[0])
+    with pytest.raises(InputError, match="empty"):
+        mt.init(frames[0], [])
+    with pytest.raises(InputError, match="list of"):
+        mt.init(frames[0], 3.0)
+    with pytest.raises(InputError, match="target 1: box has NaN"):
+        mt.init(frames[0], [seq.gt[0], [np.nan, 1, 2, 3]])
+    with pytest.raises(InputError, match="target 0: .*outside"):
+        mt.init(frames[0], [[1000, 1000, 5, 5]])
+    assert mt.state is None and len(mt) == 0
+    with pytest.raises(InputError, match="unknown batch mode"):
+        MultiTracker(matcher="ncc", batch="loop")
+    with pytest.warns(UserWarning, match="target.s. 1 smaller than min_size"):
+        mt.init(frames[0], [seq.gt[0], [10, 10, 2, 2]])
+
+
+def test_from_pretrained_and_batch_auto():
+    mt = MultiTracker.from_pretrained(matcher="ncc")
+    assert mt.config.variant == "single" and "ncc" in mt.description
+    assert mt.batch == tracker.batch_mode("auto") == ("map" if jax.default_backend() == "cpu" else "vmap")
+    with pytest.raises(ValueError, match="unknown batch mode"):
+        tracker.batch_mode("loop")
+
+
+def test_boxes_of_several_targets_are_written_and_drawn(tmp_path):
+    from rdt_jax import evaluation, visualize
+    b = np.array([[[1, 2, 3, 4], [5, 6, 7, 8]], [[1.5, 2, 3, 4], [5, 6.25, 7, 8]]])   # (N=2, M=2, 4)
+    evaluation.write_boxes(tmp_path / "b.txt", b)
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "b.txt", delimiter=","), b.reshape(2, 8))
+    img = visualize.draw(np.zeros((60, 80, 3), np.uint8), [[5, 30, 10, 10], [50, 30, 20, 20]])
+    red = (img[..., 2] == 255) & (img[..., 1] == 0)
+    assert red[30:41, 5].all() and red[30:51, 50].all()      # the left edges of both boxes
+    assert not red[:, 30:45].any()                            # nothing between them
