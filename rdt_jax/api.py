@@ -250,8 +250,8 @@ class Tracker:
         self._rng, k_m, k_p = jax.random.split(rng, 3)
         self.policy_net = policy.PolicyNet()   # _load_params replaces it from the policy file
         self.params = params or self._load_params(weights, k_m, k_p, policy_weights)
-        self.state = None    # tracker.TrackerState, a leading target axis on every leaf
-        self.info = None     # tracker.StepInfo of the last update, likewise
+        self.state: Optional[tracker.TrackerState] = None
+        self.info: Optional[tracker.StepInfo] = None
 
     # ----- construction -------------------------------------------------------------
     @classmethod
@@ -484,7 +484,7 @@ _tracker_mod = tracker     # MultiTracker's ``tracker`` argument shadows the mod
 
 
 class MultiTracker:
-    """Several targets in one video, tracked by one vmapped step per frame.
+    """Several targets in one video, tracked by one compiled call per frame.
 
         from rdt_jax import MultiTracker
         mt = MultiTracker.from_pretrained()     # the arguments of Tracker / from_pretrained
@@ -492,16 +492,20 @@ class MultiTracker:
         boxes = mt.update(next_image)           # (M, 4) float64, one row per target
 
     Each target has its own pool, policy choices and box, as a ``Tracker`` tracking it
-    alone would (every target starts from the tracker's seed), and one compiled call
+    alone would: every target starts from the tracker's seed (so under ``rand`` two
+    targets given the same box make the same draws). One compiled call
     (``tracker.step_many``) tracks every target of a frame. ``batch`` picks how
     (``tracker.batch_mode``): ``"map"``, the default on a CPU, runs the single-target step
-    for one target after another inside that call; ``"vmap"``, the default on an
-    accelerator, batches the targets. Either way a target's boxes are a ``Tracker``'s up
-    to float rounding: identical for ncc and xcorr_nano, while nanotrack's differ by
-    about 1e-4 px after the first updates and then drift apart, as any change of
-    rounding makes trajectories do. The step compiles once per number of targets and
-    frame size; ``init`` with other boxes starts over. ``info`` is the last frame's
-    ``StepInfo`` with a leading target axis.
+    for one target after another inside that call; ``"vmap"`` batches the targets. Its
+    default on an accelerator follows the rollouts' rule (``reinforce.rollout_mode``),
+    unmeasured for this step; on a CPU ``vmap`` measured 2.5-2.9x slower for
+    xcorr_nano, whose step's ``lax.cond`` branches it computes both of. Either way a
+    target's boxes are a ``Tracker``'s up to float rounding: identical for ncc and
+    xcorr_nano, while nanotrack's differ by about 1e-4 px after the first updates and
+    then drift apart, as any change of rounding makes trajectories do. The step compiles
+    once per number of targets and frame size (``warm_up`` compiles it ahead); ``init``
+    with other boxes starts over. ``info`` is the last frame's ``StepInfo`` with a
+    leading target axis.
     """
 
     def __init__(self, *args, tracker: Optional["Tracker"] = None, batch: str = "auto", **kw):
@@ -509,9 +513,12 @@ class MultiTracker:
             self.batch = _tracker_mod.batch_mode(batch)
         except ValueError as e:
             raise InputError(str(e)) from None
+        if tracker is not None and (args or kw):
+            raise InputError("give MultiTracker either a tracker= or Tracker's arguments, not both")
         self.tracker = tracker if tracker is not None else Tracker(*args, **kw)
         self.state = None    # tracker.TrackerState, a leading target axis on every leaf
         self.info = None     # tracker.StepInfo of the last update, likewise
+        self._size = None
 
     @classmethod
     def from_pretrained(cls, *args, batch: str = "auto", **kw) -> "MultiTracker":
@@ -542,12 +549,14 @@ class MultiTracker:
         t = self.tracker
         self.state, self.info = None, None
         img = as_rgb_uint8(image, t.color)
-        try:
-            rows = list(boxes)
-        except TypeError:
-            raise InputError(f"boxes must be a list of (x, y, w, h) boxes, got {boxes!r}") from None
+        if isinstance(boxes, (str, bytes, dict)) or np.ndim(boxes) == 0:
+            raise InputError(f"boxes must be a list of (x, y, w, h) boxes, got {boxes!r}")
+        rows = list(boxes)
         if not rows:
             raise InputError("boxes is empty: give at least one (x, y, w, h) box")
+        if all(np.ndim(r) == 0 for r in rows):
+            raise InputError(f"boxes must be (M, 4), one (x, y, w, h) row per target; got "
+                             f"{len(rows)} numbers (wrap one box in a list: [box])")
         checked = []
         for i, b in enumerate(rows):
             try:
@@ -561,11 +570,31 @@ class MultiTracker:
             warnings.warn(f"target(s) {', '.join(map(str, small))} smaller than min_size ({lo:g} px): "
                           f"their boxes from the first update on are at least {lo:g} px a side",
                           stacklevel=2)
-        t._size = img.shape[:2]
+        self._size = img.shape[:2]
         k = jax.random.split(t._rng)[1]       # Tracker.init's key, for every target
-        self.state = tracker.init_states(t.params, t._on_device(img), jnp.asarray(b), k,
+        self.state = tracker.init_states(t.params, self._on_device(img), jnp.asarray(b), k,
                                          t.matcher, t.config)
         jax.block_until_ready(self.state)
+
+    def _on_device(self, img: np.ndarray) -> jax.Array:
+        """``Tracker._on_device`` with this tracker's own frame buffer."""
+        if not datasets.is_aligned(img):
+            buf = getattr(self, "_frame_buf", None)
+            if buf is None or buf.shape != img.shape:
+                buf = self._frame_buf = datasets.aligned_empty(img.shape, img.dtype)
+            np.copyto(buf, img)
+            img = buf
+        return jax.device_put(img)
+
+    def _gt(self, gt_boxes):
+        if self.tracker.config.variant != "oracle":
+            return None
+        if gt_boxes is None:
+            raise InputError("variant 'oracle' picks templates by ground truth: pass gt_boxes")
+        g = np.nan_to_num(np.asarray(gt_boxes, np.float32))
+        if g.shape != (len(self), 4):
+            raise InputError(f"gt_boxes must be ({len(self)}, 4), got shape {g.shape}")
+        return jnp.asarray(g)
 
     def update(self, image, gt_boxes=None) -> np.ndarray:
         """Track one frame; returns ``(M, 4)`` float64 ``(x, y, w, h)`` rows, in the order
@@ -574,30 +603,37 @@ class MultiTracker:
         if self.state is None:
             raise RuntimeError("call init(image, boxes) before update(image)")
         img = as_rgb_uint8(image, t.color)
-        if img.shape[:2] != t._size:
-            warnings.warn(f"frame size changed from {t._size[1]}x{t._size[0]} at init to "
+        if img.shape[:2] != self._size:
+            warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} at init to "
                           f"{img.shape[1]}x{img.shape[0]}; the boxes keep their pixel coordinates "
                           "(resize frames before tracking, or init again)")
-            t._size = img.shape[:2]
-        gt = None
-        if t.config.variant == "oracle":
-            if gt_boxes is None:
-                raise InputError("variant 'oracle' picks templates by ground truth: pass gt_boxes")
-            g = np.nan_to_num(np.asarray(gt_boxes, np.float32))
-            if g.shape != (len(self), 4):
-                raise InputError(f"gt_boxes must be ({len(self)}, 4), got shape {g.shape}")
-            gt = jnp.asarray(g)
-        self.state, boxes, self.info = tracker.step_many(t.params, self.state, t._on_device(img),
+            self._size = img.shape[:2]
+        gt = self._gt(gt_boxes)
+        self.state, boxes, self.info = tracker.step_many(t.params, self.state, self._on_device(img),
                                                          t.matcher, t.config, gt, t.policy_net,
                                                          self.batch)
         jax.block_until_ready((self.state, self.info))
         return np.asarray(boxes, np.float64)
+
+    def warm_up(self, image) -> None:
+        """Compile the step for ``image``'s size and this number of targets now, leaving
+        the tracker as it was (``Tracker.warm_up``)."""
+        t = self.tracker
+        if self.state is None:
+            raise RuntimeError("call init(image, boxes) before warm_up(image)")
+        img = as_rgb_uint8(image, t.color)
+        gt = jnp.zeros((len(self), 4), jnp.float32) if t.config.variant == "oracle" else None
+        out = tracker.step_many(t.params, self.state, self._on_device(img), t.matcher, t.config,
+                                gt, t.policy_net, self.batch)
+        jax.block_until_ready(out)
 
     def track(self, frames: Iterable, boxes, gt: Optional[np.ndarray] = None) -> np.ndarray:
         """Track every target through ``frames``; returns ``(N, M, 4)``, the first row being
         ``boxes``. ``gt``: ``(N, M, 4)``, read by ``oracle`` only."""
         if self.tracker.config.variant != "oracle":
             gt = None
+        if gt is not None and hasattr(frames, "__len__") and len(gt) < len(frames):
+            raise InputError(f"gt has {len(gt)} rows for {len(frames)} frames")
         out = []
         for i, frame in enumerate(frames):
             if i == 0:

@@ -46,7 +46,8 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
     """Track ``seq`` from frame ``start`` (default: its ground truth at ``start``).
 
     ``tracker``: a ``Tracker``, or a ``MultiTracker`` with ``init_box`` ``(M, 4)``, whose
-    ``boxes`` are then ``(N, M, 4)``.
+    ``boxes`` are then ``(N, M, 4)`` (``use_gt``, with one target's ground truth, is for a
+    ``Tracker`` only).
 
     A frame that cannot be decoded is skipped with a warning and the last box repeated.
     ``use_gt`` passes the ground truth to ``update`` (the ``oracle`` diagnostic only).
@@ -88,7 +89,8 @@ def write_boxes(path: Path, boxes: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     boxes = np.asarray(boxes)
-    np.savetxt(tmp, boxes.reshape(len(boxes), -1), fmt="%.3f", delimiter=",")
+    np.savetxt(tmp, boxes.reshape(len(boxes), -1) if boxes.ndim == 3 else boxes, fmt="%.3f",
+               delimiter=",")
     tmp.replace(path)
 
 

@@ -260,8 +260,9 @@ BATCH_MODES = ("vmap", "map")
 def batch_mode(mode: str = "auto") -> str:
     """How a step over several targets or episodes is batched: ``"vmap"`` (one batched
     program) or ``"map"`` (``lax.map``: the unbatched step, one target after another,
-    inside one compiled call). ``"auto"``: ``"map"`` on a CPU, where it measured faster,
-    ``"vmap"`` on an accelerator; any other value is checked and returned."""
+    inside one compiled call). ``"auto"``: ``"map"`` on a CPU, where it measured faster
+    (rollouts and ``step_many``), ``"vmap"`` on an accelerator (not measured on one);
+    any other value is checked and returned."""
     if mode == "auto":
         return "map" if jax.default_backend() == "cpu" else "vmap"
     if mode not in BATCH_MODES:

@@ -64,21 +64,48 @@ def test_step_many_shapes_and_admission_at_k(seq, frames):
         assert info.chosen.shape == (3,) and info.boxes.shape == (3, 3, 4)
         # slots fill at frame 3 (K = 3), for every target at once
         np.testing.assert_array_equal(np.asarray(st.valid.sum(1)), [1 + (i >= 3)] * 3)
+    # oracle: each target picks by its own row of gt_boxes. Two targets on the same object
+    # have the same per-template boxes (which do not depend on the ground truth); give
+    # target 0 the box of slot 1 and target 1 that of slot 0, and each must pick its slot
+    oc = t.config.replace(variant="oracle")
+    two = tracker.init_states(t.params, jnp.asarray(frames[0]), boxes[:1].repeat(2, 0),
+                              jax.random.PRNGKey(0), t.matcher, oc)
+    for i in range(1, 4):
+        two, _, info = tracker.step_many(t.params, two, jnp.asarray(frames[i]), t.matcher, oc,
+                                         jnp.asarray(seq.gt[i:i + 1].repeat(2, 0), jnp.float32),
+                                         t.policy_net)
+    fr = jnp.asarray(frames[4])
+    _, _, info = tracker.step_many(t.params, two, fr, t.matcher, oc, jnp.zeros((2, 4)), t.policy_net)
+    b = np.asarray(info.boxes)
+    assert np.array_equal(b[0], b[1]) and not np.array_equal(b[0, 0], b[0, 1])
+    gt = tracker.cxcywh_to_xywh(info.boxes[np.arange(2), np.array([1, 0])])
+    for mode in tracker.BATCH_MODES:
+        _, _, info = tracker.step_many(t.params, two, fr, t.matcher, oc, gt, t.policy_net, mode)
+        np.testing.assert_array_equal(np.asarray(info.chosen), [1, 0])
     with pytest.raises(ValueError, match="batch mode"):
         tracker.step_many(t.params, st, jnp.asarray(frames[4]), t.matcher, t.config, None,
                           t.policy_net, "loop")
 
 
 def test_oracle_reads_one_ground_truth_box_per_target(seq, frames):
-    gt = np.repeat(seq.gt[:, None], 2, axis=1)
-    mt = MultiTracker(matcher="ncc", variant="oracle", interval=4, pool_size=2)
-    got = mt.track(frames[:8], [seq.gt[0], seq.gt[0]], gt=gt)
-    np.testing.assert_array_equal(got[:, 0], got[:, 1])
+    """Each target's oracle reads its own row of ``gt_boxes``: target 1's ground truth is
+    the real one shifted, and each target's boxes are those of a one-target oracle run."""
+    gts = [seq.gt, seq.gt + np.array([40.0, 30.0, 0.0, 0.0])]
+    cfg = dict(matcher="ncc", variant="oracle", interval=4, pool_size=2)
+    alone = [Tracker(**cfg).track(frames[:10], g[0], gt=g) for g in gts]
+    mt = MultiTracker(**cfg)
+    got = mt.track(frames[:10], [g[0] for g in gts], gt=np.stack(gts, 1))
+    for k in range(2):
+        np.testing.assert_array_equal(got[:, k], alone[k])
     mt.init(frames[0], [seq.gt[0], seq.gt[0]])
+    mt.warm_up(frames[1])                       # compiles, leaves the state as it was
+    assert int(mt.state.frame_index[0]) == 0
     with pytest.raises(InputError, match="pass gt_boxes"):
         mt.update(frames[1])
     with pytest.raises(InputError, match=r"gt_boxes must be \(2, 4\)"):
         mt.update(frames[1], gt_boxes=seq.gt[1])
+    with pytest.raises(InputError, match="gt has 3 rows for 10 frames"):
+        mt.track(frames[:10], [seq.gt[0], seq.gt[0]], gt=np.stack(gts, 1)[:3])
 
 
 def test_bad_input_is_one_line_naming_the_target(seq, frames):
@@ -89,6 +116,8 @@ def test_bad_input_is_one_line_naming_the_target(seq, frames):
         mt.init(frames[0], [])
     with pytest.raises(InputError, match="list of"):
         mt.init(frames[0], 3.0)
+    with pytest.raises(InputError, match=r"wrap one box in a list"):
+        mt.init(frames[0], seq.gt[0])
     with pytest.raises(InputError, match="target 1: box has NaN"):
         mt.init(frames[0], [seq.gt[0], [np.nan, 1, 2, 3]])
     with pytest.raises(InputError, match="target 0: .*outside"):
@@ -96,6 +125,8 @@ def test_bad_input_is_one_line_naming_the_target(seq, frames):
     assert mt.state is None and len(mt) == 0
     with pytest.raises(InputError, match="unknown batch mode"):
         MultiTracker(matcher="ncc", batch="loop")
+    with pytest.raises(InputError, match="not both"):
+        MultiTracker(matcher="ncc", tracker=mt.tracker)
     with pytest.warns(UserWarning, match="target.s. 1 smaller than min_size"):
         mt.init(frames[0], [seq.gt[0], [10, 10, 2, 2]])
 
@@ -110,6 +141,8 @@ def test_from_pretrained_and_batch_auto():
 
 def test_boxes_of_several_targets_are_written_and_drawn(tmp_path):
     from rdt_jax import evaluation, visualize
+    evaluation.write_boxes(tmp_path / "none.txt", np.zeros((0, 4)))
+    assert (tmp_path / "none.txt").read_text() == ""
     b = np.array([[[1, 2, 3, 4], [5, 6, 7, 8]], [[1.5, 2, 3, 4], [5, 6.25, 7, 8]]])   # (N=2, M=2, 4)
     evaluation.write_boxes(tmp_path / "b.txt", b)
     np.testing.assert_allclose(np.loadtxt(tmp_path / "b.txt", delimiter=","), b.reshape(2, 8))
