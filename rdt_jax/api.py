@@ -204,7 +204,60 @@ def matcher_for(name: str, path=None) -> matchers.Matcher:
         raise InputError(f"weights file {p}: matcher options do not fit {name!r} ({e})") from None
 
 
-class Tracker:
+class _Frames:
+    """What ``Tracker`` and ``MultiTracker`` share around their steps: the frame on the
+    device (``_on_device``), the size-change warning (``_check_size``) and ``track``'s loop
+    (``_track``)."""
+
+    _size: Optional[Tuple[int, int]] = None
+    _SIZE_NOTE = "the box keeps its pixel coordinates"
+    _ROW = (4,)           # the shape of one frame's boxes (-1: the number of targets)
+
+    def _on_device(self, img: np.ndarray) -> jax.Array:
+        """``img`` as a JAX array, without copying it where the backend allows.
+
+        An ``ALIGN``-byte aligned frame (the loaders' and ``color="bgr"``'s are) is passed
+        as it is: on the CPU backend the array then shares its memory. Any other frame is
+        first copied into a buffer this tracker keeps and reuses (about 0.2 ms at
+        1280×720, where ``jnp.asarray``'s copy takes 0.5-0.8 ms). Either way the caller
+        must wait for the step that reads it to finish before the memory is written again:
+        ``init`` and ``update`` do.
+        """
+        if not datasets.is_aligned(img):
+            buf = getattr(self, "_frame_buf", None)
+            if buf is None or buf.shape != img.shape:
+                buf = self._frame_buf = datasets.aligned_empty(img.shape, img.dtype)
+            np.copyto(buf, img)
+            img = buf
+        return jax.device_put(img)
+
+    def _check_size(self, img: np.ndarray) -> None:
+        if img.shape[:2] != self._size:
+            warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} at init to "
+                          f"{img.shape[1]}x{img.shape[0]}; {self._SIZE_NOTE} "
+                          "(resize frames before tracking, or init again)")
+            self._size = img.shape[:2]
+
+    def _track(self, frames: Iterable, first, gt) -> np.ndarray:
+        """``track``'s loop: ``init`` on the first frame, ``update`` on the others (with
+        ``gt``'s row, for ``oracle`` only); the first row is ``first`` as given."""
+        if self.config.variant != "oracle":
+            gt = None
+        if gt is not None and hasattr(frames, "__len__") and len(gt) < len(frames):
+            raise InputError(f"gt has {len(gt)} rows for {len(frames)} frames")
+        out = []
+        for i, frame in enumerate(frames):
+            if i == 0:
+                self.init(frame, first)
+                out.append(np.asarray(first, np.float64).reshape(self._ROW))
+            else:
+                if gt is not None and i >= len(gt):
+                    raise InputError(f"gt has {len(gt)} rows; frame {i} has none")
+                out.append(np.asarray(self.update(frame, gt[i] if gt is not None else None), np.float64))
+        return np.stack(out) if out else np.zeros((0,) + tuple(max(d, 0) for d in self._ROW))
+
+
+class Tracker(_Frames):
     """RDT tracker over any registered matcher.
 
     Args:
@@ -375,34 +428,12 @@ class Tracker:
         jax.block_until_ready(self.state)   # the frame's memory may be the caller's (_on_device)
         self.info = None
 
-    def _on_device(self, img: np.ndarray) -> jax.Array:
-        """``img`` as a JAX array, without copying it where the backend allows.
-
-        An ``ALIGN``-byte aligned frame (the loaders' and ``color="bgr"``'s are) is passed
-        as it is: on the CPU backend the array then shares its memory. Any other frame is
-        first copied into a buffer this tracker keeps and reuses (about 0.2 ms at
-        1280×720, where ``jnp.asarray``'s copy takes 0.5-0.8 ms). Either way the caller
-        must wait for the step that reads it to finish before the memory is written again:
-        ``init`` and ``update`` do.
-        """
-        if not datasets.is_aligned(img):
-            buf = getattr(self, "_frame_buf", None)
-            if buf is None or buf.shape != img.shape:
-                buf = self._frame_buf = datasets.aligned_empty(img.shape, img.dtype)
-            np.copyto(buf, img)
-            img = buf
-        return jax.device_put(img)
-
     def update(self, image, gt_box: Optional[Sequence[float]] = None) -> Tuple[float, float, float, float]:
         """Track one frame; returns ``(x, y, w, h)`` floats. ``gt_box`` only for ``oracle``."""
         if self.state is None:
             raise RuntimeError("call init(image, box) before update(image)")
         img = as_rgb_uint8(image, self.color)
-        if img.shape[:2] != self._size:
-            warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} at init to "
-                          f"{img.shape[1]}x{img.shape[0]}; the box keeps its pixel coordinates "
-                          "(resize frames before tracking, or init again)")
-            self._size = img.shape[:2]
+        self._check_size(img)
         gt = None
         if self.config.variant == "oracle":
             if gt_box is None:
@@ -428,21 +459,7 @@ class Tracker:
     def track(self, frames: Iterable, box: Sequence[float], gt: Optional[np.ndarray] = None) -> np.ndarray:
         """Track a whole sequence; returns ``(N, 4)`` boxes, the first being ``box``. ``gt``
         (read by ``oracle`` only, which needs a row per frame)."""
-        if self.config.variant != "oracle":
-            gt = None
-        if gt is not None and hasattr(frames, "__len__") and len(gt) < len(frames):
-            raise InputError(f"gt has {len(gt)} rows for {len(frames)} frames")
-        out = []
-        for i, frame in enumerate(frames):
-            if i == 0:
-                self.init(frame, box)
-                out.append(np.asarray(box, np.float64))
-            else:
-                if gt is not None and i >= len(gt):
-                    raise InputError(f"gt has {len(gt)} rows; frame {i} has none")
-                g = gt[i] if gt is not None else None
-                out.append(np.asarray(self.update(frame, g), np.float64))
-        return np.stack(out) if out else np.zeros((0, 4))
+        return self._track(frames, box, gt)
 
     def fingerprint(self) -> str:
         """Short hash of everything that decides the boxes: matcher, config, policy net and
@@ -483,7 +500,7 @@ class Tracker:
 _tracker_mod = tracker     # MultiTracker's ``tracker`` argument shadows the module's name
 
 
-class MultiTracker:
+class MultiTracker(_Frames):
     """Several targets in one video, tracked by one compiled call per frame.
 
         from rdt_jax import MultiTracker
@@ -508,6 +525,9 @@ class MultiTracker:
     leading target axis.
     """
 
+    _SIZE_NOTE = "the boxes keep their pixel coordinates"
+    _ROW = (-1, 4)
+
     def __init__(self, *args, tracker: Optional["Tracker"] = None, batch: str = "auto", **kw):
         try:
             self.batch = _tracker_mod.batch_mode(batch)
@@ -518,7 +538,6 @@ class MultiTracker:
         self.tracker = tracker if tracker is not None else Tracker(*args, **kw)
         self.state = None    # tracker.TrackerState, a leading target axis on every leaf
         self.info = None     # tracker.StepInfo of the last update, likewise
-        self._size = None
 
     @classmethod
     def from_pretrained(cls, *args, batch: str = "auto", **kw) -> "MultiTracker":
@@ -576,16 +595,6 @@ class MultiTracker:
                                          t.matcher, t.config)
         jax.block_until_ready(self.state)
 
-    def _on_device(self, img: np.ndarray) -> jax.Array:
-        """``Tracker._on_device`` with this tracker's own frame buffer."""
-        if not datasets.is_aligned(img):
-            buf = getattr(self, "_frame_buf", None)
-            if buf is None or buf.shape != img.shape:
-                buf = self._frame_buf = datasets.aligned_empty(img.shape, img.dtype)
-            np.copyto(buf, img)
-            img = buf
-        return jax.device_put(img)
-
     def _gt(self, gt_boxes):
         if self.tracker.config.variant != "oracle":
             return None
@@ -603,11 +612,7 @@ class MultiTracker:
         if self.state is None:
             raise RuntimeError("call init(image, boxes) before update(image)")
         img = as_rgb_uint8(image, t.color)
-        if img.shape[:2] != self._size:
-            warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} at init to "
-                          f"{img.shape[1]}x{img.shape[0]}; the boxes keep their pixel coordinates "
-                          "(resize frames before tracking, or init again)")
-            self._size = img.shape[:2]
+        self._check_size(img)
         gt = self._gt(gt_boxes)
         self.state, boxes, self.info = tracker.step_many(t.params, self.state, self._on_device(img),
                                                          t.matcher, t.config, gt, t.policy_net,
@@ -630,17 +635,4 @@ class MultiTracker:
     def track(self, frames: Iterable, boxes, gt: Optional[np.ndarray] = None) -> np.ndarray:
         """Track every target through ``frames``; returns ``(N, M, 4)``, the first row being
         ``boxes``. ``gt``: ``(N, M, 4)``, read by ``oracle`` only."""
-        if self.tracker.config.variant != "oracle":
-            gt = None
-        if gt is not None and hasattr(frames, "__len__") and len(gt) < len(frames):
-            raise InputError(f"gt has {len(gt)} rows for {len(frames)} frames")
-        out = []
-        for i, frame in enumerate(frames):
-            if i == 0:
-                self.init(frame, boxes)
-                out.append(np.asarray(boxes, np.float64).reshape(-1, 4))
-            else:
-                if gt is not None and i >= len(gt):
-                    raise InputError(f"gt has {len(gt)} rows; frame {i} has none")
-                out.append(self.update(frame, gt[i] if gt is not None else None))
-        return np.stack(out) if out else np.zeros((0, 0, 4))
+        return self._track(frames, boxes, gt)
