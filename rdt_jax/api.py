@@ -523,6 +523,14 @@ class MultiTracker(_Frames):
     once per number of targets and frame size (``warm_up`` compiles it ahead); ``init``
     with other boxes starts over. ``info`` is the last frame's ``StepInfo`` with a
     leading target axis.
+
+    Targets can come and go mid-video: ``add(image, box)`` starts one more on the frame
+    just tracked (or on a first frame: ``add`` needs no ``init``) and returns its id,
+    ``remove(target_id)`` stops one. ``ids`` names the rows ``update`` returns: after
+    ``init`` they are 0 .. M-1 in its order, and each ``add`` takes the next number. An
+    added target gets the boxes a ``Tracker`` started on that frame gives (admitting
+    templates every ``K`` of its own frames). A number of targets not seen before
+    compiles the step once more.
     """
 
     _SIZE_NOTE = "the boxes keep their pixel coordinates"
@@ -537,7 +545,9 @@ class MultiTracker(_Frames):
             raise InputError("give MultiTracker either a tracker= or Tracker's arguments, not both")
         self.tracker = tracker if tracker is not None else Tracker(*args, **kw)
         self.state = None    # tracker.TrackerState, a leading target axis on every leaf
-        self.info = None     # tracker.StepInfo of the last update, likewise
+        self.info = None     # tracker.StepInfo of the last update, likewise (None after add/remove)
+        self._ids: list = []
+        self._next_id = 0
 
     @classmethod
     def from_pretrained(cls, *args, batch: str = "auto", **kw) -> "MultiTracker":
@@ -559,14 +569,34 @@ class MultiTracker(_Frames):
 
     def __len__(self) -> int:
         """The number of targets (0 before ``init``)."""
-        return 0 if self.state is None else int(self.state.box.shape[0])
+        return len(self._ids)
+
+    @property
+    def ids(self) -> Tuple[int, ...]:
+        """The target ids, in the order of ``update``'s rows."""
+        return tuple(self._ids)
+
+    def _start(self, img: np.ndarray, boxes: np.ndarray):
+        """``tracker.init_states`` for ``(M, 4)`` checked ``boxes`` on the RGB ``img``."""
+        t = self.tracker
+        lo = t.config.min_size
+        small = [i for i, r in enumerate(boxes) if min(r[2], r[3]) < lo]
+        if small:
+            warnings.warn(f"target(s) {', '.join(map(str, small))} smaller than min_size ({lo:g} px): "
+                          f"their boxes from the first update on are at least {lo:g} px a side",
+                          stacklevel=3)
+        k = jax.random.split(t._rng)[1]       # Tracker.init's key, for every target
+        state = tracker.init_states(t.params, self._on_device(img), jnp.asarray(boxes), k,
+                                    t.matcher, t.config)
+        jax.block_until_ready(state)
+        return state
 
     def init(self, image, boxes) -> None:
         """Start tracking ``boxes``: ``(M, 4)`` rows of ``(x, y, w, h)`` (pixels, top-left),
         ``M`` >= 1. A bad image or box raises ``InputError`` naming the target, and leaves
         no targets."""
         t = self.tracker
-        self.state, self.info = None, None
+        self.state, self.info, self._ids, self._size = None, None, [], None
         img = as_rgb_uint8(image, t.color)
         if isinstance(boxes, (str, bytes, dict)) or np.ndim(boxes) == 0:
             raise InputError(f"boxes must be a list of (x, y, w, h) boxes, got {boxes!r}")
@@ -583,17 +613,43 @@ class MultiTracker(_Frames):
             except InputError as e:
                 raise InputError(f"target {i}: {e}") from None
         b = np.stack(checked)
-        lo = t.config.min_size
-        small = [i for i, r in enumerate(b) if min(r[2], r[3]) < lo]
-        if small:
-            warnings.warn(f"target(s) {', '.join(map(str, small))} smaller than min_size ({lo:g} px): "
-                          f"their boxes from the first update on are at least {lo:g} px a side",
-                          stacklevel=2)
         self._size = img.shape[:2]
-        k = jax.random.split(t._rng)[1]       # Tracker.init's key, for every target
-        self.state = tracker.init_states(t.params, self._on_device(img), jnp.asarray(b), k,
-                                         t.matcher, t.config)
-        jax.block_until_ready(self.state)
+        self.state = self._start(img, b)
+        self._ids, self._next_id = list(range(len(b))), len(b)
+
+    def add(self, image, box: Sequence[float]) -> int:
+        """Start tracking one more target, ``box`` ``(x, y, w, h)`` on ``image``: the frame
+        the others were last tracked on (their next ``update`` and its are on the same
+        frame), or the first frame of a tracker with no targets yet. Returns its id. A bad
+        image or box raises ``InputError`` and leaves the targets as they were."""
+        img = as_rgb_uint8(image, self.tracker.color)
+        b = check_box(box, img.shape[:2])
+        if self.state is None:
+            self._size = img.shape[:2]
+        else:
+            self._check_size(img)
+        one = self._start(img, b[None])
+        if self.state is None:
+            self.state = one
+        else:
+            self.state = jax.tree_util.tree_map(lambda a, c: jnp.concatenate([a, c]), self.state, one)
+        self.info = None
+        tid = self._next_id
+        self._ids.append(tid)
+        self._next_id += 1
+        return tid
+
+    def remove(self, target_id: int) -> None:
+        """Stop tracking the target ``target_id`` (one of ``ids``); the others keep their
+        pools and order. An unknown id raises ``InputError``."""
+        if target_id not in self._ids:
+            raise InputError(f"no target {target_id!r}; the targets are {list(self._ids)}")
+        i = self._ids.index(target_id)
+        del self._ids[i]
+        keep = np.array([j for j in range(len(self._ids) + 1) if j != i], np.int32)
+        self.state = (None if not self._ids else
+                      jax.tree_util.tree_map(lambda x: x[keep], self.state))
+        self.info = None
 
     def _gt(self, gt_boxes):
         if self.tracker.config.variant != "oracle":
@@ -609,11 +665,14 @@ class MultiTracker(_Frames):
         """Track one frame; returns ``(M, 4)`` float64 ``(x, y, w, h)`` rows, in the order
         of ``init``'s boxes. ``gt_boxes`` (``(M, 4)``) only for ``oracle``."""
         t = self.tracker
-        if self.state is None:
+        if self._size is None:
             raise RuntimeError("call init(image, boxes) before update(image)")
         img = as_rgb_uint8(image, t.color)
         self._check_size(img)
         gt = self._gt(gt_boxes)
+        if self.state is None:          # every target removed
+            self.info = None
+            return np.zeros((0, 4), np.float64)
         self.state, boxes, self.info = tracker.step_many(t.params, self.state, self._on_device(img),
                                                          t.matcher, t.config, gt, t.policy_net,
                                                          self.batch)
@@ -625,7 +684,7 @@ class MultiTracker(_Frames):
         the tracker as it was (``Tracker.warm_up``)."""
         t = self.tracker
         if self.state is None:
-            raise RuntimeError("call init(image, boxes) before warm_up(image)")
+            raise RuntimeError("call init(image, boxes) or add(image, box) before warm_up(image)")
         img = as_rgb_uint8(image, t.color)
         gt = jnp.zeros((len(self), 4), jnp.float32) if t.config.variant == "oracle" else None
         out = tracker.step_many(t.params, self.state, self._on_device(img), t.matcher, t.config,

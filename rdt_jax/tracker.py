@@ -282,9 +282,12 @@ def step_many(params: Params, states: TrackerState, frame: jax.Array, matcher: M
     another inside this call, ``"vmap"`` batches the targets. A target's boxes are
     ``step``'s up to float rounding (XLA compiles the step differently inside the batch:
     ncc's and xcorr_nano's boxes are identical, nanotrack's differ by about 1e-4 px after
-    the first updates). The targets share their frame count, so the admission every
-    ``K`` frames is one ``lax.cond`` over all of them (a per-target condition under
-    ``vmap`` would cut and embed a template at every frame).
+    the first updates). Each target admits a template every ``K`` of its own frames
+    (targets added later count from their own first frame): one ``lax.cond`` runs the
+    admission when any target is due and keeps it for the targets that are (a
+    per-target ``lax.cond`` under ``vmap`` would cut and embed a template at every frame;
+    when the targets share their frame count, as after one ``init``, they are all due
+    together).
     """
     if mode not in BATCH_MODES:
         raise ValueError(f"unknown batch mode {mode!r}; choose from {', '.join(BATCH_MODES)}")
@@ -297,6 +300,12 @@ def step_many(params: Params, states: TrackerState, frame: jax.Array, matcher: M
             states, gt_boxes)
     if effective_pool_size(cfg) > 1:
         admit_all = over(lambda s, b: _admit_at(params, s, f, b, matcher, cfg))
-        new = jax.lax.cond(new.frame_index[0] % cfg.interval == 0,
-                           lambda s: admit_all(s, at), lambda s: s, new)
+        due = new.frame_index % cfg.interval == 0
+
+        def admit_due(s):
+            a = admit_all(s, at)
+            return jax.tree_util.tree_map(
+                lambda x, y: jnp.where(due.reshape(due.shape + (1,) * (x.ndim - 1)), x, y), a, s)
+
+        new = jax.lax.cond(jnp.any(due), admit_due, lambda s: s, new)
     return new, cxcywh_to_xywh(box), info

@@ -150,3 +150,62 @@ def test_boxes_of_several_targets_are_written_and_drawn(tmp_path):
     red = (img[..., 2] == 255) & (img[..., 1] == 0)
     assert red[30:41, 5].all() and red[30:51, 50].all()      # the left edges of both boxes
     assert not red[:, 30:45].any()                            # nothing between them
+
+
+@pytest.mark.parametrize("batch", ["map", "vmap"])
+def test_targets_added_and_removed_mid_video(seq, frames, batch):
+    """A target added at frame 3 gets the boxes a Tracker started there gives, admitting
+    templates every K of its own frames (K = 4: at its frames 4 and 8, i.e. video frames 7
+    and 11, while the first targets admit at 4 and 8); removing one leaves the others'
+    boxes as they were."""
+    boxes = _boxes(seq)
+    alone0 = Tracker(**CFG).track(frames, boxes[0])
+    alone1 = Tracker(**CFG).track(frames, boxes[1])
+    late = Tracker(**CFG).track(frames[3:], boxes[2])
+    mt = MultiTracker(**CFG, batch=batch)
+    mt.init(frames[0], boxes[:2])
+    assert mt.ids == (0, 1)
+    got = {0: [boxes[0]], 1: [boxes[1]], 2: []}
+    for i in range(1, len(frames)):
+        out = mt.update(frames[i])
+        assert out.shape == (len(mt), 4)
+        for tid, row in zip(mt.ids, out):
+            got[tid].append(row)
+        if i == 3:
+            assert mt.add(frames[3], boxes[2]) == 2 and mt.ids == (0, 1, 2) and mt.info is None
+            got[2].append(boxes[2])
+            n_valid = lambda: np.asarray(mt.state.valid.sum(axis=1)).tolist()
+        if i == 4:
+            assert n_valid() == [2, 2, 1]      # targets 0 and 1 admitted at 4, target 2 not
+        if i == 7:
+            assert n_valid() == [2, 2, 2]      # target 2 at its own frame 4
+        if i == 9:
+            mt.remove(1)
+            assert mt.ids == (0, 2)
+    np.testing.assert_array_equal(np.stack(got[0]), alone0)
+    np.testing.assert_array_equal(np.stack(got[1]), alone1[:10])
+    np.testing.assert_array_equal(np.stack(got[2]), late)
+    assert np.asarray(mt.state.frame_index).tolist() == [len(frames) - 1, len(frames) - 4]
+
+
+def test_add_without_init_remove_all_and_bad_ids(seq, frames):
+    mt = MultiTracker(matcher="ncc", variant="single")
+    with pytest.raises(RuntimeError, match="init"):
+        mt.update(frames[0])
+    with pytest.raises(InputError, match="no target 0"):
+        mt.remove(0)
+    with pytest.raises(InputError):
+        mt.add(frames[0], (10, 10, 0, 5))          # a flat box: nothing started
+    assert len(mt) == 0 and mt.state is None
+    assert mt.add(frames[0], seq.gt[0]) == 0
+    np.testing.assert_array_equal(mt.update(frames[1])[0],
+                                  Tracker(matcher="ncc", variant="single").track(frames[:2], seq.gt[0])[1])
+    with pytest.raises(InputError, match=r"no target 5; the targets are \[0\]"):
+        mt.remove(5)
+    mt.remove(0)
+    assert len(mt) == 0 and mt.ids == ()
+    assert mt.update(frames[2]).shape == (0, 4)    # no targets: nothing tracked, no error
+    assert mt.add(frames[2], seq.gt[2]) == 1       # ids are never reused
+    assert mt.update(frames[3]).shape == (1, 4)
+    mt.init(frames[0], [seq.gt[0]])
+    assert mt.ids == (0,)

@@ -26,7 +26,10 @@ def test_readme_python_example_runs(k, monkeypatch):
     frames = [seq.frame(i) for i in range(len(seq))]
     x, y, w, h = seq.gt[0]
     ns = dict(image=frames[0], next_image=frames[1], frames=frames, first_box=seq.gt[0],
-              x=x, y=y, w=w, h=h, x2=x + 40, y2=y + 20, w2=w, h2=h)
+              x=x, y=y, w=w, h=h, x2=x + 40, y2=y + 20, w2=w, h2=h,
+              x3=x + 20, y3=y + 40, w3=w, h3=h)
     exec(compile(python_blocks()[k], f"README.md, python example {k + 1}", "exec"), ns)
     if "boxes" in ns:
         assert np.all(np.isfinite(ns["boxes"]))
+    if "mt" in ns:
+        assert ns["mt"].ids == (1, 2) and ns["new_id"] == 2
