@@ -530,7 +530,8 @@ class MultiTracker(_Frames):
     ``init`` they are 0 .. M-1 in its order, and each ``add`` takes the next number. An
     added target gets the boxes a ``Tracker`` started on that frame gives (admitting
     templates every ``K`` of its own frames). A number of targets not seen before
-    compiles the step once more.
+    compiles the step once more. ``info`` is ``None`` after ``add`` and ``remove``,
+    until the next ``update``.
     """
 
     _SIZE_NOTE = "the boxes keep their pixel coordinates"
@@ -568,7 +569,7 @@ class MultiTracker(_Frames):
         return self.tracker.description
 
     def __len__(self) -> int:
-        """The number of targets (0 before ``init``)."""
+        """The number of targets (0 before ``init`` or ``add``, and once all are removed)."""
         return len(self._ids)
 
     @property
@@ -576,11 +577,12 @@ class MultiTracker(_Frames):
         """The target ids, in the order of ``update``'s rows."""
         return tuple(self._ids)
 
-    def _start(self, img: np.ndarray, boxes: np.ndarray):
-        """``tracker.init_states`` for ``(M, 4)`` checked ``boxes`` on the RGB ``img``."""
+    def _start(self, img: np.ndarray, boxes: np.ndarray, ids):
+        """``tracker.init_states`` for ``(M, 4)`` checked ``boxes`` (targets ``ids``) on
+        the RGB ``img``."""
         t = self.tracker
         lo = t.config.min_size
-        small = [i for i, r in enumerate(boxes) if min(r[2], r[3]) < lo]
+        small = [i for i, r in zip(ids, boxes) if min(r[2], r[3]) < lo]
         if small:
             warnings.warn(f"target(s) {', '.join(map(str, small))} smaller than min_size ({lo:g} px): "
                           f"their boxes from the first update on are at least {lo:g} px a side",
@@ -596,7 +598,7 @@ class MultiTracker(_Frames):
         ``M`` >= 1. A bad image or box raises ``InputError`` naming the target, and leaves
         no targets."""
         t = self.tracker
-        self.state, self.info, self._ids, self._size = None, None, [], None
+        self.state, self.info, self._ids, self._size, self._next_id = None, None, [], None, 0
         img = as_rgb_uint8(image, t.color)
         if isinstance(boxes, (str, bytes, dict)) or np.ndim(boxes) == 0:
             raise InputError(f"boxes must be a list of (x, y, w, h) boxes, got {boxes!r}")
@@ -614,7 +616,7 @@ class MultiTracker(_Frames):
                 raise InputError(f"target {i}: {e}") from None
         b = np.stack(checked)
         self._size = img.shape[:2]
-        self.state = self._start(img, b)
+        self.state = self._start(img, b, range(len(b)))
         self._ids, self._next_id = list(range(len(b))), len(b)
 
     def add(self, image, box: Sequence[float]) -> int:
@@ -628,7 +630,7 @@ class MultiTracker(_Frames):
             self._size = img.shape[:2]
         else:
             self._check_size(img)
-        one = self._start(img, b[None])
+        one = self._start(img, b[None], [self._next_id])
         if self.state is None:
             self.state = one
         else:
@@ -642,7 +644,8 @@ class MultiTracker(_Frames):
     def remove(self, target_id: int) -> None:
         """Stop tracking the target ``target_id`` (one of ``ids``); the others keep their
         pools and order. An unknown id raises ``InputError``."""
-        if target_id not in self._ids:
+        if (isinstance(target_id, (bool, np.bool_)) or not isinstance(target_id, (int, np.integer))
+                or target_id not in self._ids):
             raise InputError(f"no target {target_id!r}; the targets are {list(self._ids)}")
         i = self._ids.index(target_id)
         del self._ids[i]
@@ -662,17 +665,19 @@ class MultiTracker(_Frames):
         return jnp.asarray(g)
 
     def update(self, image, gt_boxes=None) -> np.ndarray:
-        """Track one frame; returns ``(M, 4)`` float64 ``(x, y, w, h)`` rows, in the order
-        of ``init``'s boxes. ``gt_boxes`` (``(M, 4)``) only for ``oracle``."""
+        """Track one frame; returns ``(M, 4)`` float64 ``(x, y, w, h)`` rows, one per
+        target in the order of ``ids`` (``init``'s order, then each ``add``'s).
+        ``gt_boxes`` (``(M, 4)``, the same order) only for ``oracle``. With every target
+        removed it returns ``(0, 4)``."""
         t = self.tracker
         if self._size is None:
             raise RuntimeError("call init(image, boxes) before update(image)")
         img = as_rgb_uint8(image, t.color)
         self._check_size(img)
-        gt = self._gt(gt_boxes)
         if self.state is None:          # every target removed
             self.info = None
             return np.zeros((0, 4), np.float64)
+        gt = self._gt(gt_boxes)
         self.state, boxes, self.info = tracker.step_many(t.params, self.state, self._on_device(img),
                                                          t.matcher, t.config, gt, t.policy_net,
                                                          self.batch)
@@ -683,8 +688,10 @@ class MultiTracker(_Frames):
         """Compile the step for ``image``'s size and this number of targets now, leaving
         the tracker as it was (``Tracker.warm_up``)."""
         t = self.tracker
-        if self.state is None:
+        if self._size is None:
             raise RuntimeError("call init(image, boxes) or add(image, box) before warm_up(image)")
+        if self.state is None:          # every target removed: nothing to compile
+            return
         img = as_rgb_uint8(image, t.color)
         gt = jnp.zeros((len(self), 4), jnp.float32) if t.config.variant == "oracle" else None
         out = tracker.step_many(t.params, self.state, self._on_device(img), t.matcher, t.config,

@@ -283,11 +283,12 @@ def step_many(params: Params, states: TrackerState, frame: jax.Array, matcher: M
     ``step``'s up to float rounding (XLA compiles the step differently inside the batch:
     ncc's and xcorr_nano's boxes are identical, nanotrack's differ by about 1e-4 px after
     the first updates). Each target admits a template every ``K`` of its own frames
-    (targets added later count from their own first frame): one ``lax.cond`` runs the
-    admission when any target is due and keeps it for the targets that are (a
-    per-target ``lax.cond`` under ``vmap`` would cut and embed a template at every frame;
-    when the targets share their frame count, as after one ``init``, they are all due
-    together).
+    (targets added later count from their own first frame). Under ``"map"`` each
+    target's admission is its own ``lax.cond``; under ``"vmap"``, where a per-target
+    ``lax.cond`` would cut and embed a template at every frame, one ``lax.cond`` runs
+    the admission for all targets when any is due and keeps it for those that are (so
+    targets added at different frames cost an admission for every target on each frame
+    one of them is due; after one ``init`` they are all due together).
     """
     if mode not in BATCH_MODES:
         raise ValueError(f"unknown batch mode {mode!r}; choose from {', '.join(BATCH_MODES)}")
@@ -299,13 +300,19 @@ def step_many(params: Params, states: TrackerState, frame: jax.Array, matcher: M
         new, box, info, at = over(lambda s, g: _track(params, s, f, matcher, cfg, g, policy_net))(
             states, gt_boxes)
     if effective_pool_size(cfg) > 1:
-        admit_all = over(lambda s, b: _admit_at(params, s, f, b, matcher, cfg))
-        due = new.frame_index % cfg.interval == 0
+        def admit_one(s, b):
+            return _admit_at(params, s, f, b, matcher, cfg)
 
-        def admit_due(s):
-            a = admit_all(s, at)
-            return jax.tree_util.tree_map(
-                lambda x, y: jnp.where(due.reshape(due.shape + (1,) * (x.ndim - 1)), x, y), a, s)
+        if mode == "map":      # one target after another: each condition is a real branch
+            new = over(lambda s, b: jax.lax.cond(s.frame_index % cfg.interval == 0,
+                                                 admit_one, lambda s, b: s, s, b))(new, at)
+        else:
+            due = new.frame_index % cfg.interval == 0
 
-        new = jax.lax.cond(jnp.any(due), admit_due, lambda s: s, new)
+            def admit_due(s):
+                a = jax.vmap(admit_one)(s, at)
+                return jax.tree_util.tree_map(
+                    lambda x, y: jnp.where(due.reshape(due.shape + (1,) * (x.ndim - 1)), x, y), a, s)
+
+            new = jax.lax.cond(jnp.any(due), admit_due, lambda s: s, new)
     return new, cxcywh_to_xywh(box), info

@@ -207,5 +207,21 @@ def test_add_without_init_remove_all_and_bad_ids(seq, frames):
     assert mt.update(frames[2]).shape == (0, 4)    # no targets: nothing tracked, no error
     assert mt.add(frames[2], seq.gt[2]) == 1       # ids are never reused
     assert mt.update(frames[3]).shape == (1, 4)
+    for bad in (True, 1.0, "1"):
+        with pytest.raises(InputError, match="no target"):
+            mt.remove(bad)
     mt.init(frames[0], [seq.gt[0]])
     assert mt.ids == (0,)
+    with pytest.raises(InputError):
+        mt.init(frames[0], [seq.gt[0], (0, 0, 0, 0)])   # a failed init leaves no targets ...
+    assert mt.add(frames[0], seq.gt[0]) == 0             # ... and restarts the ids
+    with pytest.warns(UserWarning, match="target.s. 1 smaller"):
+        assert mt.add(frames[0], (10, 10, 2, 2)) == 1    # the warning names the added id
+
+
+def test_oracle_and_warm_up_after_every_target_is_removed(seq, frames):
+    mt = MultiTracker(matcher="ncc", variant="oracle")
+    mt.init(frames[0], [seq.gt[0]])
+    mt.remove(0)
+    mt.warm_up(frames[1])
+    assert mt.update(frames[1]).shape == (0, 4)          # no gt_boxes needed for no targets
