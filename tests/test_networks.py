@@ -139,3 +139,22 @@ def test_ncc_flat_template_matches_nothing():
     te = m.embed_template({}, search[16:48, 16:48])                   # a textured one still peaks
     conf = np.asarray(m.head({}, te, se))
     assert conf.max() > 0.85 and np.unravel_index(conf.argmax(), conf.shape) == (15, 15)
+
+
+def test_ycnn_pool_of_one_is_the_base_computation():
+    """``YCNNMatcher.evaluate_pool`` evaluates a one-template pool as two copies (a
+    compiler workaround): shapes stay N = 1 and the outputs are the base method's."""
+    from rdt_jax.config import TrackerConfig
+    from rdt_jax.matchers.base import Matcher
+    m = YCNNMatcher()
+    p = m.init_params(jax.random.PRNGKey(4))
+    frame = jax.random.uniform(jax.random.PRNGKey(5), (150, 200, 3)) * 255
+    box = jnp.array([100.0, 75.0, 30.0, 40.0])
+    t = m.embed_template(p, m.crop_template(frame, box, jnp.zeros(3)))
+    pool = jax.tree_util.tree_map(lambda x: x[None], t)
+    cfg = TrackerConfig(variant="single")
+    got = jax.jit(lambda: m.evaluate_pool(p, frame, box, pool, jnp.zeros(3), cfg))()
+    ref = jax.jit(lambda: Matcher.evaluate_pool(m, p, frame, box, pool, jnp.zeros(3), cfg))()
+    assert got.maps.shape == (1, 31, 31) and got.boxes.shape == (1, 4) and got.peaks.shape == (1,)
+    for a, b in zip(got, ref):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)

@@ -156,3 +156,16 @@ class YCNNMatcher(Matcher):
 
     def head(self, params, t_emb, s_emb, train=False, rng=None):
         return jax.nn.sigmoid(self.logits(params, t_emb, s_emb, train, rng))
+
+    def evaluate_pool(self, params, frame, box, pool, fill, cfg):
+        """``Matcher.evaluate_pool``; a pool of one template is evaluated as two copies of
+        it on a CPU. With one template XLA:CPU (jax 0.10) compiles the search embedding
+        and the fc head into one YNNPACK fusion that runs 3-4x slower than the program
+        for two templates (76 against 22 ms here), so ``single`` was the slowest
+        variant; the copy's outputs are dropped."""
+        n = jax.tree_util.tree_leaves(pool)[0].shape[0]
+        if n != 1 or jax.default_backend() != "cpu":
+            return super().evaluate_pool(params, frame, box, pool, fill, cfg)
+        two = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), pool)
+        out = super().evaluate_pool(params, frame, box, two, fill, cfg)
+        return jax.tree_util.tree_map(lambda x: x[:1], out)
