@@ -141,20 +141,27 @@ def test_ncc_flat_template_matches_nothing():
     assert conf.max() > 0.85 and np.unravel_index(conf.argmax(), conf.shape) == (15, 15)
 
 
-def test_ycnn_pool_of_one_is_the_base_computation():
-    """``YCNNMatcher.evaluate_pool`` evaluates a one-template pool as two copies (a
-    compiler workaround): shapes stay N = 1 and the outputs are the base method's."""
-    from rdt_jax.config import TrackerConfig
-    from rdt_jax.matchers.base import Matcher
+def test_ycnn_pool_of_one_is_evaluated_as_two_copies(monkeypatch):
+    """``YCNNMatcher.evaluate_pool`` runs the base method on two copies of a one-template
+    pool (a compiler workaround on a CPU) and returns the first copy's outputs with N = 1;
+    larger pools go through unchanged."""
+    from rdt_jax.matchers.base import Matcher, PoolOut
+    seen = []
+
+    def fake(self, params, frame, box, pool, fill, cfg):
+        seen.append(pool.shape)
+        n = pool.shape[0]
+        row = pool[:, :1] + jnp.arange(n, dtype=pool.dtype)[:, None]     # the copy differs
+        return PoolOut(jnp.broadcast_to(row[:, :, None], (n, 31, 31)),
+                       jnp.concatenate([row] * 4, 1), row[:, 0])
+
+    monkeypatch.setattr(Matcher, "evaluate_pool", fake)
     m = YCNNMatcher()
-    p = m.init_params(jax.random.PRNGKey(4))
-    frame = jax.random.uniform(jax.random.PRNGKey(5), (150, 200, 3)) * 255
-    box = jnp.array([100.0, 75.0, 30.0, 40.0])
-    t = m.embed_template(p, m.crop_template(frame, box, jnp.zeros(3)))
-    pool = jax.tree_util.tree_map(lambda x: x[None], t)
-    cfg = TrackerConfig(variant="single")
-    got = jax.jit(lambda: m.evaluate_pool(p, frame, box, pool, jnp.zeros(3), cfg))()
-    ref = jax.jit(lambda: Matcher.evaluate_pool(m, p, frame, box, pool, jnp.zeros(3), cfg))()
-    assert got.maps.shape == (1, 31, 31) and got.boxes.shape == (1, 4) and got.peaks.shape == (1,)
-    for a, b in zip(got, ref):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
+    one = jnp.full((1, 2048), 3.0)
+    out = m.evaluate_pool(None, None, None, one, None, None)
+    assert seen == [(2, 2048)]
+    assert out.maps.shape == (1, 31, 31) and out.boxes.shape == (1, 4) and out.peaks.shape == (1,)
+    np.testing.assert_array_equal(np.asarray(out.peaks), [3.0])      # the first copy, not the second
+    four = jnp.zeros((4, 2048))
+    assert m.evaluate_pool(None, None, None, four, None, None).maps.shape == (4, 31, 31)
+    assert seen[-1] == (4, 2048)
