@@ -628,12 +628,10 @@ class MultiTracker(_Frames):
         b = check_box(box, img.shape[:2])
         if self.state is None:
             self._size = img.shape[:2]
+            self.state = self._start(img, b[None], [self._next_id])
         else:
             self._check_size(img)
-        one = self._start(img, b[None], [self._next_id])
-        if self.state is None:
-            self.state = one
-        else:
+            one = self._start(img, b[None], [self._next_id])
             self.state = jax.tree_util.tree_map(lambda a, c: jnp.concatenate([a, c]), self.state, one)
         self.info = None
         tid = self._next_id
@@ -648,10 +646,9 @@ class MultiTracker(_Frames):
                 or target_id not in self._ids):
             raise InputError(f"no target {target_id!r}; the targets are {list(self._ids)}")
         i = self._ids.index(target_id)
+        keep = np.delete(np.arange(len(self._ids)), i)
         del self._ids[i]
-        keep = np.array([j for j in range(len(self._ids) + 1) if j != i], np.int32)
-        self.state = (None if not self._ids else
-                      jax.tree_util.tree_map(lambda x: x[keep], self.state))
+        self.state = (jax.tree_util.tree_map(lambda x: x[keep], self.state) if self._ids else None)
         self.info = None
 
     def _gt(self, gt_boxes):
