@@ -22,9 +22,15 @@ venv: $(STAMP)
 ## cached on disk (.jax-cache/), so the many processes the suite starts (CLI tests, workers)
 ## compile each jitted function once (every program, however quick to compile: a clean clone
 ## ran the suite in 8:10 against 8:24-8:41 with a 0.2 s floor); delete the folder to start cold.
+## Compiling is most of the suite's time, so it runs in two parts: the tests marked `exact`
+## (bit-identity the docs promise, per-frame time) compiled with XLA's full optimisation, as
+## users run the tracker; the rest with its backend (LLVM) optimisations off, the same
+## programs built faster (tests/test_compile_mode.py: the boxes agree to rounding). A plain
+## `pytest tests` runs everything optimised.
+TEST_ENV := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
 test: $(STAMP)
-	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
-	  $(PY) -m pytest -n 2 --dist worksteal --durations=15 tests
+	$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=0 $(PY) -m pytest -n 2 --dist worksteal --durations=5 -m exact tests
+	$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -n 2 --dist worksteal --durations=15 -m "not exact" tests
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
 demo: $(STAMP)

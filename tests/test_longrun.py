@@ -14,6 +14,8 @@ import pytest
 from rdt_jax import Tracker, metrics, synthetic
 from rdt_jax import tracker as core
 
+pytestmark = pytest.mark.exact        # per-frame time as users get it
+
 N_FRAMES = 3_000
 WARMUP = 100
 

@@ -7,6 +7,8 @@ import pytest
 
 from rdt_jax import InputError, MultiTracker, Tracker, metrics, synthetic, tracker
 
+pytestmark = pytest.mark.exact        # a target's boxes are a Tracker's, bit for bit
+
 
 @pytest.fixture(scope="module")
 def seq():

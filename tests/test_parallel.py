@@ -28,6 +28,7 @@ def test_more_devices_than_the_machine_has_is_a_clear_error(n):
         parallel.mesh(n)
 
 
+@pytest.mark.exact
 def test_split_over_simulated_devices_matches_one_device():
     """Four CPU devices in a fresh process: policy training with its episodes split over
     them tracks the same rollout as one device, bit for bit, and ends with its parameters

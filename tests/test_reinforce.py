@@ -159,6 +159,7 @@ def test_rollout_shapes_and_masks():
     assert int(ts.replay.success.size) > 0 and int(ts.replay.failure.size) == 0
 
 
+@pytest.mark.exact
 def test_rollout_modes_agree_inside_episodes():
     """``mode="map"`` (episodes one by one, padded steps skipped) makes the same decisions
     as the lockstep ``vmap`` inside each episode, and pads the rest with masked zeros."""
