@@ -38,6 +38,20 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _parse_init(text: str):
+    """``--init [F:]x,y,w,h`` -> (start frame F, default 0; the box)."""
+    frame = 0
+    if ":" in text:
+        head, text = text.split(":", 1)
+        try:
+            frame = int(head.strip())
+        except ValueError:
+            raise CLIError(f"--init F:x,y,w,h takes a frame number F (0 = the first frame), got {head!r}") from None
+        if frame < 0:
+            raise CLIError(f"--init F:x,y,w,h: the frame number must be >= 0, got {frame}")
+    return frame, _parse_box(text)
+
+
 def _parse_box(text: str):
     try:
         vals = [float(v) for v in text.replace(" ", "").split(",")]
@@ -171,7 +185,8 @@ def cmd_track(args) -> int:
     src = Path(args.source)
     if not src.exists():
         raise CLIError(f"no such file or folder: {src}")
-    inits = [_parse_box(b) for b in (args.init or [])]
+    parsed = [_parse_init(b) for b in (args.init or [])]
+    starts, inits = [f for f, _ in parsed], [b for _, b in parsed]
     seq = None
     if datasets.detect_layout(src):
         seq = _all_frames(src)
@@ -180,14 +195,18 @@ def cmd_track(args) -> int:
         if not inits:
             raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
     if not inits:
-        inits = [evaluation.first_valid_box(seq)]
+        inits, starts = [evaluation.first_valid_box(seq)], [0]
     from rdt_jax.api import check_box
     from rdt_jax.errors import InputError
-    for k, b in enumerate(inits):     # before any work: a bad box is the only line
+    for k, (b, f) in enumerate(zip(inits, starts)):  # before any work: a bad box is the only line
+        name = f"--init {k + 1}: " if len(inits) > 1 else ""
+        if f >= len(seq):
+            raise CLIError(f"{name}frame {f} is past the last frame of {src} ({len(seq) - 1}; frames count from 0)")
         try:
             check_box(b, seq.size[::-1])
         except InputError as e:
-            raise CLIError(f"--init {k + 1}: {e}" if len(inits) > 1 else str(e)) from None
+            raise CLIError(f"{name}{e}") from None
+    late = any(starts)            # a target that starts after the first frame
     out = Path(args.output)
     for flag, path in (("--output", out), ("--save-video", args.save_video)):
         if path is None:
@@ -198,9 +217,9 @@ def cmd_track(args) -> int:
         _check_writable_folder(path.parent, f"{flag} {path}")
     if args.save_video and Path(args.save_video).suffix.lower() != ".mp4":
         raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
-    many = len(inits) > 1
+    many = len(inits) > 1 or late
     if many and args.variant == "oracle":
-        raise CLIError("variant oracle reads one target's ground truth: give one --init")
+        raise CLIError("variant oracle reads one target's ground truth: give one --init, on frame 0")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
@@ -212,12 +231,16 @@ def cmd_track(args) -> int:
     init = np.asarray(inits if many else inits[0], np.float64)
     bar = _progress(len(seq) - 1, seq.name)
     try:
-        res = evaluation.run_sequence(trk, seq, init_box=init, use_gt=use_gt,
-                                      on_frame=lambda i: bar.update(1))
+        if late:
+            res = evaluation.run_targets(trk, seq, init, starts, on_frame=lambda i: bar.update(1))
+        else:
+            res = evaluation.run_sequence(trk, seq, init_box=init, use_gt=use_gt,
+                                          on_frame=lambda i: bar.update(1))
     finally:
         bar.close()
     evaluation.write_boxes(out, res.boxes)
-    targets = f"{len(inits)} targets, " if many else ""
+    targets = (f"{len(inits)} target{'s' if len(inits) > 1 else ''}"
+               + (f" (from frames {', '.join(map(str, starts))})" if late else "") + ", ") if many else ""
     msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
     if not many and getattr(seq, "gt", None) is not None and seq.valid.any():
         from rdt_jax import metrics
@@ -592,9 +615,11 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("track", help="track one sequence, video file or image folder")
     t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")
     t.add_argument("--output", required=True, help="boxes file: one x,y,w,h line per frame")
-    t.add_argument("--init", action="append", default=None,
+    t.add_argument("--init", action="append", default=None, metavar="[F:]x,y,w,h",
                    help="first box x,y,w,h (needed without ground truth); repeat it to track "
-                        "several targets (--output then has 4 numbers per target on each line)")
+                        "several targets (--output then has 4 numbers per target on each line, "
+                        "in --init's order); F: starts that target on frame F (0 = the first; "
+                        "its columns read 0,0,0,0 before it)")
     t.add_argument("--save-video", default=None, help="write an annotated .mp4")
     _add_tracker_args(t)
     t.set_defaults(func=cmd_track)

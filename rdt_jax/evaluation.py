@@ -10,7 +10,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, List, Optional
+from typing import Callable, List, Optional, Sequence
 
 import numpy as np
 
@@ -81,6 +81,58 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
         if on_frame:
             on_frame(i)
     return RunResult(seq.name, boxes, np.asarray(times), bad)
+
+
+def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
+                on_frame: Optional[Callable[[int], None]] = None) -> RunResult:
+    """Track targets that start on frames of their own: target ``k`` (``boxes[k]``,
+    ``(x, y, w, h)``) from frame ``starts[k]`` on, with a ``MultiTracker``'s ``add``.
+    Returns ``(N, M, 4)`` boxes in ``boxes``' order, ``(0, 0, 0, 0)`` before a target's
+    start. A start frame that cannot be decoded moves that target's start to the next one
+    that can (with a warning), since its box was drawn on an image the tracker never sees."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    starts = [int(s) for s in starts]
+    n = len(seq)
+    if len(starts) != len(boxes):
+        raise ValueError(f"{len(boxes)} boxes and {len(starts)} start frames")
+    bad_start = [s for s in starts if not 0 <= s < n]
+    if bad_start:
+        raise ValueError(f"start frame {bad_start[0]} is outside the sequence's frames 0..{n - 1}")
+    out = np.zeros((n, len(boxes), 4))
+    pending = sorted(range(len(boxes)), key=lambda k: (starts[k], k))
+    columns = []                      # the column of each row update returns
+    times, bad = [], []
+    last = None
+    for i in range(n):
+        interrupts.check()
+        try:
+            img = seq.frame(i)
+        except datasets.FrameError as e:
+            late = [k for k in pending if starts[k] <= i]
+            note = f"; target(s) {', '.join(str(k + 1) for k in late)} start on the next frame" if late else ""
+            warnings.warn(f"{seq.name}: frame {i}: {e}; keeping the last box{note}")
+            bad.append(i)
+            if last is not None:
+                out[i, columns] = last
+            continue
+        except IndexError:
+            warnings.warn(f"{seq.name}: the stream ends at frame {i}, not {n}; stopping there")
+            out = out[:i]
+            break
+        if columns:
+            t0 = time.perf_counter()
+            last = np.asarray(tracker.update(img))
+            times.append(time.perf_counter() - t0)
+            out[i, columns] = last
+        while pending and starts[pending[0]] <= i:
+            k = pending.pop(0)
+            tracker.add(img, boxes[k])
+            columns.append(k)
+            out[i, k] = boxes[k]
+            last = out[i, columns]
+        if on_frame and i > 0:
+            on_frame(i)
+    return RunResult(seq.name, out, np.asarray(times), bad)
 
 
 def write_boxes(path: Path, boxes: np.ndarray) -> None:

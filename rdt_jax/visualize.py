@@ -16,7 +16,8 @@ GT = (0, 200, 0)     # BGR green
 
 def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "", scale: float = 1.0) -> np.ndarray:
     """BGR copy of ``frame_rgb`` with the predicted box (red) and ground truth (green);
-    ``box`` may be ``(M, 4)``, one box per target, each numbered. ``scale`` resizes the
+    ``box`` may be ``(M, 4)``, one box per target, each numbered (a row with no area, a
+    target not started yet, is left out). ``scale`` resizes the
     frame first (the boxes with it), so that lines and text keep their width on a frame
     shown larger than it is."""
     img = swap_red_blue(np.asarray(frame_rgb))
@@ -29,6 +30,8 @@ def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "", scale: float = 1.0
         cv2.rectangle(img, (x, y), (x + w, y + h), GT, t)
     many = np.ndim(box) == 2
     for k, b in enumerate(np.reshape(box, (-1, 4))):
+        if not (np.all(np.isfinite(b)) and b[2] > 0 and b[3] > 0):
+            continue              # a target not started yet (0,0,0,0): nothing to draw
         x, y, w, h = [int(round(v * scale)) for v in b]
         cv2.rectangle(img, (x, y), (x + w, y + h), PRED, t)
         if many:

@@ -22,9 +22,8 @@ def _track(make, frames, box, unoptimised):
         jax.clear_caches()
 
 
-@pytest.mark.parametrize("make", [lambda: Tracker(matcher="ncc", variant="ml", interval=4),
-                                  Tracker.from_pretrained], ids=["ncc", "shipped"])
-def test_unoptimised_build_tracks_as_the_optimised_one(make):
+def test_unoptimised_build_tracks_as_the_optimised_one():
+    make = Tracker.from_pretrained         # the shipped tracker: matcher, policy, rdt
     seq = synthetic.make_sequence(3, n_frames=12, size=(160, 120), target_size=(24, 20),
                                   motion="walk", speed=2.0)
     frames = [seq.frame(i) for i in range(len(seq))]

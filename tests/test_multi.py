@@ -227,3 +227,38 @@ def test_oracle_and_warm_up_after_every_target_is_removed(seq, frames):
     mt.remove(0)
     mt.warm_up(frames[1])
     assert mt.update(frames[1]).shape == (0, 4)          # no gt_boxes needed for no targets
+
+
+def test_run_targets_starts_each_target_on_its_own_frame(seq, frames):
+    """``evaluation.run_targets``: target k from frame ``starts[k]`` (zeros before), the
+    boxes a Tracker started there gives; a start on an unreadable frame moves to the next
+    frame, with a warning; bad starts are ValueErrors."""
+    from rdt_jax import datasets, evaluation
+
+    class Holey:                           # seq with frame 3 unreadable
+        name, gt = seq.name, seq.gt
+
+        def __len__(self):
+            return len(frames)
+
+        def frame(self, i):
+            if i == 3:
+                raise datasets.FrameError(f"{i:04d}.jpg")
+            return frames[i]
+
+    boxes = _boxes(seq)
+    res = evaluation.run_targets(MultiTracker(**CFG), seq, boxes, [0, 5, 0])
+    assert res.boxes.shape == (len(frames), 3, 4) and (res.boxes[:5, 1] == 0).all()
+    np.testing.assert_array_equal(res.boxes[:, 0], Tracker(**CFG).track(frames, boxes[0]))
+    np.testing.assert_array_equal(res.boxes[:, 2], Tracker(**CFG).track(frames, boxes[2]))
+    np.testing.assert_array_equal(res.boxes[5:, 1], Tracker(**CFG).track(frames[5:], boxes[1]))
+    assert len(res.times) == len(frames) - 1
+    with pytest.warns(UserWarning, match=r"frame 3: .*target\(s\) 2 start on the next frame"):
+        res = evaluation.run_targets(MultiTracker(**CFG), Holey(), boxes[:2], [0, 3])
+    assert res.bad_frames == [3] and (res.boxes[:4, 1] == 0).all()
+    np.testing.assert_array_equal(res.boxes[3, 0], res.boxes[2, 0])      # the last box kept
+    np.testing.assert_array_equal(res.boxes[4, 1], boxes[1])
+    with pytest.raises(ValueError, match="outside the sequence's frames"):
+        evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:1], [len(frames)])
+    with pytest.raises(ValueError, match="2 boxes and 1 start frames"):
+        evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:2], [0])
