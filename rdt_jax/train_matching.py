@@ -498,11 +498,25 @@ def _write_state(path: Path, st: dict):
     tmp.replace(path)
 
 
+STORAGE_DTYPE = "float16"      # of the exported weights files
+
+
+def as_stored(matcher, params, dtype: str = STORAGE_DTYPE):
+    """``params`` as a weights file of ``dtype`` gives them back: the part it stores
+    (``matcher.export_params``) rounded to ``dtype`` and read as float32, the rest (such
+    as a frozen backbone read from elsewhere) as it is. The validation tracking checks
+    track with these, so the step they pick is the best of the files they export."""
+    def rounded(v):
+        v = np.asarray(v)
+        return v.astype(dtype).astype(np.float32) if v.dtype.kind == "f" else v
+    return {**params, **jax.tree_util.tree_map(rounded, matcher.export_params(params))}
+
+
 def export(cfg, workdir, matcher, params, path: Path, **meta) -> Path:
     """Weights file (float16) with the matcher's constructor arguments and provenance."""
     return weights.save(path, matcher.name, matcher_kwargs(matcher),
                         jax.tree_util.tree_map(np.asarray, matcher.export_params(params)),
-                        dtype="float16",
+                        dtype=STORAGE_DTYPE,
                         train_sequences=list(cfg.train_sequences),
                         val_sequences=list(cfg.val_sequences), **meta)
 
@@ -696,8 +710,9 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
                               setting=name, **r)
                     bar.write(f"ncc baseline [{name}]: AUC {r['auc']:.3f}")
                 _write_state(state_path, saved)
+            stored = as_stored(matcher, host)      # the exported file's weights
             for name, ov in settings.items():
-                r = track_auc(matcher, host, track_seqs, ov)
+                r = track_auc(matcher, stored, track_seqs, ov)
                 log.write(kind="track", step=step, time=time.time(), setting=name, **r)
                 bar.write(f"step {step} [{name}]: tracking AUC {r['auc']:.3f} "
                           f"({r['fps']:.0f} fps)")

@@ -384,6 +384,46 @@ def test_validation_tracking_is_logged_and_exports_the_best(tmp_path):
     assert meta["val_auc"] == max(r["auc"] for r in track if r["kind"] == "track")
 
 
+def test_tracking_checks_read_the_weights_as_the_file_stores_them(tmp_path, monkeypatch):
+    """``as_stored``: the exported part rounded to float16, the rest untouched; the
+    validation tracking check tracks with exactly the exported file's weights."""
+    from conftest import synthetic_sequences
+    m = XCorrMatcher(template_size=16, search_size=32, channels=(8, 8, 8, 8))
+    p = jax.tree_util.tree_map(lambda x: np.asarray(x) + np.float32(1e-4),
+                               m.init_params(jax.random.PRNGKey(0)))
+    extra = np.full(3, 1.0001, np.float32)
+
+    class Backboned:                  # as XCorrNanoMatcher: a frozen part is not exported
+        def export_params(self, params):
+            return {k: v for k, v in params.items() if k != "frozen"}
+    s = train_matching.as_stored(Backboned(), {**p, "frozen": extra})
+    assert s["frozen"] is extra                              # not exported: left alone
+    assert train_matching.as_stored(m, {"frozen": extra})["frozen"][0] == 1.0   # exported: rounded
+    for a, b in zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves({k: s[k] for k in p})):
+        assert b.dtype == np.float32 and b.shape == a.shape
+        np.testing.assert_array_equal(b, a.astype(np.float16).astype(np.float32))
+    assert any(not np.array_equal(a, b) for a, b in
+               zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves({k: s[k] for k in p})))
+    seen = []
+    real = train_matching.track_auc
+
+    def spy(matcher, params, *a, **k):
+        seen.append(params)
+        return real(matcher, params, *a, **k)
+    monkeypatch.setattr(train_matching, "track_auc", spy)
+    cfg = _config("matching_smoke")
+    cfg.num_steps, cfg.ckpt_every, cfg.val_every = 2, 2, 0
+    cfg.data_root = str(synthetic_sequences(tmp_path / "data", seeds=(5,), n_frames=6))
+    cfg.val_sequences = ("syn5",)
+    cfg.track_every, cfg.track_at_end, cfg.track_baseline = 100, True, False
+    cfg.track_max_frames, cfg.track_use = 5, "paper"
+    train_matching.train(cfg, tmp_path / "run", progress=False)
+    _, stored, _ = weights.load(tmp_path / "run" / "xcorr.npz")
+    assert len(seen) == 1
+    for a, b in zip(jax.tree_util.tree_leaves(stored), jax.tree_util.tree_leaves(seen[0])):
+        np.testing.assert_array_equal(a, np.asarray(b))
+
+
 def test_misaligned_templates_peak_at_their_content_with_iou_height():
     m = matchers.get("xcorr")
     geo = pairs.Geometry.from_matcher(m)
