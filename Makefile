@@ -22,15 +22,21 @@ venv: $(STAMP)
 ## cached on disk (.jax-cache/), so the many processes the suite starts (CLI tests, workers)
 ## compile each jitted function once (every program, however quick to compile: a clean clone
 ## ran the suite in 8:10 against 8:24-8:41 with a 0.2 s floor); delete the folder to start cold.
-## Compiling is most of the suite's time, so it runs in two parts: the tests marked `exact`
-## (bit-identity the docs promise, per-frame time) compiled with XLA's full optimisation, as
-## users run the tracker; the rest with its backend (LLVM) optimisations off, the same
-## programs built faster (tests/test_compile_mode.py: the boxes agree to rounding). A plain
-## `pytest tests` runs everything optimised.
+## Compiling is most of the suite's time, so it runs in two parts at once: the tests marked
+## `exact` (bit-identity the docs promise, per-frame time) in one process compiled with
+## XLA's full optimisation, as users run the tracker (its report, in .test-exact.log, is
+## printed after the other's); the rest in two workers with XLA's backend (LLVM)
+## optimisations off, the same programs built faster (tests/test_compile_mode.py: the boxes
+## agree to rounding). It fails if either part fails. A plain `pytest tests` runs
+## everything optimised.
 TEST_ENV := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
 test: $(STAMP)
-	$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=0 $(PY) -m pytest -n 2 --dist worksteal --durations=5 -m exact tests
-	$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -n 2 --dist worksteal --durations=15 -m "not exact" tests
+	@$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=0 $(PY) -m pytest -p no:cacheprovider --durations=5 \
+	  -m exact tests > .test-exact.log 2>&1 & exact=$$!; \
+	$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -n 2 --dist worksteal --durations=15 \
+	  -m "not exact" tests; rest=$$?; \
+	wait $$exact; ex=$$?; echo "--- the tests marked exact (full optimisation):"; cat .test-exact.log; \
+	if [ $$rest -ne 0 ]; then exit $$rest; fi; exit $$ex
 
 ## make demo [SEQ=path]: track the shipped clip (or SEQ) with the shipped weights
 demo: $(STAMP)
@@ -48,7 +54,7 @@ convert-nanotrack: $(STAMP)
 	$(PY) experiments/convert_nanotrack.py
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) .pytest_cache .test-exact.log
 
 ## make train-policy [MATCHER=ncc POLICY_CONFIG=experiments/configs/policy.py POLICY_ARGS="key=value ..."
 ##                    POLICY_WORKDIR=runs/policy-M DATA=root]: resumable (rerun to go on); a run of other
