@@ -32,7 +32,7 @@ venv: $(STAMP)
 TEST_ENV := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
 test: $(STAMP)
 	@$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=0 $(PY) -m pytest -p no:cacheprovider --durations=5 \
-	  -m exact tests > .test-exact.log 2>&1 & exact=$$!; \
+	  -m exact tests > .test-exact.log 2>&1 & exact=$$!; trap 'kill $$exact 2>/dev/null; exit 130' INT TERM; \
 	$(TEST_ENV) JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -n 2 --dist worksteal --durations=15 \
 	  -m "not exact" tests; rest=$$?; \
 	wait $$exact; ex=$$?; echo "--- the tests marked exact (full optimisation):"; cat .test-exact.log; \

@@ -239,8 +239,9 @@ def cmd_track(args) -> int:
     finally:
         bar.close()
     evaluation.write_boxes(out, res.boxes)
-    targets = (f"{len(inits)} target{'s' if len(inits) > 1 else ''}"
-               + (f" (from frames {', '.join(map(str, starts))})" if late else "") + ", ") if many else ""
+    s = "s" if len(inits) > 1 else ""
+    targets = (f"{len(inits)} target{s}" + (f" (from frame{s} {', '.join(map(str, starts))})" if late else "")
+               + ", ") if many else ""
     msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
     if not many and getattr(seq, "gt", None) is not None and seq.valid.any():
         from rdt_jax import metrics
@@ -616,10 +617,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")
     t.add_argument("--output", required=True, help="boxes file: one x,y,w,h line per frame")
     t.add_argument("--init", action="append", default=None, metavar="[F:]x,y,w,h",
-                   help="first box x,y,w,h (needed without ground truth); repeat it to track "
-                        "several targets (--output then has 4 numbers per target on each line, "
-                        "in --init's order); F: starts that target on frame F (0 = the first; "
-                        "its columns read 0,0,0,0 before it)")
+                   help="a target's box x,y,w,h on the first frame, or F:x,y,w,h to start it on "
+                        "frame F (counted from 0; its columns read 0,0,0,0 before F); needed "
+                        "without ground truth; repeat it for several targets (--output then has "
+                        "4 numbers per target on each line, in --init's order)")
     t.add_argument("--save-video", default=None, help="write an annotated .mp4")
     _add_tracker_args(t)
     t.set_defaults(func=cmd_track)

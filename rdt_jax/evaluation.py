@@ -89,7 +89,10 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
     ``(x, y, w, h)``) from frame ``starts[k]`` on, with a ``MultiTracker``'s ``add``.
     Returns ``(N, M, 4)`` boxes in ``boxes``' order, ``(0, 0, 0, 0)`` before a target's
     start. A start frame that cannot be decoded moves that target's start to the next one
-    that can (with a warning), since its box was drawn on an image the tracker never sees."""
+    that can (with a warning), since its box was drawn on an image the tracker never sees;
+    a target that never starts (the stream ended first) is warned about and keeps its zeros.
+    ``times`` leave out compilation: a new number of targets compiles the step again, and
+    that is done (``warm_up``) outside the timed updates."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     starts = [int(s) for s in starts]
     n = len(seq)
@@ -109,7 +112,8 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
             img = seq.frame(i)
         except datasets.FrameError as e:
             late = [k for k in pending if starts[k] <= i]
-            note = f"; target(s) {', '.join(str(k + 1) for k in late)} start on the next frame" if late else ""
+            note = (f"; target(s) {', '.join(str(k + 1) for k in late)} start on the next frame"
+                    if late and i < n - 1 else "")
             warnings.warn(f"{seq.name}: frame {i}: {e}; keeping the last box{note}")
             bad.append(i)
             if last is not None:
@@ -124,14 +128,21 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
             last = np.asarray(tracker.update(img))
             times.append(time.perf_counter() - t0)
             out[i, columns] = last
+        added = False
         while pending and starts[pending[0]] <= i:
             k = pending.pop(0)
             tracker.add(img, boxes[k])
             columns.append(k)
             out[i, k] = boxes[k]
             last = out[i, columns]
+            added = True
+        if added and i < n - 1:
+            tracker.warm_up(img)          # the step for this many targets, compiled untimed
         if on_frame and i > 0:
             on_frame(i)
+    if pending:
+        warnings.warn(f"{seq.name}: target(s) {', '.join(str(k + 1) for k in pending)} never "
+                      f"started (no readable frame from their start on); their boxes are 0,0,0,0")
     return RunResult(seq.name, out, np.asarray(times), bad)
 
 

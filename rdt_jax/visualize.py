@@ -70,9 +70,17 @@ def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, 
 def write_video(seq, boxes, path: Path, gt=None, fps: float = 25.0, label: str = "") -> Path:
     """An .mp4 (mp4v) of every frame with its boxes. Frames are padded to even sides
     (the encoder drops an odd last row or column); a later frame of another size is padded
-    or cropped to the first one's."""
+    or cropped to the first readable one's (unreadable frames are left out)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    first = seq.frame(0)
+    first = None
+    for i in range(len(boxes)):
+        try:
+            first = seq.frame(i)
+            break
+        except Exception:   # noqa: BLE001 - an unreadable frame is left out below too
+            continue
+    if first is None:
+        raise OSError(f"cannot write the video {path}: no frame of {seq.name} can be read")
     h, w = first.shape[:2]
     H, W = h + h % 2, w + w % 2
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (W, H))

@@ -51,6 +51,7 @@ def test_track_writes_boxes(seqdir, tmp_path):
     np.testing.assert_allclose(boxes[0], gt[0], atol=1e-3)
 
 
+@pytest.mark.exact
 def test_track_several_targets(seqdir, tmp_path):
     """Repeated --init: one line per frame with each target's x,y,w,h in --init's order,
     the boxes a one-target run gives each (ncc), and a video of them all."""
@@ -99,7 +100,7 @@ def test_track_targets_that_start_mid_video(seqdir, tmp_path):
                "--variant", "ml", "--init", f"5:{box(seq.gt[5])}")
     assert r.returncode == 0, r.stderr
     one = np.loadtxt(tmp_path / "one.txt", delimiter=",")
-    assert "1 target (from frames 5)" in r.stdout and one.shape == (25, 4)
+    assert "1 target (from frame 5)" in r.stdout and one.shape == (25, 4)
     assert (one[:5] == 0).all() and np.abs(one[5:] - seq.gt[5:]).max() < 8
     for init, msg in [(f"25:{box(a)}", "frame 25 is past the last frame"),
                       (f"x:{box(a)}", "takes a frame number F"),

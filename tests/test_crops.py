@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from rdt_jax import crops
 
@@ -48,6 +49,7 @@ def test_mean_colour():
     assert abs(float(m[2]) - 255.0) < 1e-3
 
 
+@pytest.mark.exact
 def test_crop_of_uint8_frame_equals_crop_of_its_float_copy():
     rs = np.random.RandomState(1)
     u8 = rs.randint(0, 256, (40, 60, 3)).astype(np.uint8)
@@ -74,6 +76,7 @@ def test_window_inside_by_hand():
     assert crops.window_inside(w, hw).shape == (8,)
 
 
+@pytest.mark.exact
 def test_padding_colour_is_the_mean_only_where_a_crop_reads_it():
     rs = np.random.RandomState(2)
     u8 = jnp.asarray(rs.randint(0, 256, (48, 64, 3)).astype(np.uint8))

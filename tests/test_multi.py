@@ -235,14 +235,14 @@ def test_run_targets_starts_each_target_on_its_own_frame(seq, frames):
     frame, with a warning; bad starts are ValueErrors."""
     from rdt_jax import datasets, evaluation
 
-    class Holey:                           # seq with frame 3 unreadable
-        name, gt = seq.name, seq.gt
+    class Holey:                           # seq with frame ``bad`` unreadable
+        name, gt, bad = seq.name, seq.gt, 3
 
         def __len__(self):
             return len(frames)
 
         def frame(self, i):
-            if i == 3:
+            if i == self.bad:
                 raise datasets.FrameError(f"{i:04d}.jpg")
             return frames[i]
 
@@ -258,6 +258,12 @@ def test_run_targets_starts_each_target_on_its_own_frame(seq, frames):
     assert res.bad_frames == [3] and (res.boxes[:4, 1] == 0).all()
     np.testing.assert_array_equal(res.boxes[3, 0], res.boxes[2, 0])      # the last box kept
     np.testing.assert_array_equal(res.boxes[4, 1], boxes[1])
+    Holey.bad = len(frames) - 1            # a start on the last frame, which cannot be read
+    with pytest.warns(UserWarning) as rec:
+        res = evaluation.run_targets(MultiTracker(**CFG), Holey(), boxes[:2], [0, len(frames) - 1])
+    said = [str(w.message) for w in rec]
+    assert len(said) == 2 and "next frame" not in said[0] and "target(s) 2 never started" in said[1]
+    assert (res.boxes[:, 1] == 0).all()
     with pytest.raises(ValueError, match="outside the sequence's frames"):
         evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:1], [len(frames)])
     with pytest.raises(ValueError, match="2 boxes and 1 start frames"):

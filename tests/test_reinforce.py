@@ -431,6 +431,7 @@ def test_ensemble_logits_are_the_mean_of_its_members_and_load_through_the_tracke
                       tmp_path / "x.npz")
 
 
+@pytest.mark.exact
 def test_rollout_template_starts_cut_the_initial_template_elsewhere():
     """``template_starts``: the initial template comes from another frame, the first box
     from the episode's start. The start itself reproduces the default rollout exactly; an

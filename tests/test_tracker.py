@@ -248,6 +248,7 @@ def test_prepare_frame_keeps_uint8_and_sanitises_float():
     np.testing.assert_array_equal(np.asarray(out), [[[0, 255, 0], [255, 0, 7.5]]])
 
 
+@pytest.mark.exact
 def test_step_on_uint8_frame_equals_step_on_its_float_copy():
     m = matchers.get("ncc")
     cfg = TrackerConfig(variant="ml", interval=1)      # admits a template on every step
@@ -506,6 +507,7 @@ def test_crop_windows_unknown_for_a_matcher_with_its_own_evaluate_pool():
                                   matchers.get("ncc").template_window(b)[None])
 
 
+@pytest.mark.exact
 def test_step_with_lazy_padding_equals_step_with_the_mean_everywhere(monkeypatch):
     """The padding colour is computed only where a crop reads it (``crops.padding_colour``):
     boxes, maps and pool crops are bit for bit those of the mean computed every frame, for
