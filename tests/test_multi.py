@@ -246,8 +246,16 @@ def test_run_targets_starts_each_target_on_its_own_frame(seq, frames):
                 raise datasets.FrameError(f"{i:04d}.jpg")
             return frames[i]
 
+    class Counted(MultiTracker):
+        warmed = 0
+
+        def warm_up(self, image):          # compiles the step for a new number of targets
+            Counted.warmed += 1
+            return super().warm_up(image)
+
     boxes = _boxes(seq)
-    res = evaluation.run_targets(MultiTracker(**CFG), seq, boxes, [0, 5, 0])
+    res = evaluation.run_targets(Counted(**CFG), seq, boxes, [0, 5, 0])
+    assert Counted.warmed == 2            # frames 0 and 5, untimed
     assert res.boxes.shape == (len(frames), 3, 4) and (res.boxes[:5, 1] == 0).all()
     np.testing.assert_array_equal(res.boxes[:, 0], Tracker(**CFG).track(frames, boxes[0]))
     np.testing.assert_array_equal(res.boxes[:, 2], Tracker(**CFG).track(frames, boxes[2]))
