@@ -84,7 +84,7 @@ N_EXTRA = 3
 # slot, and a state with no valid slot (a replay draw from an empty memory, weighted 0)
 # stays finite, where -inf would give NaN losses and NaN gradients.
 MASKED = -1e9
-N_EXTRA_RICH = 6
+N_EXTRA_RICH = 7
 
 
 def template_features(valid: jax.Array, ages: jax.Array, boxes: jax.Array, interval: int) -> jax.Array:
@@ -99,31 +99,39 @@ def template_features(valid: jax.Array, ages: jax.Array, boxes: jax.Array, inter
     return jnp.stack([init, age, agree], -1)
 
 
-def rich_features(base: jax.Array, maps: jax.Array, boxes: jax.Array, valid: jax.Array) -> jax.Array:
-    """``(N, 6)``: ``base`` (``template_features``, ``(N, 3)``) and three inputs that compare
+def rich_features(base: jax.Array, maps: jax.Array, boxes: jax.Array, valid: jax.Array,
+                  prev: jax.Array | None = None) -> jax.Array:
+    """``(N, 7)``: ``base`` (``template_features``, ``(N, 3)``) and three inputs that compare
     each template with the others, which a per-template net cannot derive from its own map:
     the log of its box's area over the initial template's box's (/ 2: a size ratio), its
     map's peak minus the initial template's peak, and its peak minus the pool's highest
-    valid peak (0 for the ``ml`` choice). ``maps`` ``(N, 31, 31)``, ``boxes`` ``(N, 4)``
-    cx, cy, w, h. Used by ``PolicyNet(n_extra=4..6)`` (its first ``n_extra`` columns)."""
+    valid peak (0 for the ``ml`` choice); and one that compares it with the last frame: the
+    IoU of its box with the previous frame's box ``prev`` (``(4,)``, 0 without one).
+    ``maps`` ``(N, 31, 31)``, ``boxes`` ``(N, 4)`` cx, cy, w, h. Used by
+    ``PolicyNet(n_extra=4..7)`` (its first ``n_extra`` columns)."""
     area = jnp.maximum(boxes[:, 2] * boxes[:, 3], 1e-6)
     size = 0.5 * jnp.log(area / area[0])
     peak = maps.reshape(maps.shape[0], -1).max(-1)
     top = jnp.max(jnp.where(valid, peak, -jnp.inf))
-    rel = jnp.stack([size, peak - peak[0], jnp.where(valid, peak - top, 0.0)], -1)
+    from rdt_jax.tracker import box_iou
+    near = box_iou(boxes, prev[None]) if prev is not None else jnp.zeros_like(size)
+    rel = jnp.stack([size, peak - peak[0], jnp.where(valid, peak - top, 0.0), near], -1)
     rel = jnp.where(valid[:, None], jnp.nan_to_num(rel), 0.0)
     return jnp.concatenate([base, rel.astype(base.dtype)], -1)
 
 
 def net_features(net: PolicyNet, base: jax.Array, maps: jax.Array, boxes: jax.Array,
-                 valid: jax.Array) -> jax.Array:
+                 valid: jax.Array, prev: jax.Array | None = None) -> jax.Array:
     """The per-template inputs ``net`` reads: ``base`` for up to 3 extras, else the first
-    ``net.n_extra`` columns of ``rich_features``."""
+    ``net.n_extra`` columns of ``rich_features`` (the 7th needs ``prev``, the last frame's
+    box)."""
     if net.n_extra <= N_EXTRA:
         return base
     if net.n_extra > N_EXTRA_RICH:
         raise ValueError(f"n_extra is at most {N_EXTRA_RICH}, got {net.n_extra}")
-    return rich_features(base, maps, boxes, valid)[:, :net.n_extra]
+    if net.n_extra == N_EXTRA_RICH and prev is None:
+        raise ValueError("n_extra=7 reads the last frame's box: give prev")
+    return rich_features(base, maps, boxes, valid, prev)[:, :net.n_extra]
 
 
 def init_policy(rng: jax.Array, net: PolicyNet = PolicyNet()):

@@ -191,6 +191,8 @@ def features(b: Bank, net: policy.PolicyNet) -> np.ndarray:
         return b.extra
     if not np.all(np.isfinite(b.boxes[b.valid])):
         raise ValueError("this bank has no template boxes: collect it again for n_extra > 3")
+    if net.n_extra >= policy.N_EXTRA_RICH:
+        raise ValueError(f"a bank stores no previous boxes: n_extra is at most {policy.N_EXTRA_RICH - 1} here")
     return np.concatenate([np.asarray(_features(b.extra[i:i + 4096], b.maps[i:i + 4096], b.boxes[i:i + 4096],
                                                 b.valid[i:i + 4096], net)) for i in range(0, len(b), 4096)])
 

@@ -196,7 +196,7 @@ def _track(params: Params, state: TrackerState, f: jax.Array, matcher: Matcher,
     rng, k_sel = jax.random.split(state.rng)
     out = matcher.evaluate_pool(params.matcher, f, state.box, state.pool, fill, cfg)
     extra = policy.template_features(state.valid, state.ages, out.boxes, cfg.interval)
-    extra = policy.net_features(policy_net, extra, out.maps, out.boxes, state.valid)
+    extra = policy.net_features(policy_net, extra, out.maps, out.boxes, state.valid, state.box)
     if params.policy is not None and cfg.variant == "rdt":
         lg = policy.logits(params.policy, out.maps, policy_net, extra=extra)
         sc = jax.nn.sigmoid(lg)

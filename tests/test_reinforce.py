@@ -204,7 +204,10 @@ def test_rich_features_compare_each_template_with_the_pool():
     maps = jnp.zeros((4, 31, 31)).at[0, 3, 3].set(0.5).at[1, 7, 7].set(0.9).at[2, 0, 0].set(0.2)
     maps = maps.at[3, 0, 0].set(5.0)                     # invalid: ignored
     f = np.asarray(policy.rich_features(base, maps, boxes, valid))
-    assert f.shape == (4, 6)
+    assert f.shape == (4, 7) and np.all(f[:, 6] == 0)                          # no last box
+    prev = jnp.array([10.0, 10, 4, 4])
+    near = np.asarray(policy.rich_features(base, maps, boxes, valid, prev))[:, 6]
+    np.testing.assert_allclose(near[:3], [1.0, 16 / 64, 8 / 24], atol=1e-6)     # IoU with the last box
     np.testing.assert_allclose(f[:3, 3], [0.0, np.log(2.0), 0.0], atol=1e-6)    # sqrt(area ratio)
     np.testing.assert_allclose(f[:3, 4], [0.0, 0.4, -0.3], atol=1e-6)           # peak - initial's
     np.testing.assert_allclose(f[:3, 5], [-0.4, 0.0, -0.7], atol=1e-6)          # peak - highest
@@ -212,8 +215,11 @@ def test_rich_features_compare_each_template_with_the_pool():
     net = policy.PolicyNet(n_extra=5, softmax=True)
     assert policy.net_features(net, base, maps, boxes, valid).shape == (4, 5)
     assert policy.net_features(policy.PolicyNet(n_extra=3), base, maps, boxes, valid) is base
-    with pytest.raises(ValueError, match="at most"):
+    with pytest.raises(ValueError, match="give prev"):
         policy.net_features(policy.PolicyNet(n_extra=7), base, maps, boxes, valid)
+    assert policy.net_features(policy.PolicyNet(n_extra=7), base, maps, boxes, valid, prev).shape == (4, 7)
+    with pytest.raises(ValueError, match="at most"):
+        policy.net_features(policy.PolicyNet(n_extra=8), base, maps, boxes, valid)
 
 
 def test_softmax_policy_stays_finite_on_a_state_with_no_template():
