@@ -39,17 +39,18 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parse_init(text: str):
-    """``--init [F:]x,y,w,h`` -> (start frame F, default 0; the box)."""
-    frame = 0
+    """``--init [F:]x,y,w,h`` -> (the start frame's index, F - 1: frame numbers count from
+    1, as the video's labels, the boxes file's lines and OTB's image names do; the box)."""
+    frame = 1
     if ":" in text:
         head, text = text.split(":", 1)
         try:
             frame = int(head.strip())
         except ValueError:
-            raise CLIError(f"--init F:x,y,w,h takes a frame number F (0 = the first frame), got {head!r}") from None
-        if frame < 0:
-            raise CLIError(f"--init F:x,y,w,h: the frame number must be >= 0, got {frame}")
-    return frame, _parse_box(text)
+            raise CLIError(f"--init F:x,y,w,h takes a frame number F (1 = the first frame), got {head!r}") from None
+        if frame < 1:
+            raise CLIError(f"--init F:x,y,w,h: frame numbers count from 1 (the first frame), got {frame}")
+    return frame - 1, _parse_box(text)
 
 
 def _parse_box(text: str):
@@ -201,7 +202,7 @@ def cmd_track(args) -> int:
     for k, (b, f) in enumerate(zip(inits, starts)):  # before any work: a bad box is the only line
         name = f"--init {k + 1}: " if len(inits) > 1 else ""
         if f >= len(seq):
-            raise CLIError(f"{name}frame {f} is past the last frame of {src} ({len(seq) - 1}; frames count from 0)")
+            raise CLIError(f"{name}frame {f + 1} is past the last frame of {src} ({len(seq)}; frames count from 1)")
         try:
             check_box(b, seq.size[::-1])
         except InputError as e:
@@ -219,7 +220,7 @@ def cmd_track(args) -> int:
         raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
     many = len(inits) > 1 or late
     if many and args.variant == "oracle":
-        raise CLIError("variant oracle reads one target's ground truth: give one --init, on frame 0")
+        raise CLIError("variant oracle reads one target's ground truth: give one --init, on frame 1")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
@@ -240,7 +241,7 @@ def cmd_track(args) -> int:
         bar.close()
     evaluation.write_boxes(out, res.boxes)
     s = "s" if len(inits) > 1 else ""
-    targets = (f"{len(inits)} target{s}" + (f" (from frame{s} {', '.join(map(str, starts))})" if late else "")
+    targets = (f"{len(inits)} target{s}" + (f" (from frame{s} {', '.join(str(f + 1) for f in starts)})" if late else "")
                + ", ") if many else ""
     msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
     if not many and getattr(seq, "gt", None) is not None and seq.valid.any():
@@ -618,7 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--output", required=True, help="boxes file: one x,y,w,h line per frame")
     t.add_argument("--init", action="append", default=None, metavar="[F:]x,y,w,h",
                    help="a target's box x,y,w,h on the first frame, or F:x,y,w,h to start it on "
-                        "frame F (counted from 0; its columns read 0,0,0,0 before F); needed "
+                        "frame F (counted from 1; its columns read 0,0,0,0 before F); needed "
                         "without ground truth; repeat it for several targets (--output then has "
                         "4 numbers per target on each line, in --init's order)")
     t.add_argument("--save-video", default=None, help="write an annotated .mp4")

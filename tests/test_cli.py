@@ -73,8 +73,9 @@ def test_track_several_targets(seqdir, tmp_path):
 
 
 def test_track_targets_that_start_mid_video(seqdir, tmp_path):
-    """``--init F:x,y,w,h`` starts a target on frame F: its columns are 0,0,0,0 before,
-    its box on F, then the boxes a tracker started there gives; the targets from frame 0
+    """``--init F:x,y,w,h`` starts a target on frame F (counted from 1, as the lines of
+    --output): its columns are 0,0,0,0 before, its box on F, then the boxes a tracker
+    started there gives; the targets from frame 0
     keep theirs (ncc). A frame past the end, a bad F and oracle with a late target are
     one line each, exit 2."""
     from rdt_jax import Tracker
@@ -83,10 +84,10 @@ def test_track_targets_that_start_mid_video(seqdir, tmp_path):
     a, b = seq.gt[0], seq.gt[10] + np.array([40.0, 30.0, 0.0, 0.0])
     box = lambda v: ",".join(f"{x:g}" for x in v)
     r = run_in("track", seqdir / "syn1", "--output", tmp_path / "m.txt", "--matcher", "ncc",
-               "--variant", "ml", "--init", box(a), "--init", f"10:{box(b)}",
+               "--variant", "ml", "--init", box(a), "--init", f"11:{box(b)}",
                "--save-video", tmp_path / "m.mp4")
     assert r.returncode == 0, r.stderr
-    assert "2 targets (from frames 0, 10)" in r.stdout
+    assert "2 targets (from frames 1, 11)" in r.stdout       # frame 11: line 11, index 10
     got = np.loadtxt(tmp_path / "m.txt", delimiter=",")
     assert got.shape == (25, 8) and (got[:10, 4:] == 0).all()
     np.testing.assert_allclose(got[10, 4:], b, atol=1e-3)
@@ -95,23 +96,28 @@ def test_track_targets_that_start_mid_video(seqdir, tmp_path):
     want_a = Tracker(matcher="ncc", variant="ml").track(frames, a)
     np.testing.assert_allclose(got[:, :4], want_a, atol=1e-2)
     assert (tmp_path / "m.mp4").stat().st_size > 1000
-    # one target, from frame 5
+    # one target, from frame 6 (index 5)
     r = run_in("track", seqdir / "syn1", "--output", tmp_path / "one.txt", "--matcher", "ncc",
-               "--variant", "ml", "--init", f"5:{box(seq.gt[5])}")
+               "--variant", "ml", "--init", f"6:{box(seq.gt[5])}")
     assert r.returncode == 0, r.stderr
     one = np.loadtxt(tmp_path / "one.txt", delimiter=",")
-    assert "1 target (from frame 5)" in r.stdout and one.shape == (25, 4)
+    assert "1 target (from frame 6)" in r.stdout and one.shape == (25, 4)
     assert (one[:5] == 0).all() and np.abs(one[5:] - seq.gt[5:]).max() < 8
-    for init, msg in [(f"25:{box(a)}", "frame 25 is past the last frame"),
+    for init, msg in [(f"26:{box(a)}", "frame 26 is past the last frame of"),
                       (f"x:{box(a)}", "takes a frame number F"),
-                      (f"-1:{box(a)}", "must be >= 0")]:
+                      (f"0:{box(a)}", "frame numbers count from 1"),
+                      (f"-1:{box(a)}", "frame numbers count from 1")]:
         r = run_in("track", seqdir / "syn1", "--output", tmp_path / "e.txt", "--matcher", "ncc",
                    "--init", init)
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = run_in("track", seqdir / "syn1", "--output", tmp_path / "e.txt", "--matcher", "ncc",
                "--variant", "oracle", "--init", f"3:{box(a)}")
-    assert r.returncode == 2 and "give one --init, on frame 0" in r.stderr
+    assert r.returncode == 2 and "give one --init, on frame 1" in r.stderr
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "f1.txt", "--matcher", "ncc",
+               "--variant", "ml", "--init", f"1:{box(a)}")          # frame 1: the usual start
+    assert r.returncode == 0 and "from frame" not in r.stdout
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "f1.txt", delimiter=","), want_a, atol=1e-2)
 
 
 def test_eval_writes_results_and_summary(seqdir, tmp_path):
