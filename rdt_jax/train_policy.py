@@ -340,6 +340,8 @@ def check_config(cfg) -> None:
     for k in ("replay_samples", "snapshot_every", "stale_initial", "iou_replay", "devices"):
         count(k, 0)
     need(0 <= cfg.seed < 2 ** 32, f"seed must be in [0, 2**32), got {cfg.seed}")
+    need(0 <= int(cfg.get("policy_extra", 0)) <= policy.N_EXTRA_RICH,
+         f"policy_extra must be in [0, {policy.N_EXTRA_RICH}], got {cfg.get('policy_extra')}")
     need(float(cfg.lr) > 0, f"lr must be positive, got {cfg.lr}")
     need(0 < float(cfg.beta) <= 1, f"beta must be in (0, 1], got {cfg.beta}")
     need(float(cfg.get("appearance_drift", 0.0)) >= 0, "appearance_drift must be >= 0")

@@ -182,6 +182,7 @@ def test_bad_settings_are_refused_before_anything_is_written(tmp_path):
                           ("canvas=(5, 5)", "canvas must be"),
                           ("pool_size=0", "pool_size must be"),
                           ("seed=-1", "seed must be in"),
+                          ("policy_extra=8", r"policy_extra must be in \[0, 7\]"),
                           ("flip_prob=1.5", r"flip_prob must be in \[0, 1\]"),
                           ("reverse_prob=-0.1", "reverse_prob must be in")]:
         cfg = load_config(smoke, [override])

@@ -35,7 +35,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.admit_from = "box"        # TrackerConfig.admit_from: "box" (paper) or "initial"
     c.template_mix = 0.0        # TrackerConfig.template_mix: 0 (paper) .. 1 (initial only)
     c.canvas = (480, 360)       # training frames letterboxed to one size (W, H)
-    c.policy_extra = 0          # 0: the paper's policy (map only); 3: + template features
+    c.policy_extra = 0          # 0: the paper's policy (map only); 3: + template features (4-7: policy.rich_features)
     c.policy_softmax = False    # False: pi = sigma_i / sum sigma_j (paper); True: softmax of logits
     c.policy_peak_gain = 0.0    # > 0: logit += g · max(map), last layer zero (starts as ml)
     c.policy_init_gain = 0.0    # > 0: logit += g · is-initial, last layer zero (starts as single)
