@@ -38,8 +38,18 @@ def draw(frame_rgb: np.ndarray, box, gt=None, text: str = "", scale: float = 1.0
             cv2.putText(img, str(k + 1), (x + 2, max(y - 3, 10 * t)), cv2.FONT_HERSHEY_SIMPLEX,
                         0.4 * t, PRED, t)
     if text:
-        cv2.putText(img, text, (4, 14 * t), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * t, (255, 255, 255), t)
+        size = fit_text(text, img.shape[1] - 8, 0.45 * t, t)
+        cv2.putText(img, text, (4, 14 * t), cv2.FONT_HERSHEY_SIMPLEX, size, (255, 255, 255), t)
     return img
+
+
+def fit_text(text: str, width: int, size: float, thickness: int, smallest: float = 0.25) -> float:
+    """The font scale, at most ``size``, at which ``text`` is at most ``width`` pixels wide
+    (never below ``smallest``: a caption too long even then runs off the frame)."""
+    wide = lambda s: cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, s, thickness)[0][0]
+    while size > smallest and wide(size) > width:
+        size = max(smallest, size * min(0.95, width / max(wide(size), 1)))   # widths round: step down
+    return size
 
 
 def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, label: str = "") -> Path:

@@ -895,6 +895,17 @@ def test_write_strip(tmp_path):
     assert (inside == visualize.PRED).all(-1).mean() < 0.05           # a line, not a blob
 
 
+def test_fit_text_shrinks_a_caption_to_the_frame():
+    text = "matcher=nanotrack variant=single (nanotrack pretrained weights)"
+    width = lambda s: cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, s, 1)[0][0]
+    assert visualize.fit_text("#1", 300, 0.45, 1) == 0.45                  # fits: unchanged
+    s = visualize.fit_text(text, 352, 0.45, 1)
+    assert 0.25 <= s < 0.45 and width(s) <= 352
+    assert visualize.fit_text(text, 20, 0.45, 1) == 0.25                   # never unreadable
+    img = visualize.draw(np.zeros((240, 360, 3), np.uint8), [10, 40, 20, 20], text=text)
+    assert not img[:40, -4:].any()                 # the caption ends inside the frame
+
+
 def _video_frames(path):
     cap = cv2.VideoCapture(str(path))
     w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
