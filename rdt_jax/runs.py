@@ -60,3 +60,51 @@ def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str,
         said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])
         raise InputError(f"{work} holds a run started with {said}{' ...' if len(diff) > 4 else ''}; "
                          f"resume it with its own settings, or give another --workdir")
+
+
+def restore(manager, step: int, args):
+    """``manager.restore(step, args=args)`` (an orbax ``CheckpointManager``) as
+    ``(restored, None)``, or ``(None, the error's first line)`` when the checkpoint does not
+    fit ``args`` (a ``ValueError``: another network, pool or memory size). A failed restore
+    leaves orbax's reads of the other arrays as coroutines never awaited, and each would
+    print an "Exception ignored" traceback when collected, after the caller's one-line
+    error; they are collected here, quietly."""
+    why = _mismatch(manager, step, args)
+    if why is not None:             # told by the stored shapes, before any read starts
+        return None, why
+    try:
+        return manager.restore(step, args=args), None
+    except ValueError as e:
+        why = str(e).splitlines()[0] if str(e) else type(e).__name__
+    import gc
+    import sys
+    import warnings
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)      # "coroutine ... was never awaited"
+            gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    return None, why
+
+
+def _mismatch(manager, step: int, args) -> Optional[str]:
+    """Why the checkpoint at ``step`` cannot hold ``args.item``, from its stored shapes
+    (``None`` when they match, or when its metadata cannot be read: the restore decides)."""
+    import jax
+    import numpy as np
+    import orbax.checkpoint as ocp
+    try:
+        stored = ocp.StandardCheckpointHandler().metadata(Path(manager.directory) / str(step) / "default")
+        have = sorted(tuple(m.shape) for m in jax.tree_util.tree_leaves(stored))
+    except Exception:   # noqa: BLE001 - another layout: leave it to the restore
+        return None
+    want = sorted(tuple(np.shape(x)) for x in jax.tree_util.tree_leaves(args.item))
+    if have == want:
+        return None
+    if len(have) != len(want):
+        return f"it stores {len(have)} arrays, this config has {len(want)}"
+    diff = next((h, w) for h, w in zip(have, want) if h != w)
+    return f"stored shape {diff[0]} where this config has {diff[1]}"

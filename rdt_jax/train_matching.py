@@ -613,13 +613,12 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
     start = 0
     latest = mngr.latest_step()
     if latest is not None:
-        try:
-            restored = mngr.restore(latest, args=ocp.args.StandardRestore(_ckpt_tree(state)))
-        except ValueError as e:
+        restored, why = runs.restore(mngr, latest, ocp.args.StandardRestore(_ckpt_tree(state)))
+        if why is not None:
             mngr.close()
             raise InputError(f"the checkpoint in {workdir / 'checkpoints'} does not fit this "
-                             f"config's network ({str(e).splitlines()[0][:120]}); resume with "
-                             f"the run's own settings") from None
+                             f"config's network ({why[:120]}); resume with "
+                             f"the run's own settings")
         state = state.replace(step=restored["step"], params=restored["params"],
                               opt_state=restored["opt_state"])
         start = int(restored["step"])
@@ -796,12 +795,10 @@ def export_latest(cfg, workdir, out: Optional[Path] = None) -> Path:
     latest = mngr.latest_step()
     if latest is None:
         raise InputError(f"no checkpoint in {workdir / 'checkpoints'}")
-    try:
-        restored = mngr.restore(latest, args=ocp.args.StandardRestore(_ckpt_tree(state)))
-    except ValueError:
+    restored, why = runs.restore(mngr, latest, ocp.args.StandardRestore(_ckpt_tree(state)))
+    mngr.close()
+    if why is not None:
         raise InputError(f"{workdir}: the checkpoint's layout differs from this config's (pass "
-                         f"the run's own --config.trainable and matcher options)") from None
-    finally:
-        mngr.close()
+                         f"the run's own --config.trainable and matcher options)")
     out = Path(out) if out else workdir / f"{matcher.name}_last.npz"
     return export(cfg, workdir, matcher, restored["params"], out, step=int(restored["step"]))

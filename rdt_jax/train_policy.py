@@ -410,13 +410,12 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
                                     cfg.replay_success, cfg.replay_failure, net, params=init)
     episodes = 0
     if mgr.latest_step() is not None:
-        try:
-            restored = mgr.restore(mgr.latest_step(), args=ocp.args.StandardRestore(
-                {"ts": ts, "episodes": 0}))
-        except ValueError as e:
+        restored, why = runs.restore(mgr, mgr.latest_step(), ocp.args.StandardRestore(
+            {"ts": ts, "episodes": 0}))
+        if why is not None:
             raise InputError(f"the checkpoint in {work / 'ckpt'} does not fit this config's "
-                             f"policy and replay memories ({str(e).splitlines()[0][:120]}); "
-                             f"resume with the run's own settings") from None
+                             f"policy and replay memories ({why[:120]}); "
+                             f"resume with the run's own settings")
         ts, episodes = restored["ts"], int(restored["episodes"])
         print(f"resumed from update {int(ts.step)} ({episodes} episodes)")
     (work / "config.json").write_text(cfg.to_json(indent=2))
