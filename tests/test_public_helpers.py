@@ -583,3 +583,25 @@ def test_truncate_log_drops_records_past_the_step(tmp_path):
     runs.truncate_log(f, 2, "update")
     assert f.read_text() == '{"update": 1}\n{"update": 2}\nnot json\n{"other": 9}\n'
     runs.truncate_log(tmp_path / "missing.jsonl", 0)          # no file: nothing to do
+
+
+def test_restore_refuses_other_shapes_before_reading_anything(tmp_path):
+    """``runs.restore``: a checkpoint whose stored shapes differ from the target's is refused
+    from its metadata, and orbax's restore (whose abandoned reads print tracebacks when a
+    shape does not fit) is never called; a fitting one restores."""
+    import orbax.checkpoint as ocp
+    from rdt_jax import runs
+    mngr = ocp.CheckpointManager(tmp_path / "ckpt", options=ocp.CheckpointManagerOptions(create=True))
+    mngr.save(3, args=ocp.args.StandardSave({"a": np.arange(3.0, dtype=np.float32), "b": np.zeros((2, 2))}))
+    mngr.wait_until_finished()
+    calls = []
+    real = mngr.restore
+    mngr.restore = lambda *a, **k: calls.append(1) or real(*a, **k)
+    got, why = runs.restore(mngr, 3, ocp.args.StandardRestore({"a": np.zeros(4, np.float32), "b": np.zeros((2, 2))}))
+    assert got is None and why == "stored shape (3,) where this config has (4,)" and not calls
+    got, why = runs.restore(mngr, 3, ocp.args.StandardRestore({"a": np.zeros(3, np.float32)}))
+    assert got is None and why == "it stores 2 arrays, this config has 1" and not calls
+    got, why = runs.restore(mngr, 3, ocp.args.StandardRestore({"a": np.zeros(3, np.float32), "b": np.zeros((2, 2))}))
+    assert why is None and calls == [1]
+    np.testing.assert_array_equal(got["a"], [0.0, 1.0, 2.0])
+    mngr.close()
