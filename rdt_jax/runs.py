@@ -65,10 +65,12 @@ def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str,
 def restore(manager, step: int, args):
     """``manager.restore(step, args=args)`` (an orbax ``CheckpointManager``) as
     ``(restored, None)``, or ``(None, the error's first line)`` when the checkpoint does not
-    fit ``args`` (a ``ValueError``: another network, pool or memory size). A failed restore
-    leaves orbax's reads of the other arrays as coroutines never awaited, and each would
-    print an "Exception ignored" traceback when collected, after the caller's one-line
-    error; they are collected here, quietly."""
+    fit ``args`` (another network, pool or memory size). A failed orbax restore leaves its
+    reads of the other arrays behind, and they print tracebacks after the caller's one-line
+    error, so shapes are compared first from the checkpoint's metadata (``_mismatch``) and
+    no read starts. A restore that fails all the same (a ``ValueError`` the shapes do not
+    show) has its abandoned read coroutines collected here with their reports silenced;
+    TensorStore's own threads may still print ``Event loop is closed``."""
     why = _mismatch(manager, step, args)
     if why is not None:             # told by the stored shapes, before any read starts
         return None, why
