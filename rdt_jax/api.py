@@ -151,6 +151,18 @@ def default_policy(matcher: str) -> Optional[Path]:
 BEST_VARIANT = {"nanotrack": "single", "ncc": "single", "xcorr": "ml", "xcorr_nano": "rdt", "ycnn": "ml"}
 
 
+def default_variant(matcher: str, policy: bool = False, shipped: bool = True) -> str:
+    """The variant a tracker gets when none is named: ``rdt`` where a policy is given;
+    else the matcher's best validated variant (``BEST_VARIANT``, ``ml`` for a matcher
+    not listed). With ``shipped=False`` (a weights file of the user's, without a policy)
+    that best variant is taken only if it needs no policy, since the shipped policy was
+    trained on the shipped matcher's maps: ``ml`` in its place."""
+    if policy:
+        return "rdt"
+    best = BEST_VARIANT.get(matcher, "ml")
+    return "ml" if best == "rdt" and not shipped else best
+
+
 def _default_matcher() -> str:
     """Best validated matcher shipped with the package (see README)."""
     for name in ("nanotrack", "xcorr", "ycnn"):
@@ -313,15 +325,17 @@ class Tracker(_Frames):
         """The shipped weights; the default matcher is the best validated one."""
         name = matcher or _default_matcher()
         if variant is None:     # a policy file asks for the variant that reads it
-            variant = "rdt" if kw.get("policy_weights") else BEST_VARIANT.get(name, "ml")
+            variant = default_variant(name, policy=bool(kw.get("policy_weights")))
         return cls(matcher=name, variant=variant, **kw)
 
     @classmethod
     def from_weights(cls, weights: str, matcher: Optional[str] = None,
                      variant: Optional[str] = None, **kw) -> "Tracker":
         """A weights file's tracker: the matcher the file was saved for (unless ``matcher``
-        names one) and variant ``rdt`` for a file holding a policy, else ``ml`` (unless
-        ``variant`` names one). The rule of ``rdt --weights``, got10k and VOT."""
+        names one) and variant ``rdt`` for a file holding a policy, else the matcher's best
+        variant that needs no policy (``default_variant(..., shipped=False)``: ``single``
+        for nanotrack and ncc, ``ml`` for the others), unless ``variant`` names one. The
+        rule of ``rdt --weights``, got10k and VOT."""
         from rdt_jax import weights as weights_io      # the argument shadows the module
         unreadable = None
         try:        # one read for both defaults (the rules of weights_matcher, weights_has_policy)
@@ -337,7 +351,8 @@ class Tracker(_Frames):
             raise InputError(f"weights file {weights} does not say which matcher it is for: "
                              "name the matcher")
         if variant is None:
-            variant = "rdt" if policy_params is not None or kw.get("policy_weights") else "ml"
+            variant = default_variant(name, policy=policy_params is not None
+                                      or bool(kw.get("policy_weights")), shipped=False)
         return cls(matcher=name, variant=variant, weights=weights, **kw)
 
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:

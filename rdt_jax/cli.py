@@ -96,7 +96,8 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
     p.add_argument("--weights", default=None,
                    help="weights file (.npz) for the matcher and/or policy (default matcher: the one "
-                        "the file was saved for; default variant: rdt for a file holding a policy, else ml)")
+                        "the file was saved for; default variant: rdt for a file holding a policy, else the matcher's best one "
+                        "that needs no policy: single for nanotrack and ncc, ml for the others)")
     p.add_argument("--policy-weights", default=None,
                    help="policy weights (.npz); default: the shipped policy of the matcher")
     add_config_args(p)
@@ -111,7 +112,7 @@ def _make_tracker(args, worker: bool = False):
     if pw and args.variant not in (None, "rdt") and not worker:
         warnings.warn(f"--policy-weights {pw} is read by variant rdt only; "
                       f"--variant {args.variant} ignores it")
-    if args.weights:     # the file's matcher; rdt for a file with a policy, else ml
+    if args.weights:     # the file's matcher; api.default_variant(..., shipped=False)
         return Tracker.from_weights(args.weights, matcher=args.matcher, variant=args.variant,
                                     seed=args.seed, policy_weights=pw, **over)
     return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed,

@@ -316,6 +316,12 @@ def test_from_weights_takes_the_files_matcher_and_rdt_for_a_policy(tmp_path):
     assert t.matcher.name == "xcorr" and t.config.variant == "ml"
     t = Tracker.from_weights(str(w / "xcorr.npz"), variant="single", interval=20)
     assert t.config.variant == "single" and t.config.interval == 20
+    # nanotrack's converted file: its best variant, as --matcher nanotrack alone gives
+    t = Tracker.from_weights(str(w / "nanotrack_v2.npz"), matcher="nanotrack")
+    assert t.config.variant == "single" == Tracker.from_pretrained(matcher="nanotrack").config.variant
+    # xcorr_nano's own file without a policy: the shipped policy read other maps, so ml
+    t = Tracker.from_weights(str(w / "xcorr_nano.npz"))
+    assert t.matcher.name == "xcorr_nano" and t.config.variant == "ml"
     with pytest.raises(InputError, match="weights file not found"):
         Tracker.from_weights(str(tmp_path / "missing.npz"))
     junk = tmp_path / "junk.npz"
@@ -327,6 +333,16 @@ def test_from_weights_takes_the_files_matcher_and_rdt_for_a_policy(tmp_path):
         Tracker.from_weights(str(tmp_path / "foreign.npz"))
     with pytest.raises(InputError, match="for matcher 'xcorr', not 'ycnn'"):
         Tracker.from_weights(str(w / "xcorr.npz"), matcher="ycnn")
+
+
+def test_default_variant_rules():
+    from rdt_jax.api import default_variant, BEST_VARIANT
+    assert default_variant("nanotrack") == "single" and default_variant("xcorr_nano") == "rdt"
+    assert default_variant("xcorr_nano", shipped=False) == "ml"         # the policy was not given
+    assert default_variant("ncc", shipped=False) == "single"
+    assert default_variant("not_listed") == "ml"
+    for name in BEST_VARIANT:                                           # a policy asks for rdt
+        assert default_variant(name, policy=True) == "rdt" == default_variant(name, True, False)
 
 
 def test_weights_has_policy(tmp_path):
