@@ -89,7 +89,8 @@ N_EXTRA_RICH = 7
 
 def template_features(valid: jax.Array, ages: jax.Array, boxes: jax.Array, interval: int) -> jax.Array:
     """``(N, 3)`` per-template scalars for the extended policy: slot 0 (the initial
-    template) flag, age in units of the update interval (capped at 10), and the IoU of the
+    template) flag, age in update intervals capped at 10 and divided by 10 (so in [0, 1]:
+    0.24 for age 120 at interval 50), and the IoU of the
     template's box with the initial template's box this frame (``boxes`` ``(N, 4)``)."""
     from rdt_jax.tracker import box_iou
     n = valid.shape[0]

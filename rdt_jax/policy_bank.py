@@ -122,7 +122,9 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     """Collect ``rollouts`` chunks (``cfg.batch`` episodes each) into ``workdir``.
 
     ``behaviour``: a policy weights file to act with (sampling from its pi); without one,
-    a freshly initialised policy of the config's options (seed ``cfg.seed``)."""
+    a freshly initialised policy of the config's options (seed ``cfg.seed``). Chunks
+    already in ``workdir`` are kept (a rerun resumes). Returns ``{"chunks": rollouts,
+    "new_decisions": decisions collected by this call}``."""
     from tqdm import tqdm
 
     from rdt_jax import tracker
@@ -144,7 +146,7 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
                          f"(see {meta}): use a new --workdir")
     meta.write_text(json.dumps(info, indent=2))
     if not todo:
-        return {"chunks": len(have), "new": 0}
+        return {"chunks": len(have), "new_decisions": 0}
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
     net = policy_net(cfg)

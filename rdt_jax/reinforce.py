@@ -193,7 +193,7 @@ class Memory:
 
     maps: jax.Array      # (C, N, 31, 31)
     valid: jax.Array     # (C, N) bool
-    extra: jax.Array     # (C, N, 3)
+    extra: jax.Array     # (C, N, n_extra) per-template inputs (empty_memory's n_extra)
     action: jax.Array    # (C,) int32
     weight: jax.Array    # (C,) float32, beta ** (L - t) (unsigned)
     size: jax.Array      # () int32

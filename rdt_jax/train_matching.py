@@ -89,6 +89,8 @@ def pair_options(cfg, augment: bool = True) -> pairs.PairOptions:
 
 
 def sequence_paths(root, names: Sequence[str]) -> List[Path]:
+    """``root / name`` for each name, in order; a ``DatasetError`` naming the first that is
+    not a folder (``check_config`` refuses such a config before anything is written)."""
     root = Path(root)
     out = []
     for n in names:
@@ -553,6 +555,9 @@ def check_config(cfg) -> None:
          f"({', '.join(cfg.track_settings.keys())})")
     need(Path(cfg.data_root).is_dir() or not (cfg.train_sequences or cfg.val_sequences),
          f"data_root {cfg.data_root} is not a folder")
+    for kind, names in (("training", cfg.train_sequences), ("validation", cfg.val_sequences)):
+        missing = [n for n in names if not (Path(cfg.data_root) / n).is_dir()]
+        need(not missing, f"{kind} sequences not found in {cfg.data_root}: {', '.join(missing)}")
 
 
 def check_resume(workdir: Path, cfg, resumable=RESUMABLE_KEYS) -> None:

@@ -284,3 +284,35 @@ def test_bench_run_keeps_finished_results_on_ctrl_c(tmp_path):
                     failed=failed, force=True)
     assert [r.sequence for _, r in out[("fake", "ope")]] == ["s0"]
     assert len(failed) == 3 and "s1" in failed[0] and "0001.jpg" in failed[1] and "gone" in failed[2]
+
+
+def test_tre_runs_init_on_their_own_start_frame():
+    """Each TRE run starts the tracker on its own frame with its box, and updates it on
+    every later frame once: a run that ignored ``start`` would init on frame 0."""
+    s = _seq(30)
+    frames = [np.asarray(s.frame(i)) for i in range(len(s))]
+
+    class Recorder:
+        def __init__(self):
+            self.log = []
+
+        def _index(self, img):
+            return next(i for i, f in enumerate(frames) if np.array_equal(f, img))
+
+        def init(self, img, box):
+            self.log.append(["init", self._index(img), tuple(np.asarray(box, float))])
+
+        def update(self, img):
+            self.log[-1].append(self._index(img))
+            return np.array([1.0, 2.0, 3.0, 4.0])
+
+    rec = Recorder()
+    res = bm.run_protocol(rec, s, "tre")
+    runs = bm.protocol_runs("tre", s)
+    assert len(res.boxes) == len(runs) == len(rec.log) > 10
+    for run, boxes, entry in zip(runs, res.boxes, rec.log):
+        assert entry[1] == run.start and entry[2] == tuple(s.gt[run.start])
+        assert entry[3:] == list(range(run.start + 1, len(s)))      # each later frame once
+        assert boxes.shape == (len(s) - run.start, 4)
+        np.testing.assert_array_equal(boxes[0], s.gt[run.start])    # the given box first
+        np.testing.assert_array_equal(boxes[1:], np.tile([1.0, 2, 3, 4], (len(s) - run.start - 1, 1)))

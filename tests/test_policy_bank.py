@@ -157,3 +157,24 @@ def test_informative_keeps_decisions_whose_rewards_spread():
     np.testing.assert_array_equal(policy_bank.informative(tiou, valid), [True, False, False, False])
     np.testing.assert_array_equal(policy_bank.informative(tiou, valid, 1e-4), [True, False, False, True])
     assert policy_bank.informative(np.zeros((0, 3)), np.zeros((0, 3), bool)).shape == (0,)
+
+
+def test_features_are_the_trackers_inputs_per_decision():
+    import jax.numpy as jnp
+    rs = np.random.RandomState(3)
+    k, n = 5, 4
+    b = _bank(k, n)._replace(extra=rs.rand(k, n, 3).astype(np.float32),
+                              boxes=(rs.rand(k, n, 4) * [100, 80, 20, 20] + [0, 0, 5, 5]).astype(np.float32))
+    assert policy_bank.features(b, policy.PolicyNet(n_extra=3)) is b.extra
+    net = policy.PolicyNet(n_extra=5)
+    f = policy_bank.features(b, net)
+    assert f.shape == (k, n, 5)
+    for i in range(k):
+        want = policy.net_features(net, jnp.asarray(b.extra[i]), jnp.asarray(b.maps[i], jnp.float32),
+                                   jnp.asarray(b.boxes[i]), jnp.asarray(b.valid[i]))
+        np.testing.assert_allclose(f[i], np.asarray(want), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(f[..., :3], b.extra)        # the base inputs come first
+    with pytest.raises(ValueError, match="collect it again"):
+        policy_bank.features(b._replace(boxes=np.full_like(b.boxes, np.nan)), net)
+    with pytest.raises(ValueError, match="at most 6"):
+        policy_bank.features(b, policy.PolicyNet(n_extra=7))

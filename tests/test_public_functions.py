@@ -1004,3 +1004,90 @@ def test_drift_canvas_dispatches_and_a_range_leaves_the_angles_as_they_are():
     np.testing.assert_array_equal(colour, train_policy.drift_frames(np.random.RandomState(0), frames, 2, 5, 0.5))
     with pytest.raises(ValueError, match="drift_kind must be one of colour, rotation"):
         train_policy.drift_canvas(np.random.RandomState(0), c, "shear", 0.5)
+
+
+# ===================================================== box forms, maps, weights, replay
+def test_box_forms_by_hand():
+    # x=1 y=2 w=3 h=4: centre (1 + 1.5, 2 + 2) = (2.5, 4)
+    np.testing.assert_allclose(np.asarray(tracker.xywh_to_cxcywh(jnp.array([1.0, 2, 3, 4]))), [2.5, 4, 3, 4])
+    c = jnp.array([[2.5, 4.0, 3.0, 4.0], [10.0, 20.0, 4.0, 2.0]])   # a batch of two
+    out = np.asarray(tracker.cxcywh_to_xywh(c))
+    assert out.shape == (2, 4)
+    np.testing.assert_allclose(out, [[1, 2, 3, 4], [8, 19, 4, 2]])
+
+
+def test_gaussian_map_width_by_hand():
+    g = pairs.gaussian_map(np.array([3.0, 1.0]), 7, 1.5)        # (col 3, row 1)
+    assert g.shape == (7, 7) and g.dtype == np.float32
+    assert g[1, 3] == pytest.approx(1.0) and g.max() == g[1, 3]
+    one = math.exp(-0.5 / 2.25)                                   # one cell away, sigma 1.5
+    assert g[1, 4] == pytest.approx(one) and g[2, 3] == pytest.approx(one)
+    assert g[2, 4] == pytest.approx(one * one)
+    assert g[3, 1] < g[1, 3] and g[3, 1] == pytest.approx(math.exp(-0.5 * 8 / 2.25))
+
+
+def test_check_like_refuses_missing_extra_and_non_finite_leaves():
+    from rdt_jax import weights
+    ref = {"a": np.zeros((2, 3), np.float32), "b": {"c": np.zeros(4, np.float32)}}
+    weights.check_like("f.npz", ref, {"a": np.ones((2, 3)), "b": {"c": np.ones(4)}}, "matcher")
+    with pytest.raises(InputError, match=r"unexpected \['.*z'\]"):
+        weights.check_like("f.npz", ref, {"a": np.ones((2, 3)), "b": {"c": np.ones(4)}, "z": np.ones(1)},
+                           "matcher")
+    with pytest.raises(InputError, match=r"missing \['.*c'\]"):
+        weights.check_like("f.npz", ref, {"a": np.ones((2, 3)), "b": {}}, "matcher")
+    with pytest.raises(InputError, match="has shape"):
+        weights.check_like("f.npz", ref, {"a": np.ones((3, 2)), "b": {"c": np.ones(4)}}, "matcher")
+    with pytest.raises(InputError, match="contains NaN or inf"):
+        weights.check_like("f.npz", ref, {"a": np.ones((2, 3)), "b": {"c": np.r_[1.0, np.nan, 0, 0]}},
+                           "matcher")
+    with pytest.raises(InputError, match="missing"):
+        weights.check_like("f.npz", ref, None, "policy")
+
+
+def test_memory_sample_draws_stored_decisions():
+    mem = reinforce.empty_memory(8, 2)
+    maps = jnp.stack([jnp.full((2, 31, 31), 3.0), jnp.full((2, 31, 31), 4.0)])
+    mem = reinforce.memory_add(mem, maps, jnp.ones((2, 2), bool), jnp.array([1, 0]),
+                               jnp.array([0.5, 0.25]), jnp.array([True, True]))
+    m, v, a, w, e = reinforce.memory_sample(mem, jax.random.PRNGKey(1), 16)
+    assert m.shape == (16, 2, 31, 31) and v.shape == (16, 2) and a.shape == (16,) and e.shape == (16, 2, 3)
+    pairs_seen = {(int(ai), float(wi), float(mi[0, 0, 0])) for ai, wi, mi in zip(a, w, m)}
+    assert pairs_seen <= {(1, 0.5, 3.0), (0, 0.25, 4.0)}             # only what was stored, paired
+    assert len(pairs_seen) == 2 and bool(jnp.all(w > 0))
+
+
+def test_reinforce_loss_sign_and_step():
+    from rdt_jax import policy
+    net = policy.PolicyNet()
+    p = policy.init_policy(jax.random.PRNGKey(0), net)
+    maps = jax.random.uniform(jax.random.PRNGKey(2), (3, 31, 31))
+    valid = jnp.ones(3, bool)
+    lp = float(policy.log_prob(p, maps, valid, 1, net))
+    assert lp < 0
+    for w in (0.7, -0.7):
+        loss = float(reinforce.reinforce_loss(p, maps, valid, 1, w, None, net, False))
+        assert loss == pytest.approx(-w * lp, rel=1e-5)
+        g = jax.grad(lambda q: reinforce.reinforce_loss(q, maps, valid, 1, w, None, net, False))(p)
+        q = jax.tree_util.tree_map(lambda x, d: x - 0.05 * d, p, g)     # one gradient step
+        after = float(policy.log_prob(q, maps, valid, 1, net))
+        assert (after > lp) if w > 0 else (after < lp)                  # success raises pi(a)
+    assert float(reinforce.reinforce_loss(p, maps, valid, 1, 0.7, None, net, False)) > 0
+
+
+def test_policy_net_from_config():
+    cfg = {"policy_extra": 5, "policy_peak_gain": -1, "policy_init_gain": 2, "policy_softmax": True}
+    net = train_policy.policy_net(cfg)
+    assert (net.n_extra, net.softmax, net.peak_gain, net.init_gain) == (5, True, -1.0, 2.0)
+    assert train_policy.policy_net({}) == __import__("rdt_jax.policy", fromlist=["x"]).PolicyNet()
+
+
+def test_draw_colours_channels_and_scale():
+    frame = np.zeros((40, 60, 3), np.uint8)
+    frame[..., 0] = 200                                   # red in RGB
+    img = visualize.draw(frame, [10, 5, 20, 10], gt=[30, 20, 10, 10], scale=2.0)
+    assert img.shape == (80, 120, 3)
+    assert img[0, 0].tolist() == [0, 0, 200]               # BGR: red is channel 2
+    # predicted box (red) at twice its position: top-left corner (20, 10)
+    assert img[10, 20].tolist() == list(visualize.PRED)
+    assert img[40, 60].tolist() == list(visualize.GT)       # the ground truth's corner (60, 40)
+    assert img[70, 10].tolist() == [0, 0, 200]              # off both boxes: the frame

@@ -347,12 +347,18 @@ def test_bad_matching_settings_are_one_line_before_anything_is_written(tmp_path)
                             ("num_steps", -3, "num_steps must be an integer >= 0"),
                             ("learning_rate", -1.0, "learning_rate must be positive"),
                             ("track_use", "paper,bogus", "track_use names bogus"),
-                            ("data_root", str(tmp_path / "none"), "data_root .* is not a folder")]:
+                            ("data_root", str(tmp_path / "none"), "data_root .* is not a folder"),
+                            ("data_root", str(tmp_path), "training sequences not found in .*: a$")]:
         cfg = _config("matching_smoke")
         cfg.train_sequences = ("a",)
         setattr(cfg, key, value)
         with pytest.raises(InputError, match=msg):
             train_matching.train(cfg, tmp_path / "run", progress=False)
+    (tmp_path / "a").mkdir()                 # training sequences there, a validation one not
+    cfg = _config("matching_smoke")
+    cfg.data_root, cfg.train_sequences, cfg.val_sequences = str(tmp_path), ("a",), ("a", "v1", "v2")
+    with pytest.raises(InputError, match="validation sequences not found in .*: v1, v2$"):
+        train_matching.train(cfg, tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
     (tmp_path / "file").write_text("")
     with pytest.raises(InputError, match="is a file"):
