@@ -6,6 +6,7 @@ after keeping what was finished.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -66,6 +67,7 @@ def _parse_box(text: str):
 # TrackerConfig fields a command line may override (``add_config_args``)
 CONFIG_ARGS = ("interval", "pool_size", "scale_lr", "scale_penalty", "scale_from", "admit_from",
                "template_mix")
+POOL_ARGS = ("interval", "pool_size", "scale_from", "admit_from", "template_mix")   # no effect on single
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
@@ -113,10 +115,33 @@ def _make_tracker(args, worker: bool = False):
         warnings.warn(f"--policy-weights {pw} is read by variant rdt only; "
                       f"--variant {args.variant} ignores it")
     if args.weights:     # the file's matcher; api.default_variant(..., shipped=False)
-        return Tracker.from_weights(args.weights, matcher=args.matcher, variant=args.variant,
-                                    seed=args.seed, policy_weights=pw, **over)
-    return Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed,
-                                   policy_weights=pw, **over)
+        trk = Tracker.from_weights(args.weights, matcher=args.matcher, variant=args.variant,
+                                   seed=args.seed, policy_weights=pw, **over)
+    else:
+        trk = Tracker.from_pretrained(matcher=args.matcher, variant=args.variant, seed=args.seed,
+                                      policy_weights=pw, **over)
+    unused = [k for k in POOL_ARGS if k in over]
+    if trk.config.variant == "single" and unused and not worker:
+        flags = ", ".join("--" + k.replace("_", "-") for k in unused)
+        warnings.warn(f"variant single tracks with the initial template alone (a pool of one): "
+                      f"{flags} change nothing; give --variant ml or rdt to use a pool")
+    return trk
+
+
+def _warn_other_tracker(summary: Path, key: str, default_name: bool) -> None:
+    """Warn before ``rdt eval`` replaces the results of another tracker (another matcher,
+    variant, weights or setting) kept under the same ``--output-dir/--name``."""
+    try:
+        old = json.loads(summary.read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(old, dict) or old.get("fingerprint") in (None, key):
+        return
+    what = f"matcher {old.get('matcher')}, variant {old.get('variant')}"
+    hint = ("--name N keeps both (the default name is the variant)" if default_name
+            else "another --name keeps both")
+    warnings.warn(f"{summary.parent} holds the results of another tracker ({what}, other settings "
+                  f"or weights); they are replaced: {hint}")
 
 
 def _bars_off() -> bool:
@@ -391,6 +416,8 @@ def cmd_eval(args) -> int:
     outdir = Path(args.output_dir) / name
     cache = benchmark.ResultCache(args.output_dir)     # OUTPUT_DIR/NAME/PROTOCOL/SEQ.npz
     key = trk.fingerprint()
+    _warn_other_tracker(outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json"),
+                        key, args.name is None)
     seqs, results, n_cached = [], [], 0
     failed, where = {}, {}
     from rdt_jax.datasets import DatasetError

@@ -553,3 +553,35 @@ def test_eval_of_a_got10k_folder_prints_its_ao_and_success_rates(seqdir, tmp_pat
     assert line == [f"GOT-10k AO {s['ao']:.3f}  SR0.5 {s['sr50']:.3f}  SR0.75 {s['sr75']:.3f} "
                     "(1 GOT-10k sequence, every tracked frame pooled)"], r.stdout
     assert s["sequences"]["GOT-10k_Val_000001"]["ao"] == pytest.approx(s["ao"])   # one sequence
+
+
+def test_pool_options_on_single_warn_once(seqdir, tmp_path):
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--matcher", "ncc",
+               "--variant", "single", "--interval", "5", "--pool-size", "2", "--scale-lr", "0.5")
+    assert r.returncode == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
+    assert warn == ["rdt: warning: variant single tracks with the initial template alone (a pool of "
+                    "one): --interval, --pool-size change nothing; give --variant ml or rdt to use a pool"]
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "c.txt", "--matcher", "ncc",
+               "--variant", "ml", "--interval", "5")
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "d.txt", "--matcher", "ncc",
+               "--variant", "single", "--scale-lr", "0.5")           # a setting single reads
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+
+
+def test_eval_warns_before_replacing_another_trackers_results(seqdir, tmp_path):
+    out = tmp_path / "o"
+    base = ("eval", seqdir / "syn1", "--output-dir", out, "--matcher", "ncc")
+    r = run_in(*base, "--variant", "single")
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+    r = run_in(*base, "--variant", "single")                              # the same tracker: cached
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+    r = run_in(*base, "--variant", "single", "--scale-lr", "0.5")         # another one, same folder
+    assert r.returncode == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
+    assert len(warn) == 1 and "holds the results of another tracker (matcher ncc, variant single" in warn[0]
+    assert "--name N keeps both" in warn[0]
+    assert json.loads((out / "single" / "summary.json").read_text())["config"]["scale_lr"] == 0.5
+    r = run_in(*base, "--variant", "single", "--name", "single")           # named: the other hint
+    assert "another --name keeps both" in r.stderr

@@ -144,8 +144,8 @@ def test_every_interface_reads_the_matcher_and_variant_from_a_weights_file(monke
 
 
 def test_vot_server_bad_settings_are_a_one_line_error(monkeypatch, capsys):
-    """A bad RDT_WEIGHTS surfaces when the first object is initialised, inside the TraX
-    loop: main reports it on one line and exits 2 (serve stubbed: no trax needed)."""
+    """A bad RDT_WEIGHTS: main reports it on one line and exits 2 (serve stubbed: no trax
+    needed; the real serve reads the settings before the handshake, tested below)."""
     from rdt_jax.integrations import vot
     monkeypatch.setenv("RDT_WEIGHTS", "/nonexistent/w.npz")
     monkeypatch.setattr(vot, "serve", lambda log=False: vot._make_tracker() and 0)
@@ -220,6 +220,23 @@ def test_vot_server_without_trax_is_a_one_line_error():
 
 
 DEMO = REPO / "rdt_jax" / "assets" / "demo" / "Crossing"
+
+
+def test_vot_server_started_by_hand_or_misconfigured_is_one_line():
+    """No client on stdin (started by hand): one line, exit 2, no traceback. A bad setting
+    is refused before the handshake, so the toolkit sees the reason and no session."""
+    pytest.importorskip("trax", reason="vot-trax not installed (a test dependency: pip install vot-trax)")
+    import os
+    cmd = [sys.executable, "-m", "rdt_jax.integrations.vot"]
+    env = dict(os.environ, RDT_MATCHER="ncc", RDT_VARIANT="ml")
+    r = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120,
+                       cwd=REPO, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "no TraX client" in r.stderr
+    r = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120,
+                       cwd=REPO, env=dict(env, RDT_MATCHER="foo"))
+    assert r.returncode == 2 and r.stderr.startswith("rdt: error: unknown matcher 'foo'"), r.stderr
+    assert "@@TRAX:hello" not in r.stdout and "Traceback" not in r.stderr
 
 
 def _trax_session(tmp_path):

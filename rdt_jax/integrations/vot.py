@@ -94,6 +94,10 @@ def serve(log: bool = False) -> int:
     trackers: List = []
     boxes: List[Box] = []
     conf: List[float] = []
+    # the settings (RDT_MATCHER, RDT_VARIANT, RDT_WEIGHTS) are read before the handshake, so
+    # a bad one is main's one-line error, and every object starts from these parameters
+    first_params = _make_tracker().params
+    heard = []          # requests received: none means no client is on stdin/stdout
 
     class _Refused(Exception):
         pass
@@ -124,9 +128,10 @@ def serve(log: bool = False) -> int:
 
     def session():
         """The request loop; returns None when the client quits, else the reason to end."""
-        params = None
+        params = first_params
         while True:
             req = server.wait()
+            heard.append(req.type)
             if req.type in (TraxStatus.QUIT, TraxStatus.ERROR):
                 break
             try:
@@ -154,9 +159,18 @@ def serve(log: bool = False) -> int:
                 return f"object {len(trackers) + 1} not started: {e}"
             reply(server)
 
+    from trax import TraxException
     reason = None
     try:
         reason = session()
+    except TraxException as e:      # the connection itself: nothing to tell a client
+        if not heard:
+            print("rdt: error: no TraX client on stdin/stdout: this server is started by a TraX "
+                  "client such as the VOT toolkit (integrations/vot/trackers.ini), not by hand",
+                  file=sys.stderr)
+            return 2
+        print(f"rdt: error: the TraX connection failed after {len(heard)} messages: {e}", file=sys.stderr)
+        return 1
     except BaseException as e:      # a fault of ours, or an interrupt: the toolkit is told why
         server.quit(reason=f"{type(e).__name__}: {e}")
         raise
@@ -171,7 +185,7 @@ def main(argv=None) -> int:
     from rdt_jax.errors import InputError
     try:
         return serve(log=os.environ.get("RDT_TRAX_LOG") == "1")
-    except (ImportError, InputError) as e:     # no trax; a bad RDT_MATCHER / RDT_WEIGHTS
+    except (ImportError, InputError) as e:     # no trax; a bad RDT_MATCHER / RDT_VARIANT / RDT_WEIGHTS
         print(f"rdt: error: {e}", file=sys.stderr)
         return 2
 

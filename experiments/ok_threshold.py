@@ -1,0 +1,111 @@
+"""Calibrate ``TrackerRDT``'s lost-target flag: the peak threshold of each matcher.
+
+    python experiments/ok_threshold.py [--matchers nanotrack ncc xcorr xcorr_nano]
+        [--sequences TRAIN] [--check VALIDATION] [--out reports/ok_threshold.json]
+
+``TrackerRDT.update`` returns ``ok = False`` when the chosen template's map peak
+(``Tracker.info.peaks[info.chosen]``) is below the matcher's threshold. This tracks each
+matcher with its default variant over ``--sequences`` (the training split: thresholds are
+chosen where nothing is validated), records the chosen peak in every frame, and calls a
+frame *found* when the target is annotated there and the box overlaps it by IoU >= 0.2
+(the episode-success level of SPEC.md). The threshold is the peak that best separates
+found from not found by balanced accuracy (the mean of the found frames flagged ``ok``
+and the others flagged not ``ok``), since lost frames are rare. The same threshold is then
+scored on ``--check`` (the validation split) without changing it.
+
+Writes one JSON report with, per matcher, the threshold, its balanced accuracy and the
+rates on both splits, and the number of found / not-found frames.
+"""
+import argparse
+import sys
+
+from common import DEFAULT_DATA, ROOT, load_quietly, one_line_errors, sequence_paths, write_json
+
+import numpy as np
+
+from experiments.configs import splits
+
+
+def frame_peaks(trk, seq):
+    """``(peaks, found)`` over the frames after the first: the chosen template's peak and
+    whether the box overlaps the annotated target by IoU >= 0.2."""
+    from rdt_jax import evaluation, metrics
+    peaks = np.full(len(seq), np.nan)
+
+    def record(i):
+        peaks[i] = float(trk.info.peaks[int(trk.info.chosen)])
+
+    r = evaluation.run_sequence(trk, seq, on_frame=record)
+    n = len(r.boxes)
+    iou = metrics.iou(r.boxes, np.asarray(seq.gt[:n], np.float64))
+    found = np.asarray(seq.valid[:n], bool) & (np.nan_to_num(iou) >= 0.2)
+    keep = np.isfinite(peaks[:n])
+    keep[0] = False                                 # the given box: no peak
+    return peaks[:n][keep], found[keep]
+
+
+def rates(peaks, found, threshold):
+    """``(balanced accuracy, found frames flagged ok, lost frames flagged not ok)``."""
+    ok = peaks >= threshold
+    tpr = float(ok[found].mean()) if found.any() else float("nan")
+    tnr = float((~ok[~found]).mean()) if (~found).any() else float("nan")
+    return float(np.nanmean([tpr, tnr])), tpr, tnr
+
+
+def best_threshold(peaks, found):
+    """The peak threshold of the highest balanced accuracy (the midpoint between two
+    recorded peaks, so that it does not sit on one frame's value)."""
+    v = np.unique(peaks)
+    if len(v) < 2 or found.all() or not found.any():
+        return float("nan")
+    cands = np.r_[v[0] - 1e-6, (v[1:] + v[:-1]) / 2]
+    scores = [rates(peaks, found, c)[0] for c in cands]
+    return float(cands[int(np.argmax(scores))])
+
+
+def measure(matcher, paths, progress=True):
+    from tqdm import tqdm
+
+    from rdt_jax.api import Tracker
+    trk = Tracker.from_pretrained(matcher=matcher)
+    ps, fs = [], []
+    for p in tqdm(paths, desc=f"{matcher} {trk.config.variant}", unit="seq", disable=not progress, leave=False):
+        a, b = frame_peaks(trk, load_quietly(p))
+        ps.append(a)
+        fs.append(b)
+    return trk.config.variant, np.concatenate(ps), np.concatenate(fs)
+
+
+@one_line_errors
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--matchers", nargs="*", default=["nanotrack", "ncc", "xcorr", "xcorr_nano"])
+    ap.add_argument("--data", default=DEFAULT_DATA)
+    ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
+    ap.add_argument("--check", nargs="*", default=["VALIDATION"])
+    ap.add_argument("--out", default=str(ROOT / "reports" / "ok_threshold.json"))
+    a = ap.parse_args(argv)
+    fit_paths = sequence_paths(a.data, splits.resolve(a.sequences))
+    check_paths = sequence_paths(a.data, splits.resolve(a.check)) if a.check else []
+    out = {"sequences": [p.name for p in fit_paths], "check": [p.name for p in check_paths],
+           "found": "annotated and IoU >= 0.2", "matchers": {}}
+    for m in a.matchers:
+        variant, p, f = measure(m, fit_paths)
+        t = best_threshold(p, f)
+        row = {"variant": variant, "threshold": t, "frames": int(len(p)), "not_found": int((~f).sum())}
+        row["fit"] = dict(zip(("balanced", "found_ok", "lost_flagged"), rates(p, f, t)))
+        if check_paths:
+            _, pc, fc = measure(m, check_paths)
+            row["check"] = dict(zip(("balanced", "found_ok", "lost_flagged"), rates(pc, fc, t)))
+            row["check_frames"], row["check_not_found"] = int(len(pc)), int((~fc).sum())
+        out["matchers"][m] = row
+        print(f"{m} ({variant}): threshold {t:.3f}; balanced accuracy {row['fit']['balanced']:.3f} "
+              f"on {len(p)} frames ({row['not_found']} not found)"
+              + (f", {row['check']['balanced']:.3f} on the check split" if check_paths else ""), flush=True)
+        write_json(a.out, out)
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
