@@ -8,7 +8,11 @@ DATA   ?= ../shared/data/sequences
 OUT    ?= outputs
 SEQ    ?=
 
-.PHONY: venv test demo eval clean convert-nanotrack train-matching
+.PHONY: help venv test demo eval clean convert-nanotrack train-matching
+
+## make help: these targets, one line each (the Makefile's comments say more)
+help:
+	@grep -E '^## make ' $(MAKEFILE_LIST) | sed -e 's/^## make /make /'
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,6 +20,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --no-compile -e '.[test]'
 	@touch $(STAMP)
 
+## make venv: only the virtual environment (.venv) with the package and its pinned dependencies
 venv: $(STAMP)
 
 ## make test: the whole test suite (under 10 minutes on 2 CPU cores). XLA programs are
@@ -53,6 +58,7 @@ eval: $(STAMP)
 convert-nanotrack: $(STAMP)
 	$(PY) experiments/convert_nanotrack.py
 
+## make clean: remove the outputs (OUT=outputs) and the test logs; runs/ and reports/ are kept
 clean:
 	rm -rf $(OUT) .pytest_cache .test-exact.log
 

@@ -14,10 +14,13 @@ and the others flagged not ``ok``), since lost frames are rare. The same thresho
 scored on ``--check`` (the validation split) without changing it.
 
 Writes one JSON report with, per matcher, the threshold, its balanced accuracy and the
-rates on both splits, and the number of found / not-found frames.
+rates on both splits (and those of the threshold ``TrackerRDT`` uses now), the number of
+found / not-found frames, and beside it ``<out>_<matcher>.npz`` with every frame's peak
+and label.
 """
 import argparse
 import sys
+from pathlib import Path
 
 from common import DEFAULT_DATA, ROOT, load_quietly, one_line_errors, sequence_paths, write_json
 
@@ -89,19 +92,30 @@ def main(argv=None):
     check_paths = sequence_paths(a.data, splits.resolve(a.check)) if a.check else []
     out = {"sequences": [p.name for p in fit_paths], "check": [p.name for p in check_paths],
            "found": "annotated and IoU >= 0.2", "matchers": {}}
+    from rdt_jax.opencv import default_peak_threshold
+    names = ("balanced", "found_ok", "lost_flagged")
     for m in a.matchers:
         variant, p, f = measure(m, fit_paths)
         t = best_threshold(p, f)
-        row = {"variant": variant, "threshold": t, "frames": int(len(p)), "not_found": int((~f).sum())}
-        row["fit"] = dict(zip(("balanced", "found_ok", "lost_flagged"), rates(p, f, t)))
+        now = default_peak_threshold(m)            # the threshold TrackerRDT uses now
+        row = {"variant": variant, "threshold": t, "frames": int(len(p)), "not_found": int((~f).sum()),
+               "current_threshold": now}
+        row["fit"] = dict(zip(names, rates(p, f, t)))
+        row["fit_current"] = dict(zip(names, rates(p, f, now)))
+        arrays = {f"{m}_fit_peaks": p, f"{m}_fit_found": f}
         if check_paths:
             _, pc, fc = measure(m, check_paths)
-            row["check"] = dict(zip(("balanced", "found_ok", "lost_flagged"), rates(pc, fc, t)))
+            row["check"] = dict(zip(names, rates(pc, fc, t)))
+            row["check_current"] = dict(zip(names, rates(pc, fc, now)))
             row["check_frames"], row["check_not_found"] = int(len(pc)), int((~fc).sum())
+            arrays.update({f"{m}_check_peaks": pc, f"{m}_check_found": fc})
+        np.savez_compressed(Path(a.out).with_name(Path(a.out).stem + f"_{m}.npz"), **arrays)
         out["matchers"][m] = row
         print(f"{m} ({variant}): threshold {t:.3f}; balanced accuracy {row['fit']['balanced']:.3f} "
               f"on {len(p)} frames ({row['not_found']} not found)"
-              + (f", {row['check']['balanced']:.3f} on the check split" if check_paths else ""), flush=True)
+              + (f", {row['check']['balanced']:.3f} on the check split" if check_paths else "")
+              + f"; at the current {now:.3f}: {row['fit_current']['balanced']:.3f}"
+              + (f" and {row['check_current']['balanced']:.3f}" if check_paths else ""), flush=True)
         write_json(a.out, out)
     print(f"wrote {a.out}")
     return 0

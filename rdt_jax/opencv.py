@@ -26,9 +26,13 @@ weak, read from ``Tracker.info`` after each step:
   below ``peak_threshold`` (default per matcher, ``DEFAULT_PEAK_THRESHOLDS``: NCC 0.75,
   NanoTrack 0.9, others 0.5; set by looking at visible-vs-absent targets on the demo clip
   and synthetic sequences), or
-- the policy is in use (variant ``rdt`` with *trained* policy weights) and its sigmoid
-  score of the chosen template ``info.scores[info.chosen]`` is below
-  ``score_threshold`` (default 0.5). A randomly initialised policy is never consulted.
+- only if ``score_threshold`` is given: the policy is in use (variant ``rdt`` with
+  *trained* policy weights) and its sigmoid score of the chosen template
+  ``info.scores[info.chosen]`` is below ``score_threshold``. Not by default: REINFORCE
+  trains the scores' ratios (pi), not their level, and a softmax policy's logits are
+  free to shift (the shipped ncc policy scores every template about 0 while it tracks;
+  the shipped nanotrack and ``xcorr_nano`` policies use a softmax). A randomly
+  initialised policy is never consulted.
 
 This is a heuristic: the tracker keeps tracking either way (the box returned with
 ``ok = False`` is its best guess, and tracking may recover), exactly as an OpenCV loop
@@ -46,6 +50,11 @@ DEFAULT_PEAK_THRESHOLDS = {"ncc": 0.75, "nanotrack": 0.9}
 GENERIC_PEAK_THRESHOLD = 0.5
 
 
+def default_peak_threshold(matcher: str) -> float:
+    """The peak below which ``TrackerRDT`` calls ``matcher``'s target lost by default."""
+    return float(DEFAULT_PEAK_THRESHOLDS.get(matcher, GENERIC_PEAK_THRESHOLD))
+
+
 class TrackerRDT:
     """OpenCV-style wrapper around ``rdt_jax.Tracker``.
 
@@ -55,15 +64,16 @@ class TrackerRDT:
       variant: ``rdt`` | ``ml`` | ``rand`` | ``single``; None = the default for the matcher.
       peak_threshold: ``ok`` is False when the chosen template's map peak is below this;
         None = ``DEFAULT_PEAK_THRESHOLDS`` for the matcher (0.5 for others).
-      score_threshold: ``ok`` is False when a trained policy's score of the chosen
-        template is below this (ignored without a trained policy).
+      score_threshold: if given, ``ok`` is also False when a trained policy's score of
+        the chosen template is below this (ignored without a trained policy; default None:
+        the policy's scores are not read).
       color: channel order of the frames you pass, ``"bgr"`` (default) or ``"rgb"``.
       **kw: passed to ``Tracker`` (``weights``, ``seed``, ``TrackerConfig`` fields such as
         ``interval`` or ``pool_size``).
     """
 
     def __init__(self, matcher: Optional[str] = None, variant: Optional[str] = None,
-                 peak_threshold: Optional[float] = None, score_threshold: float = 0.5,
+                 peak_threshold: Optional[float] = None, score_threshold: Optional[float] = None,
                  color: str = "bgr", **kw):
         if variant == "oracle":
             from rdt_jax.errors import InputError
@@ -75,10 +85,11 @@ class TrackerRDT:
             self.tracker = Tracker.from_pretrained(matcher=matcher, variant=variant,
                                                    color=color, **kw)
         name = self.tracker.matcher.name
-        self.peak_threshold = float(peak_threshold if peak_threshold is not None else
-                                    DEFAULT_PEAK_THRESHOLDS.get(name, GENERIC_PEAK_THRESHOLD))
-        self.score_threshold = float(score_threshold)
-        self.uses_policy = (self.tracker.config.variant == "rdt"
+        self.peak_threshold = (float(peak_threshold) if peak_threshold is not None
+                               else default_peak_threshold(name))
+        self.score_threshold = None if score_threshold is None else float(score_threshold)
+        self.uses_policy = (self.score_threshold is not None
+                            and self.tracker.config.variant == "rdt"
                             and self.tracker.params.policy is not None
                             and "policy with RANDOM" not in self.tracker.weights_note)
         self.last_peak: float = float("nan")
