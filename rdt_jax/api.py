@@ -40,11 +40,14 @@ MATCHER_REVISION = {"ncc": 2}
 
 
 def _caller_level() -> int:
-    """``stacklevel`` for a warning about the caller's call into this module: the first
-    frame outside ``api.py`` (``Tracker(...)``, ``from_pretrained``, ``from_weights``)."""
+    """``stacklevel`` for a warning about the caller's call into the package: the first
+    frame outside ``rdt_jax`` (the user's ``Tracker(...)``, ``from_pretrained``,
+    ``from_weights``, or ``TrackerRDT.create``, got10k's ``RDTTracker`` ...)."""
+    import os
     import sys
+    here = os.path.dirname(os.path.abspath(__file__)) + os.sep
     f, level = sys._getframe(1), 1
-    while f is not None and f.f_code.co_filename == __file__:
+    while f is not None and os.path.abspath(f.f_code.co_filename).startswith(here):
         f, level = f.f_back, level + 1
     return level
 

@@ -118,6 +118,10 @@ def test_random_weights_warn_in_python_and_not_twice_in_rdt(tmp_path, capsys):
     with pytest.warns(RandomWeightsWarning) as rec:       # it points at the caller's line
         Tracker.from_pretrained(matcher="ycnn", variant="ml")
     assert rec[0].filename == __file__
+    from rdt_jax import TrackerRDT
+    with pytest.warns(RandomWeightsWarning) as rec:       # through a wrapper of the package too
+        TrackerRDT.create(matcher="ycnn", variant="ml")
+    assert rec[0].filename == __file__
 
 
 def test_a_subclass_of_a_revised_matcher_is_keyed_by_that_revision(registry, monkeypatch):
