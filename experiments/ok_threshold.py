@@ -8,10 +8,14 @@
 matcher with its default variant over ``--sequences`` (the training split: thresholds are
 chosen where nothing is validated), records the chosen peak in every frame, and calls a
 frame *found* when the target is annotated there and the box overlaps it by IoU >= 0.2
-(the episode-success level of SPEC.md). The threshold is the peak that best separates
-found from not found by balanced accuracy (the mean of the found frames flagged ``ok``
-and the others flagged not ``ok``), since lost frames are rare. The same threshold is then
-scored on ``--check`` (the validation split) without changing it.
+(the episode-success level of SPEC.md). The threshold is the highest peak at which at
+least ``--found-ok`` (default 0.95) of the found frames are still flagged ``ok``: a loop
+that stops or re-detects on ``ok = False`` should rarely do so while the tracker is on
+the target, and within that the flag catches as many lost frames as it can. Its balanced
+accuracy (the mean of the found frames flagged ``ok`` and the others flagged not ``ok``)
+is reported beside it. The same threshold is then scored on ``--check`` (the validation
+split) without changing it. ``--reuse`` reads the frames' peaks and labels from the
+``.npz`` files of an earlier run instead of tracking again.
 
 Writes one JSON report with, per matcher, the threshold, its balanced accuracy and the
 rates on both splits (and those of the threshold ``TrackerRDT`` uses now), the number of
@@ -55,15 +59,17 @@ def rates(peaks, found, threshold):
     return float(np.nanmean([tpr, tnr])), tpr, tnr
 
 
-def best_threshold(peaks, found):
-    """The peak threshold of the highest balanced accuracy (the midpoint between two
-    recorded peaks, so that it does not sit on one frame's value)."""
-    v = np.unique(peaks)
-    if len(v) < 2 or found.all() or not found.any():
+def best_threshold(peaks, found, found_ok: float = 0.95):
+    """The highest threshold that flags at least ``found_ok`` of the found frames ``ok``
+    (the midpoint between two recorded peaks of found frames, so that it does not sit on
+    one frame's value); NaN without found frames."""
+    v = np.sort(peaks[found])
+    if len(v) == 0:
         return float("nan")
-    cands = np.r_[v[0] - 1e-6, (v[1:] + v[:-1]) / 2]
-    scores = [rates(peaks, found, c)[0] for c in cands]
-    return float(cands[int(np.argmax(scores))])
+    k = int(np.floor((1.0 - found_ok) * len(v)))     # found frames that may fall below
+    if k == 0:
+        return float(v[0] - 1e-6)
+    return float((v[k - 1] + v[k]) / 2) if v[k] > v[k - 1] else float(v[k])
 
 
 def measure(matcher, paths, progress=True):
@@ -87,29 +93,49 @@ def main(argv=None):
     ap.add_argument("--sequences", nargs="*", default=["TRAIN"])
     ap.add_argument("--check", nargs="*", default=["VALIDATION"])
     ap.add_argument("--out", default=str(ROOT / "reports" / "ok_threshold.json"))
+    ap.add_argument("--found-ok", type=float, default=0.95,
+                    help="the least share of found frames the threshold keeps ok (default 0.95)")
+    ap.add_argument("--reuse", action="store_true", help="read the peaks from an earlier run's .npz files")
     a = ap.parse_args(argv)
+    if not 0 < a.found_ok <= 1:
+        print(f"error: --found-ok must be in (0, 1], got {a.found_ok}", file=sys.stderr)
+        return 2
     fit_paths = sequence_paths(a.data, splits.resolve(a.sequences))
     check_paths = sequence_paths(a.data, splits.resolve(a.check)) if a.check else []
     out = {"sequences": [p.name for p in fit_paths], "check": [p.name for p in check_paths],
-           "found": "annotated and IoU >= 0.2", "matchers": {}}
+           "found": "annotated and IoU >= 0.2", "found_ok": a.found_ok, "matchers": {}}
     from rdt_jax.opencv import default_peak_threshold
     names = ("balanced", "found_ok", "lost_flagged")
     for m in a.matchers:
-        variant, p, f = measure(m, fit_paths)
-        t = best_threshold(p, f)
+        cached = Path(a.out).with_name(Path(a.out).stem + f"_{m}.npz")
+        if a.reuse:
+            if not cached.is_file():
+                print(f"error: --reuse: no {cached}", file=sys.stderr)
+                return 2
+            d = np.load(cached)
+            from rdt_jax.api import default_variant
+            variant = str(d["variant"]) if "variant" in d.files else default_variant(m)
+            p, f = d[f"{m}_fit_peaks"], d[f"{m}_fit_found"]
+        else:
+            variant, p, f = measure(m, fit_paths)
+        t = best_threshold(p, f, a.found_ok)
         now = default_peak_threshold(m)            # the threshold TrackerRDT uses now
         row = {"variant": variant, "threshold": t, "frames": int(len(p)), "not_found": int((~f).sum()),
                "current_threshold": now}
         row["fit"] = dict(zip(names, rates(p, f, t)))
         row["fit_current"] = dict(zip(names, rates(p, f, now)))
-        arrays = {f"{m}_fit_peaks": p, f"{m}_fit_found": f}
+        arrays = {f"{m}_fit_peaks": p, f"{m}_fit_found": f, "variant": np.array(variant)}
         if check_paths:
-            _, pc, fc = measure(m, check_paths)
+            if a.reuse:
+                pc, fc = d[f"{m}_check_peaks"], d[f"{m}_check_found"]
+            else:
+                _, pc, fc = measure(m, check_paths)
             row["check"] = dict(zip(names, rates(pc, fc, t)))
             row["check_current"] = dict(zip(names, rates(pc, fc, now)))
             row["check_frames"], row["check_not_found"] = int(len(pc)), int((~fc).sum())
             arrays.update({f"{m}_check_peaks": pc, f"{m}_check_found": fc})
-        np.savez_compressed(Path(a.out).with_name(Path(a.out).stem + f"_{m}.npz"), **arrays)
+        if not a.reuse:
+            np.savez_compressed(cached, **arrays)
         out["matchers"][m] = row
         print(f"{m} ({variant}): threshold {t:.3f}; balanced accuracy {row['fit']['balanced']:.3f} "
               f"on {len(p)} frames ({row['not_found']} not found)"

@@ -23,9 +23,10 @@ Lost target: ``update`` returns ``ok = False`` when the chosen template's eviden
 weak, read from ``Tracker.info`` after each step:
 
 - ``peak`` = ``info.peaks[info.chosen]``, the chosen template's confidence-map peak, is
-  below ``peak_threshold`` (default per matcher, ``DEFAULT_PEAK_THRESHOLDS``: NCC 0.75,
-  NanoTrack 0.9, others 0.5; set by looking at visible-vs-absent targets on the demo clip
-  and synthetic sequences), or
+  below ``peak_threshold``. The default is per matcher (``DEFAULT_PEAK_THRESHOLDS``):
+  the highest peak at which 95 % of the frames where the shipped matcher is on the target
+  still read ok, measured on the training sequences (``experiments/ok_threshold.py``);
+  0.5 for a matcher not calibrated. Or
 - only if ``score_threshold`` is given: the policy is in use (variant ``rdt`` with
   *trained* policy weights) and its sigmoid score of the chosen template
   ``info.scores[info.chosen]`` is below ``score_threshold``. Not by default: REINFORCE
@@ -46,8 +47,11 @@ import numpy as np
 
 from rdt_jax.api import Tracker
 
-DEFAULT_PEAK_THRESHOLDS = {"ncc": 0.75, "nanotrack": 0.9}
-GENERIC_PEAK_THRESHOLD = 0.5
+# The highest peak at which 95 % of the frames where each shipped matcher (its default
+# variant) is on the target (IoU >= 0.2) still read ok, on the 24 training sequences
+# (``python experiments/ok_threshold.py``; docs/robustness.md has its rates on both splits).
+DEFAULT_PEAK_THRESHOLDS = {"nanotrack": 0.963, "ncc": 0.72, "xcorr": 0.146, "xcorr_nano": 0.205}
+GENERIC_PEAK_THRESHOLD = 0.5      # other matchers (ycnn, plug-ins): not calibrated
 
 
 def default_peak_threshold(matcher: str) -> float:

@@ -52,7 +52,7 @@ def test_opencv_style_on_video_capture(video):
     frames = read_all(path)
     assert len(frames) == len(seq) and frames[0].dtype == np.uint8 and frames[0].shape == (120, 160, 3)
     trk = TrackerRDT.create(matcher="ncc", variant="ml")
-    assert trk.peak_threshold == 0.75
+    assert trk.peak_threshold == 0.72
     assert trk.init(frames[0], tuple(int(round(v)) for v in seq.gt[0])) is None
     boxes, oks = [seq.gt[0]], []
     for f in frames[1:]:
@@ -93,6 +93,30 @@ def test_lost_target_gives_not_ok(video):
     never_lost = TrackerRDT.create(matcher="ncc", variant="single", peak_threshold=0.0)
     never_lost.init(frames[0], seq.gt[0])
     assert never_lost.update(noise)[0]
+
+
+@pytest.mark.parametrize("matcher", ["nanotrack", "ncc", "xcorr", "xcorr_nano"])
+def test_ok_reads_true_on_the_target_and_false_on_noise_for_every_shipped_matcher(matcher):
+    """The calibrated thresholds (experiments/ok_threshold.py): on 20 frames of the demo
+    clip, where every shipped matcher stays on the target, ``ok`` holds on most of them;
+    on noise frames it does not. With the earlier fixed 0.5, xcorr read not ok throughout."""
+    from rdt_jax import datasets
+    from rdt_jax.cli import DEMO_CLIP
+    from rdt_jax.opencv import DEFAULT_PEAK_THRESHOLDS
+    assert matcher in DEFAULT_PEAK_THRESHOLDS
+    seq = datasets.load_sequence(DEMO_CLIP)
+    frames = [seq.frame(i)[:, :, ::-1].copy() for i in range(21)]
+    trk = TrackerRDT.create(matcher=matcher)
+    assert trk.peak_threshold == DEFAULT_PEAK_THRESHOLDS[matcher] and trk.uses_policy is False
+    trk.init(frames[0], seq.gt[0])
+    oks, ious = [], []
+    for i, f in enumerate(frames[1:], 1):
+        ok, box = trk.update(f)
+        oks.append(ok)
+        ious.append(metrics.iou(np.array([box], float), seq.gt[i:i + 1])[0])
+    assert min(ious) > 0.3 and np.mean(oks) >= 0.8, (oks, ious)
+    noise = np.random.RandomState(0).randint(0, 256, frames[0].shape).astype(np.uint8)
+    assert not any(trk.update(noise)[0] for _ in range(2)), trk.last_peak
 
 
 def test_constant_colour_frame_is_lost():
