@@ -66,7 +66,7 @@ def best_threshold(peaks, found, found_ok: float = 0.95):
     v = np.sort(peaks[found])
     if len(v) == 0:
         return float("nan")
-    k = int(np.floor((1.0 - found_ok) * len(v)))     # found frames that may fall below
+    k = int(np.floor((1.0 - found_ok) * len(v) + 1e-9))     # found frames that may fall below
     if k == 0:
         return float(v[0] - 1e-6)
     return float((v[k - 1] + v[k]) / 2) if v[k] > v[k - 1] else float(v[k])
@@ -101,6 +101,7 @@ def main(argv=None):
         print(f"error: --found-ok must be in (0, 1], got {a.found_ok}", file=sys.stderr)
         return 2
     fit_paths = sequence_paths(a.data, splits.resolve(a.sequences))
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     check_paths = sequence_paths(a.data, splits.resolve(a.check)) if a.check else []
     out = {"sequences": [p.name for p in fit_paths], "check": [p.name for p in check_paths],
            "found": "annotated and IoU >= 0.2", "found_ok": a.found_ok, "matchers": {}}
