@@ -115,6 +115,8 @@ def _fmt_box(b) -> str:
 
 def check_box(box, image_hw) -> np.ndarray:
     """Validate an ``(x, y, w, h)`` box: 4 finite numbers, positive size, overlapping the image."""
+    if box is None:
+        raise InputError("box must be 4 numbers (x, y, w, h), got None")
     try:
         b = np.asarray(box, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):

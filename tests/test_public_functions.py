@@ -140,6 +140,7 @@ class TestCheckBox:
         ((1, 2, 3), "4 numbers.*got 3 values"),
         ((1, 2, 3, 4, 5), "4 numbers.*got 5 values"),
         ("abcd", "4 numbers"),
+        (None, "4 numbers.*got None$"),
         ((1, 2, 0, 4), "positive width and height"),
         ((1, 2, 3, -4), "positive width and height"),
         ((np.nan, 2, 3, 4), "NaN or infinite"),
