@@ -9,6 +9,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import sys
 import time
 import warnings
@@ -40,18 +41,24 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parse_init(text: str):
-    """``--init [F:]x,y,w,h`` -> (the start frame's index, F - 1: frame numbers count from
-    1, as the video's labels, the boxes file's lines and OTB's image names do; the box)."""
-    frame = 1
+    """``--init [F[-L]:]x,y,w,h`` -> ``(start, end, box)``: the index of the first frame
+    (F - 1: frame numbers count from 1, as the video's labels, the boxes file's lines and
+    OTB's image names do), the index of the last frame tracked (L - 1, or None: to the end),
+    and the box on frame F."""
+    start, end = 1, None
     if ":" in text:
         head, text = text.split(":", 1)
-        try:
-            frame = int(head.strip())
-        except ValueError:
-            raise CLIError(f"--init F:x,y,w,h takes a frame number F (1 = the first frame), got {head!r}") from None
-        if frame < 1:
-            raise CLIError(f"--init F:x,y,w,h: frame numbers count from 1 (the first frame), got {frame}")
-    return frame - 1, _parse_box(text)
+        m = re.fullmatch(r"\s*([+-]?\d+)\s*(?:-\s*([+-]?\d+)\s*)?", head)
+        if m is None:
+            raise CLIError(f"--init F:x,y,w,h (or F-L:x,y,w,h) takes a frame number F (1 = the first "
+                           f"frame), got {head!r}")
+        start = int(m.group(1))
+        end = None if m.group(2) is None else int(m.group(2))
+        if start < 1:
+            raise CLIError(f"--init F:x,y,w,h: frame numbers count from 1 (the first frame), got {start}")
+        if end is not None and end < start:
+            raise CLIError(f"--init F-L:x,y,w,h: the last frame L comes at or after F, got {head!r}")
+    return start - 1, None if end is None else end - 1, _parse_box(text)
 
 
 def _parse_box(text: str):
@@ -213,7 +220,7 @@ def cmd_track(args) -> int:
     if not src.exists():
         raise CLIError(f"no such file or folder: {src}")
     parsed = [_parse_init(b) for b in (args.init or [])]
-    starts, inits = [f for f, _ in parsed], [b for _, b in parsed]
+    starts, ends, inits = [f for f, _, _ in parsed], [e for _, e, _ in parsed], [b for _, _, b in parsed]
     seq = None
     if datasets.detect_layout(src):
         seq = _all_frames(src)
@@ -222,18 +229,22 @@ def cmd_track(args) -> int:
         if not inits:
             raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
     if not inits:
-        inits, starts = [evaluation.first_valid_box(seq)], [0]
+        inits, starts, ends = [evaluation.first_valid_box(seq)], [0], [None]
     from rdt_jax.api import check_box
     from rdt_jax.errors import InputError
     for k, (b, f) in enumerate(zip(inits, starts)):  # before any work: a bad box is the only line
         name = f"--init {k + 1}: " if len(inits) > 1 else ""
         if f >= len(seq):
             raise CLIError(f"{name}frame {f + 1} is past the last frame of {src} ({len(seq)}; frames count from 1)")
+        if ends[k] is not None and ends[k] >= len(seq):
+            raise CLIError(f"{name}last frame {ends[k] + 1} is past the last frame of {src} ({len(seq)}; "
+                           "give F: alone to track to the end)")
         try:
             check_box(b, seq.size[::-1])
         except InputError as e:
             raise CLIError(f"{name}{e}") from None
-    late = any(starts)            # a target that starts after the first frame
+    ends = [None if e is None or e == len(seq) - 1 else e for e in ends]   # L = the last frame: to the end
+    late = any(starts) or any(e is not None for e in ends)   # a target that starts late or stops early
     out = Path(args.output)
     for flag, path in (("--output", out), ("--save-video", args.save_video)):
         if path is None:
@@ -246,7 +257,7 @@ def cmd_track(args) -> int:
         raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
     many = len(inits) > 1 or late
     if many and args.variant == "oracle":
-        raise CLIError("variant oracle reads one target's ground truth: give one --init, on frame 1")
+        raise CLIError("variant oracle reads one target's ground truth: give one --init, from frame 1 to the end")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
@@ -259,7 +270,7 @@ def cmd_track(args) -> int:
     bar = _progress(len(seq) - 1, seq.name)
     try:
         if late:
-            res = evaluation.run_targets(trk, seq, init, starts, on_frame=lambda i: bar.update(1))
+            res = evaluation.run_targets(trk, seq, init, starts, on_frame=lambda i: bar.update(1), ends=ends)
         else:
             res = evaluation.run_sequence(trk, seq, init_box=init, use_gt=use_gt,
                                           on_frame=lambda i: bar.update(1))
@@ -267,8 +278,12 @@ def cmd_track(args) -> int:
         bar.close()
     evaluation.write_boxes(out, res.boxes)
     s = "s" if len(inits) > 1 else ""
-    targets = (f"{len(inits)} target{s}" + (f" (from frame{s} {', '.join(str(f + 1) for f in starts)})" if late else "")
-               + ", ") if many else ""
+    if any(e is not None for e in ends):      # the frames each target was tracked on
+        spans = "frames " + ", ".join(f"{f + 1}-{len(res.boxes) if e is None else e + 1}"
+                                      for f, e in zip(starts, ends))
+    else:
+        spans = f"from frame{s} " + ", ".join(str(f + 1) for f in starts)
+    targets = (f"{len(inits)} target{s}" + (f" ({spans})" if late else "") + ", ") if many else ""
     msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
     if not many and getattr(seq, "gt", None) is not None and seq.valid.any():
         from rdt_jax import metrics
@@ -645,9 +660,10 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("track", help="track one sequence, video file or image folder")
     t.add_argument("source", help="sequence folder (OTB/VOT/GOT-10k/LaSOT), image folder or video file")
     t.add_argument("--output", required=True, help="boxes file: one x,y,w,h line per frame")
-    t.add_argument("--init", action="append", default=None, metavar="[F:]x,y,w,h",
+    t.add_argument("--init", action="append", default=None, metavar="[F[-L]:]x,y,w,h",
                    help="a target's box x,y,w,h on the first frame, or F:x,y,w,h to start it on "
-                        "frame F (counted from 1; its columns read 0,0,0,0 before F); needed "
+                        "frame F, or F-L:x,y,w,h to track it on frames F to L (counted from 1; its "
+                        "columns read 0,0,0,0 before F and after L); needed "
                         "without ground truth; repeat it for several targets (--output then has "
                         "4 numbers per target on each line, in --init's order)")
     t.add_argument("--save-video", default=None, help="write an annotated .mp4")

@@ -84,30 +84,51 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
 
 
 def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
-                on_frame: Optional[Callable[[int], None]] = None) -> RunResult:
-    """Track targets that start on frames of their own: target ``k`` (``boxes[k]``,
-    ``(x, y, w, h)``) from frame ``starts[k]`` on, with a ``MultiTracker``'s ``add``.
-    Returns ``(N, M, 4)`` boxes in ``boxes``' order, ``(0, 0, 0, 0)`` before a target's
-    start. A start frame that cannot be decoded moves that target's start to the next one
-    that can (with a warning), since its box was drawn on an image the tracker never sees;
-    a target that never starts (the stream ended first) is warned about and keeps its zeros.
-    ``times`` leave out compilation: a new number of targets compiles the step again, and
-    that is done (``warm_up``) outside the timed updates."""
+                on_frame: Optional[Callable[[int], None]] = None,
+                ends: Optional[Sequence[Optional[int]]] = None) -> RunResult:
+    """Track targets that start (and stop) on frames of their own: target ``k``
+    (``boxes[k]``, ``(x, y, w, h)``) from frame ``starts[k]`` on, with a ``MultiTracker``'s
+    ``add``, through frame ``ends[k]`` (inclusive; None: to the end), after which it is
+    ``remove``d. Returns ``(N, M, 4)`` boxes in ``boxes``' order, ``(0, 0, 0, 0)`` before a
+    target's start and after its end. A start frame that cannot be decoded moves that
+    target's start to the next one that can (with a warning), since its box was drawn on an
+    image the tracker never sees; a target that never starts (the stream ended first, or
+    before a readable frame came) is warned about and keeps its zeros. ``times`` leave out
+    compilation: a new number of targets compiles the step again, and that is done
+    (``warm_up``) outside the timed updates."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     starts = [int(s) for s in starts]
     n = len(seq)
-    if len(starts) != len(boxes):
-        raise ValueError(f"{len(boxes)} boxes and {len(starts)} start frames")
+    ends = [None] * len(starts) if ends is None else [None if e is None else int(e) for e in ends]
+    if len(starts) != len(boxes) or len(ends) != len(boxes):
+        raise ValueError(f"{len(boxes)} boxes, {len(starts)} start frames and {len(ends)} end frames")
     bad_start = [s for s in starts if not 0 <= s < n]
     if bad_start:
         raise ValueError(f"start frame {bad_start[0]} is outside the sequence's frames 0..{n - 1}")
+    bad_end = [(s, e) for s, e in zip(starts, ends) if e is not None and not s <= e < n]
+    if bad_end:
+        raise ValueError(f"end frame {bad_end[0][1]} is not in the target's frames {bad_end[0][0]}..{n - 1}")
     out = np.zeros((n, len(boxes), 4))
     pending = sorted(range(len(boxes)), key=lambda k: (starts[k], k))
     columns = []                      # the column of each row update returns
+    ids = {}                          # column -> the MultiTracker's id of that target
     times, bad = [], []
     last = None
+    fewer = False                     # targets were removed since the last update
     for i in range(n):
         interrupts.check()
+        gone = [k for k in columns if ends[k] is not None and ends[k] < i]
+        for k in gone:                # tracked through its last frame: stop it
+            tracker.remove(ids[k])
+            columns.remove(k)
+        if gone:
+            last = out[i - 1, columns] if columns else None
+            fewer = True
+        missed = [k for k in pending if ends[k] is not None and ends[k] < i]
+        for k in missed:              # its frames passed before a readable one came
+            pending.remove(k)
+            warnings.warn(f"{seq.name}: target {k + 1} never started (no readable frame in its "
+                          f"frames {starts[k]}..{ends[k]}); its boxes are 0,0,0,0")
         try:
             img = seq.frame(i)
         except datasets.FrameError as e:
@@ -124,6 +145,9 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
             out = out[:i]
             break
         if columns:
+            if fewer:
+                tracker.warm_up(img)      # the step for fewer targets, compiled untimed
+                fewer = False
             t0 = time.perf_counter()
             last = np.asarray(tracker.update(img))
             times.append(time.perf_counter() - t0)
@@ -131,7 +155,7 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
         added = False
         while pending and starts[pending[0]] <= i:
             k = pending.pop(0)
-            tracker.add(img, boxes[k])
+            ids[k] = tracker.add(img, boxes[k])
             columns.append(k)
             out[i, k] = boxes[k]
             last = out[i, columns]

@@ -103,7 +103,23 @@ def test_track_targets_that_start_mid_video(seqdir, tmp_path):
     one = np.loadtxt(tmp_path / "one.txt", delimiter=",")
     assert "1 target (from frame 6)" in r.stdout and one.shape == (25, 4)
     assert (one[:5] == 0).all() and np.abs(one[5:] - seq.gt[5:]).max() < 8
+    # F-L: a target tracked on frames 6 to 15 only (indices 5..14), zeros after
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "span.txt", "--matcher", "ncc",
+               "--variant", "ml", "--init", box(a), "--init", f"6-15:{box(seq.gt[5])}")
+    assert r.returncode == 0, r.stderr
+    assert "2 targets (frames 1-25, 6-15)" in r.stdout
+    span = np.loadtxt(tmp_path / "span.txt", delimiter=",")
+    assert (span[:5, 4:] == 0).all() and (span[15:, 4:] == 0).all()
+    np.testing.assert_allclose(span[5:15, 4:], Tracker(matcher="ncc", variant="ml").track(frames[5:15], seq.gt[5]),
+                               atol=1e-2)
+    np.testing.assert_allclose(span[:, :4], want_a, atol=1e-2)            # the other target as alone
+    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "to_end.txt", "--matcher", "ncc",
+               "--variant", "ml", "--init", f"6-25:{box(seq.gt[5])}")     # L = the last frame: to the end
+    assert r.returncode == 0 and "1 target (from frame 6)" in r.stdout, r.stdout
     for init, msg in [(f"26:{box(a)}", "frame 26 is past the last frame of"),
+                      (f"5-26:{box(a)}", "last frame 26 is past the last frame of"),
+                      (f"9-4:{box(a)}", "the last frame L comes at or after F"),
+                      (f"3-x:{box(a)}", "takes a frame number F"),
                       (f"x:{box(a)}", "takes a frame number F"),
                       (f"0:{box(a)}", "frame numbers count from 1"),
                       (f"-1:{box(a)}", "frame numbers count from 1")]:
@@ -113,7 +129,7 @@ def test_track_targets_that_start_mid_video(seqdir, tmp_path):
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = run_in("track", seqdir / "syn1", "--output", tmp_path / "e.txt", "--matcher", "ncc",
                "--variant", "oracle", "--init", f"3:{box(a)}")
-    assert r.returncode == 2 and "give one --init, on frame 1" in r.stderr
+    assert r.returncode == 2 and "give one --init, from frame 1 to the end" in r.stderr
     r = run_in("track", seqdir / "syn1", "--output", tmp_path / "f1.txt", "--matcher", "ncc",
                "--variant", "ml", "--init", f"1:{box(a)}")          # frame 1: the usual start
     assert r.returncode == 0 and "from frame" not in r.stdout

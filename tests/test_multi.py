@@ -274,5 +274,54 @@ def test_run_targets_starts_each_target_on_its_own_frame(seq, frames):
     assert (res.boxes[:, 1] == 0).all()
     with pytest.raises(ValueError, match="outside the sequence's frames"):
         evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:1], [len(frames)])
-    with pytest.raises(ValueError, match="2 boxes and 1 start frames"):
+    with pytest.raises(ValueError, match="2 boxes, 1 start frames"):
         evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:2], [0])
+
+
+def test_run_targets_stops_each_target_after_its_end_frame(seq, frames):
+    """``ends[k]``: target k is tracked through that frame, then removed (zeros after);
+    the others keep the boxes a Tracker alone gives; each change of the number of targets
+    is compiled untimed; a target whose frames are all unreadable never starts."""
+    from rdt_jax import datasets, evaluation
+
+    class Counted(MultiTracker):
+        warmed = 0
+
+        def warm_up(self, image):
+            Counted.warmed += 1
+            return super().warm_up(image)
+
+    boxes = _boxes(seq)
+    n = len(frames)
+    res = evaluation.run_targets(Counted(**CFG), seq, boxes, [0, 2, 0], ends=[None, 5, 3])
+    assert Counted.warmed == 4            # added at 0 and 2; fewer at 4 and at 6
+    np.testing.assert_array_equal(res.boxes[:, 0], Tracker(**CFG).track(frames, boxes[0]))
+    np.testing.assert_array_equal(res.boxes[2:6, 1], Tracker(**CFG).track(frames[2:6], boxes[1]))
+    np.testing.assert_array_equal(res.boxes[:4, 2], Tracker(**CFG).track(frames[:4], boxes[2]))
+    assert (res.boxes[:2, 1] == 0).all() and (res.boxes[6:, 1] == 0).all() and (res.boxes[4:, 2] == 0).all()
+    assert len(res.times) == n - 1
+    # every target ended: the frames after read zeros, and a later start still works
+    res = evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:2], [0, 4], ends=[2, None])
+    assert (res.boxes[3:, 0] == 0).all() and (res.boxes[3, 1] == 0).all()
+    np.testing.assert_array_equal(res.boxes[4:, 1], Tracker(**CFG).track(frames[4:], boxes[1]))
+
+    class Holey:                           # frames 2 and 3 unreadable
+        name, gt = seq.name, seq.gt
+
+        def __len__(self):
+            return n
+
+        def frame(self, i):
+            if i in (2, 3):
+                raise datasets.FrameError(f"{i:04d}.jpg")
+            return frames[i]
+
+    with pytest.warns(UserWarning) as rec:
+        res = evaluation.run_targets(MultiTracker(**CFG), Holey(), boxes[:2], [0, 2], ends=[None, 3])
+    said = [str(w.message) for w in rec]
+    assert any("target 2 never started (no readable frame in its frames 2..3)" in w for w in said), said
+    assert (res.boxes[:, 1] == 0).all()
+    with pytest.raises(ValueError, match="end frame 1 is not in the target's frames 2"):
+        evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:1], [2], ends=[1])
+    with pytest.raises(ValueError, match=f"end frame {n} is not in"):
+        evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:1], [0], ends=[n])
