@@ -10,9 +10,9 @@ SEQ    ?=
 
 .PHONY: help venv test demo eval clean convert-nanotrack train-matching
 
-## make help: these targets, one line each (the Makefile's comments say more)
+## make help: these targets and their options (the Makefile's ## comments)
 help:
-	@grep -E '^## make ' $(MAKEFILE_LIST) | sed -e 's/^## make /make /'
+	@grep -E '^## ' $(MAKEFILE_LIST) | sed -e 's/^## make /make /' -e 's/^## /    /'
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -47,12 +47,14 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(RDT) demo $(if $(SEQ),--seq "$(SEQ)") --output-dir $(OUT)/demo
 
-## make eval [VARIANT=ml MATCHER=ncc JOBS=2]: one-pass evaluation on ../shared/data (JOBS: worker processes)
+## make eval [VARIANT=ml MATCHER=ncc JOBS=2 NAME=n]: one-pass evaluation on ../shared/data
+## -> outputs/eval/NAME (default: the variant; JOBS: worker processes)
 VARIANT ?=
 MATCHER ?=
 JOBS ?=
+NAME ?=
 eval: $(STAMP)
-	$(RDT) eval $(DATA) --output-dir $(OUT)/eval $(if $(VARIANT),--variant $(VARIANT)) $(if $(MATCHER),--matcher $(MATCHER)) $(if $(JOBS),--jobs $(JOBS))
+	$(RDT) eval $(DATA) --output-dir $(OUT)/eval $(if $(VARIANT),--variant $(VARIANT)) $(if $(MATCHER),--matcher $(MATCHER)) $(if $(JOBS),--jobs $(JOBS)) $(if $(NAME),--name $(NAME))
 
 ## make convert-nanotrack: regenerate rdt_jax/weights/nanotrack_v2.npz from the ONNX files
 convert-nanotrack: $(STAMP)
@@ -173,6 +175,7 @@ $(PEERS_STAMP): pyproject.toml
 	@touch $(PEERS_STAMP)
 
 .PHONY: peers peers-venv
+## make peers-venv: only the peers' virtual environment (.venv-peers, opencv-contrib)
 peers-venv: $(PEERS_STAMP)
 
 peers: $(PEERS_STAMP)

@@ -100,10 +100,14 @@ def main(argv=None):
     if not 0 < a.found_ok <= 1:
         print(f"error: --found-ok must be in (0, 1], got {a.found_ok}", file=sys.stderr)
         return 2
-    fit_paths = sequence_paths(a.data, splits.resolve(a.sequences))
+    fit_names = splits.resolve(a.sequences)
+    check_names = splits.resolve(a.check) if a.check else []
+    if not a.reuse:            # --reuse reads no frames: the sequences need not be there
+        sequence_paths(a.data, fit_names + check_names)
+    fit_paths = [Path(a.data) / n for n in fit_names]
+    check_paths = [Path(a.data) / n for n in check_names]
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    check_paths = sequence_paths(a.data, splits.resolve(a.check)) if a.check else []
-    out = {"sequences": [p.name for p in fit_paths], "check": [p.name for p in check_paths],
+    out = {"sequences": fit_names, "check": check_names,
            "found": "annotated and IoU >= 0.2", "found_ok": a.found_ok, "matchers": {}}
     from rdt_jax.opencv import default_peak_threshold
     names = ("balanced", "found_ok", "lost_flagged")
@@ -116,6 +120,18 @@ def main(argv=None):
             d = np.load(cached)
             from rdt_jax.api import default_variant
             variant = str(d["variant"]) if "variant" in d.files else default_variant(m)
+            for split, wanted in (("fit", fit_names), ("check", check_names)):
+                if not wanted:
+                    continue
+                if f"{m}_{split}_peaks" not in d.files:
+                    print(f"error: --reuse: {cached} holds no {split} split; run without --reuse",
+                          file=sys.stderr)
+                    return 2
+                stored = [str(x) for x in d[f"{split}_names"]] if f"{split}_names" in d.files else None
+                if stored is not None and stored != list(wanted):
+                    print(f"error: --reuse: {cached} holds the {split} split {', '.join(stored)}, not "
+                          f"{', '.join(wanted)}", file=sys.stderr)
+                    return 2
             p, f = d[f"{m}_fit_peaks"], d[f"{m}_fit_found"]
         else:
             variant, p, f = measure(m, fit_paths)
@@ -125,7 +141,8 @@ def main(argv=None):
                "current_threshold": now}
         row["fit"] = dict(zip(names, rates(p, f, t)))
         row["fit_current"] = dict(zip(names, rates(p, f, now)))
-        arrays = {f"{m}_fit_peaks": p, f"{m}_fit_found": f, "variant": np.array(variant)}
+        arrays = {f"{m}_fit_peaks": p, f"{m}_fit_found": f, "variant": np.array(variant),
+                  "fit_names": np.array(fit_names), "check_names": np.array(check_names)}
         if check_paths:
             if a.reuse:
                 pc, fc = d[f"{m}_check_peaks"], d[f"{m}_check_found"]

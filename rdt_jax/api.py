@@ -156,6 +156,20 @@ def default_policy(matcher: str) -> Optional[Path]:
 BEST_VARIANT = {"nanotrack": "single", "ncc": "single", "xcorr": "ml", "xcorr_nano": "rdt", "ycnn": "ml"}
 
 
+def is_shipped_file(path) -> bool:
+    """``path`` is one of the shipped weights files (the file itself, or a copy of it)."""
+    from rdt_jax import weights as weights_io
+    try:
+        p = weights_io.resolve(path)
+        if not p.is_file():
+            return False
+        size = p.stat().st_size
+        return any(f.samefile(p) or (f.stat().st_size == size and f.read_bytes() == p.read_bytes())
+                   for f in WEIGHTS_DIR.glob("*.npz"))
+    except (OSError, TypeError, ValueError):
+        return False
+
+
 def default_variant(matcher: str, policy: bool = False, shipped: bool = True) -> str:
     """The variant a tracker gets when none is named: ``rdt`` where a policy is given;
     else the matcher's best validated variant (``BEST_VARIANT``, ``ml`` for a matcher
@@ -330,17 +344,20 @@ class Tracker(_Frames):
         """The shipped weights; the default matcher is the best validated one."""
         name = matcher or _default_matcher()
         if variant is None:     # a policy file asks for the variant that reads it
-            variant = default_variant(name, policy=bool(kw.get("policy_weights")))
+            mine = kw.get("weights") and not is_shipped_file(kw["weights"])
+            variant = default_variant(name, policy=bool(kw.get("policy_weights")), shipped=not mine)
         return cls(matcher=name, variant=variant, **kw)
 
     @classmethod
     def from_weights(cls, weights: str, matcher: Optional[str] = None,
                      variant: Optional[str] = None, **kw) -> "Tracker":
         """A weights file's tracker: the matcher the file was saved for (unless ``matcher``
-        names one) and variant ``rdt`` for a file holding a policy, else the matcher's best
-        variant that needs no policy (``default_variant(..., shipped=False)``: ``single``
-        for nanotrack and ncc, ``ml`` for the others), unless ``variant`` names one. The
-        rule of ``rdt --weights``, got10k and VOT."""
+        names one) and variant ``rdt`` for a file holding a policy; else, for a shipped
+        file (or a copy of one), the variant ``from_pretrained`` gives that matcher, and for
+        any other file the matcher's best variant that needs no policy
+        (``default_variant(..., shipped=False)``: ``single`` for nanotrack and ncc, ``ml``
+        for the others); unless ``variant`` names one. The rule of ``rdt --weights``,
+        got10k and VOT."""
         from rdt_jax import weights as weights_io      # the argument shadows the module
         unreadable = None
         try:        # one read for both defaults (the rules of weights_matcher, weights_has_policy)
@@ -357,7 +374,7 @@ class Tracker(_Frames):
                              "name the matcher")
         if variant is None:
             variant = default_variant(name, policy=policy_params is not None
-                                      or bool(kw.get("policy_weights")), shipped=False)
+                                      or bool(kw.get("policy_weights")), shipped=is_shipped_file(weights))
         return cls(matcher=name, variant=variant, weights=weights, **kw)
 
     def _load_params(self, path, k_m, k_p, policy_path=None) -> tracker.Params:

@@ -105,8 +105,9 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
                    help="rdt | ml | rand | single | oracle (oracle uses ground truth: a diagnostic)")
     p.add_argument("--weights", default=None,
                    help="weights file (.npz) for the matcher and/or policy (default matcher: the one "
-                        "the file was saved for; default variant: rdt for a file holding a policy, else the matcher's best one "
-                        "that needs no policy: single for nanotrack and ncc, ml for the others)")
+                        "the file was saved for; default variant: rdt for a file holding a policy, the --matcher default "
+                        "for a shipped file, else the matcher's best one that needs no policy: single for "
+                        "nanotrack and ncc, ml for the others)")
     p.add_argument("--policy-weights", default=None,
                    help="policy weights (.npz); default: the shipped policy of the matcher")
     add_config_args(p)
@@ -135,20 +136,26 @@ def _make_tracker(args, worker: bool = False):
     return trk
 
 
-def _warn_other_tracker(summary: Path, key: str, default_name: bool) -> None:
+def _warn_other_tracker(summary: Path, trk, key: str, default_name: bool) -> None:
     """Warn before ``rdt eval`` replaces the results of another tracker (another matcher,
-    variant, weights or setting) kept under the same ``--output-dir/--name``."""
+    variant, setting, seed, weights or revision: another fingerprint) kept under the same
+    ``--output-dir/--name``, naming what differs."""
     try:
         old = json.loads(summary.read_text())
     except (OSError, ValueError):
         return
     if not isinstance(old, dict) or old.get("fingerprint") in (None, key):
         return
-    what = f"matcher {old.get('matcher')}, variant {old.get('variant')}"
+    now = {"matcher": trk.matcher.name, "variant": trk.config.variant, "seed": trk.seed,
+           "weights": trk.weights_note}
+    diff = [f"{k} {old[k]} -> {v}" for k, v in now.items() if k in old and old[k] != v]
+    was, cfg = old.get("config") or {}, json.loads(json.dumps(trk.config.to_dict()))   # as stored
+    diff += [f"{k} {was[k]} -> {cfg[k]}" for k in cfg if k in was and was[k] != cfg[k]]
+    what = "; ".join(diff) if diff else "the same settings, another revision of the code or weights"
     hint = ("--name N keeps both (the default name is the variant)" if default_name
             else "another --name keeps both")
-    warnings.warn(f"{summary.parent} holds the results of another tracker ({what}, other settings "
-                  f"or weights); they are replaced: {hint}")
+    warnings.warn(f"{summary.parent} holds the results of another tracker ({what}); "
+                  f"they are replaced: {hint}")
 
 
 def _bars_off() -> bool:
@@ -278,11 +285,12 @@ def cmd_track(args) -> int:
         bar.close()
     evaluation.write_boxes(out, res.boxes)
     s = "s" if len(inits) > 1 else ""
-    if any(e is not None for e in ends):      # the frames each target was tracked on
-        spans = "frames " + ", ".join(f"{f + 1}-{len(res.boxes) if e is None else e + 1}"
-                                      for f, e in zip(starts, ends))
-    else:
-        spans = f"from frame{s} " + ", ".join(str(f + 1) for f in starts)
+    if late:            # the frames each target was tracked on, as its boxes say (counted from 1)
+        on = [np.flatnonzero((res.boxes[:, k, 2] > 0) & (res.boxes[:, k, 3] > 0)) for k in range(len(inits))]
+        if any(e is not None for e in ends):
+            spans = "frames " + ", ".join(f"{r[0] + 1}-{r[-1] + 1}" if r.size else "none" for r in on)
+        else:
+            spans = f"from frame{s} " + ", ".join(str(r[0] + 1) if r.size else "none" for r in on)
     targets = (f"{len(inits)} target{s}" + (f" ({spans})" if late else "") + ", ") if many else ""
     msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
     if not many and getattr(seq, "gt", None) is not None and seq.valid.any():
@@ -432,7 +440,7 @@ def cmd_eval(args) -> int:
     cache = benchmark.ResultCache(args.output_dir)     # OUTPUT_DIR/NAME/PROTOCOL/SEQ.npz
     key = trk.fingerprint()
     _warn_other_tracker(outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json"),
-                        key, args.name is None)
+                        trk, key, args.name is None)
     seqs, results, n_cached = [], [], 0
     failed, where = {}, {}
     from rdt_jax.datasets import DatasetError
@@ -583,7 +591,7 @@ def cmd_eval(args) -> int:
                                "frames": int(sc.n_scored)}
                       for s, sc, r, t in zip(seqs, scores, results, tracked)},
         "machine": machine_string(), "matcher": trk.matcher.name, "variant": variant,
-        "config": trk.config.to_dict(), "fingerprint": key,
+        "config": trk.config.to_dict(), "seed": trk.seed, "weights": trk.weights_note, "fingerprint": key,
         "failed": failed,
     }
     out_json = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")

@@ -127,12 +127,14 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
         missed = [k for k in pending if ends[k] is not None and ends[k] < i]
         for k in missed:              # its frames passed before a readable one came
             pending.remove(k)
-            warnings.warn(f"{seq.name}: target {k + 1} never started (no readable frame in its "
-                          f"frames {starts[k]}..{ends[k]}); its boxes are 0,0,0,0")
+            warnings.warn(f"{seq.name}: target {k + 1} never started (no readable frame among its "
+                          f"frames {starts[k] + 1}-{ends[k] + 1}, counted from 1); its boxes are 0,0,0,0")
+        if i > 0 and not columns and not pending:
+            break                     # every target has ended: the rest reads zeros, unread
         try:
             img = seq.frame(i)
         except datasets.FrameError as e:
-            late = [k for k in pending if starts[k] <= i]
+            late = [k for k in pending if starts[k] <= i and (ends[k] is None or ends[k] > i)]
             note = (f"; target(s) {', '.join(str(k + 1) for k in late)} start on the next frame"
                     if late and i < n - 1 else "")
             warnings.warn(f"{seq.name}: frame {i}: {e}; keeping the last box{note}")
@@ -160,6 +162,7 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
             out[i, k] = boxes[k]
             last = out[i, columns]
             added = True
+            fewer = False             # the warm-up below compiles this number of targets
         if added and i < n - 1:
             tracker.warm_up(img)          # the step for this many targets, compiled untimed
         if on_frame and i > 0:

@@ -26,7 +26,9 @@ weak, read from ``Tracker.info`` after each step:
   below ``peak_threshold``. The default is per matcher (``DEFAULT_PEAK_THRESHOLDS``):
   the highest peak at which 95 % of the frames where the shipped matcher is on the target
   still read ok, measured on the training sequences (``experiments/ok_threshold.py``);
-  0.5 for a matcher not calibrated. Or
+  0.5 for a matcher not calibrated. They were measured with each matcher's shipped
+  weights and default variant; another variant or weights file (``weights=``) may want
+  its own (``peak_threshold=``; the script measures any). Or
 - only if ``score_threshold`` is given: the policy is in use (variant ``rdt`` with
   *trained* policy weights) and its sigmoid score of the chosen template
   ``info.scores[info.chosen]`` is below ``score_threshold``. Not by default: REINFORCE

@@ -319,9 +319,22 @@ def test_from_weights_takes_the_files_matcher_and_rdt_for_a_policy(tmp_path):
     # nanotrack's converted file: its best variant, as --matcher nanotrack alone gives
     t = Tracker.from_weights(str(w / "nanotrack_v2.npz"), matcher="nanotrack")
     assert t.config.variant == "single" == Tracker.from_pretrained(matcher="nanotrack").config.variant
-    # xcorr_nano's own file without a policy: the shipped policy read other maps, so ml
+    # the shipped xcorr_nano file (or a copy): the shipped tracker, rdt, as --matcher xcorr_nano
     t = Tracker.from_weights(str(w / "xcorr_nano.npz"))
-    assert t.matcher.name == "xcorr_nano" and t.config.variant == "ml"
+    assert t.matcher.name == "xcorr_nano" and t.config.variant == "rdt"
+    import shutil
+    shutil.copy(w / "xcorr_nano.npz", tmp_path / "copy.npz")
+    assert Tracker.from_weights(str(tmp_path / "copy.npz")).config.variant == "rdt"
+    # other xcorr_nano weights: the shipped policy read the shipped maps, so ml
+    from rdt_jax import weights as weights_io
+    meta, mp, _ = weights_io.load(w / "xcorr_nano.npz")
+    import jax
+    mine = jax.tree_util.tree_map(lambda a: np.asarray(a) * 1.01, mp)
+    weights_io.save(tmp_path / "mine.npz", meta["matcher"], meta.get("matcher_kwargs", {}), mine,
+                    dtype="float16")
+    assert Tracker.from_weights(str(tmp_path / "mine.npz")).config.variant == "ml"
+    assert Tracker.from_pretrained(matcher="xcorr_nano", weights=str(tmp_path / "mine.npz")).config.variant == "ml"
+    assert Tracker.from_pretrained(matcher="xcorr_nano").config.variant == "rdt"
     with pytest.raises(InputError, match="weights file not found"):
         Tracker.from_weights(str(tmp_path / "missing.npz"))
     junk = tmp_path / "junk.npz"

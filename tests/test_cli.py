@@ -596,8 +596,10 @@ def test_eval_warns_before_replacing_another_trackers_results(seqdir, tmp_path):
     r = run_in(*base, "--variant", "single", "--scale-lr", "0.5")         # another one, same folder
     assert r.returncode == 0, r.stderr
     warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
-    assert len(warn) == 1 and "holds the results of another tracker (matcher ncc, variant single" in warn[0]
+    assert len(warn) == 1 and "holds the results of another tracker (scale_lr 1.0 -> 0.5)" in warn[0], warn
     assert "--name N keeps both" in warn[0]
+    r = run_in(*base, "--variant", "single", "--scale-lr", "0.5", "--seed", "3")   # the seed named
+    assert "another tracker (seed 0 -> 3)" in r.stderr, r.stderr
     assert json.loads((out / "single" / "summary.json").read_text())["config"]["scale_lr"] == 0.5
     r = run_in(*base, "--variant", "single", "--name", "single")           # named: the other hint
     assert "another --name keeps both" in r.stderr

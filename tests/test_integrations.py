@@ -248,7 +248,7 @@ DEMO = REPO / "rdt_jax" / "assets" / "demo" / "Crossing"
 
 def test_vot_server_started_by_hand_or_misconfigured_is_one_line():
     """No client on stdin (started by hand): one line, exit 2, no traceback. A bad setting
-    is refused before the handshake, so the toolkit sees the reason and no session."""
+    is refused before the handshake: one line on stderr, and no session starts."""
     pytest.importorskip("trax", reason="vot-trax not installed (a test dependency: pip install vot-trax)")
     import os
     cmd = [sys.executable, "-m", "rdt_jax.integrations.vot"]

@@ -319,8 +319,21 @@ def test_run_targets_stops_each_target_after_its_end_frame(seq, frames):
     with pytest.warns(UserWarning) as rec:
         res = evaluation.run_targets(MultiTracker(**CFG), Holey(), boxes[:2], [0, 2], ends=[None, 3])
     said = [str(w.message) for w in rec]
-    assert any("target 2 never started (no readable frame in its frames 2..3)" in w for w in said), said
+    assert any("target 2 never started (no readable frame among its frames 3-4, counted from 1)" in w
+               for w in said), said
+    assert not any("start on the next frame" in w for w in said if "frame 3:" in w), said  # its last frame
     assert (res.boxes[:, 1] == 0).all()
+
+    class Counting(Holey):                 # every frame readable; counts the reads
+        reads = 0
+
+        def frame(self, i):
+            Counting.reads += 1
+            return frames[i]
+
+    res = evaluation.run_targets(MultiTracker(**CFG), Counting(), boxes[:2], [0, 1], ends=[2, 1])
+    assert Counting.reads == 3 and res.boxes.shape == (n, 2, 4)        # nothing read after frame 2
+    assert (res.boxes[3:] == 0).all() and len(res.times) == 2
     with pytest.raises(ValueError, match="end frame 1 is not in the target's frames 2"):
         evaluation.run_targets(MultiTracker(**CFG), seq, boxes[:1], [2], ends=[1])
     with pytest.raises(ValueError, match=f"end frame {n} is not in"):

@@ -43,11 +43,16 @@ def test_a_run_on_synthetic_sequences_and_its_reuse(tmp_path):
     rep = json.loads(out.read_text())["matchers"]["ncc"]
     assert rep["variant"] == "single" and rep["frames"] == 11 and rep["check_frames"] == 11
     assert rep["current_threshold"] == 0.72 and rep["fit"]["found_ok"] >= 0.95 - 1e-9
+    import shutil
+    shutil.rmtree(data)                                      # --reuse reads no frame
     r = run_script(ROOT / "experiments" / "ok_threshold.py", "--matchers", "ncc", "--data", data,
                    "--sequences", "syn1", "--check", "syn2", "--out", out, "--reuse", "--found-ok", "0.5")
     assert r.returncode == 0, r.stderr
     again = json.loads(out.read_text())["matchers"]["ncc"]
     assert again["frames"] == 11 and again["threshold"] >= rep["threshold"]
-    r = run_script(ROOT / "experiments" / "ok_threshold.py", "--found-ok", "0", "--data", data,
-                   "--sequences", "syn1", "--out", out)
-    assert r.returncode == 2 and "--found-ok must be in (0, 1]" in r.stderr
+    for extra, msg in [(("--sequences", "syn2", "--check", "syn1"), "holds the fit split syn1, not syn2"),
+                       (("--sequences", "syn1", "--check", "syn2", "syn3"), "holds the check split syn2, not"),
+                       (("--found-ok", "0", "--sequences", "syn1"), "--found-ok must be in (0, 1]")]:
+        r = run_script(ROOT / "experiments" / "ok_threshold.py", "--matchers", "ncc", "--data", data,
+                       "--out", out, "--reuse", *extra)
+        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr

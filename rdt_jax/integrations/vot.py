@@ -95,7 +95,8 @@ def serve(log: bool = False) -> int:
     boxes: List[Box] = []
     conf: List[float] = []
     # the settings (RDT_MATCHER, RDT_VARIANT, RDT_WEIGHTS) are read before the handshake, so
-    # a bad one is main's one-line error, and every object starts from these parameters
+    # a bad one is main's one-line error on stderr (which the toolkit logs) and no session
+    # starts; every object starts from these parameters
     first_params = _make_tracker().params
     heard = []          # requests received: none means no client is on stdin/stdout
 
@@ -122,9 +123,14 @@ def serve(log: bool = False) -> int:
             out.append((Rectangle.create(*b), {"confidence": f"{c:.4f}"}))
         server.status(out)
 
-    server = Server([Region.RECTANGLE, Region.POLYGON, Region.MASK], [Image.PATH],
-                    tracker_name="rdt", tracker_description="RDT (JAX/Flax)",
-                    tracker_family="rdt_jax", multiobject=True, log=log)
+    from trax import TraxException
+    try:                            # the handshake (hello) is written here
+        server = Server([Region.RECTANGLE, Region.POLYGON, Region.MASK], [Image.PATH],
+                        tracker_name="rdt", tracker_description="RDT (JAX/Flax)",
+                        tracker_family="rdt_jax", multiobject=True, log=log)
+    except TraxException as e:
+        print(f"rdt: error: the TraX handshake failed: {e}", file=sys.stderr)
+        return 2
 
     def session():
         """The request loop; returns None when the client quits, else the reason to end."""
@@ -159,7 +165,6 @@ def serve(log: bool = False) -> int:
                 return f"object {len(trackers) + 1} not started: {e}"
             reply(server)
 
-    from trax import TraxException
     reason = None
     try:
         reason = session()
