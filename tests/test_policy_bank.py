@@ -174,6 +174,24 @@ def test_features_are_the_trackers_inputs_per_decision():
                                    jnp.asarray(b.boxes[i]), jnp.asarray(b.valid[i]))
         np.testing.assert_allclose(f[i], np.asarray(want), rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(f[..., :3], b.extra)        # the base inputs come first
+    # against what a tracker step fed its net: a bank of that state, tiled past one chunk
+    from rdt_jax import synthetic
+    from rdt_jax.api import Tracker
+    sq = synthetic.make_sequence(2, n_frames=8, size=(160, 120), target_size=(24, 24))
+    t = Tracker(matcher="ncc", variant="ml", pool_size=4, interval=2)
+    t.policy_net = net
+    t.init(sq.frame(0), sq.gt[0])
+    for i in range(1, 8):
+        t.update(sq.frame(i))
+    info = t.info
+    assert int(np.asarray(info.valid).sum()) >= 3
+    reps = 4100                                                 # features work in chunks of 4096
+    tile = lambda a, dt=np.float32: np.repeat(np.asarray(a, dt)[None], reps, 0)
+    real = policy_bank.Bank(tile(info.maps), tile(info.valid, bool), tile(np.asarray(info.extra)[:, :3]),
+                            tile(np.zeros(4)), np.array(["s"] * reps), tile(info.boxes))
+    got = policy_bank.features(real, net)
+    assert got.shape == (reps, 4, 5)
+    np.testing.assert_allclose(got, tile(info.extra), rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="collect it again"):
         policy_bank.features(b._replace(boxes=np.full_like(b.boxes, np.nan)), net)
     with pytest.raises(ValueError, match="at most 6"):
