@@ -578,12 +578,17 @@ def test_pool_options_on_single_warn_once(seqdir, tmp_path):
     warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
     assert warn == ["rdt: warning: variant single tracks with the initial template alone (a pool of "
                     "one): --interval, --pool-size change nothing; give --variant ml or rdt to use a pool"]
-    r = run_in("track", seqdir / "syn1", "--output", tmp_path / "c.txt", "--matcher", "ncc",
-               "--variant", "ml", "--interval", "5")
-    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
     r = run_in("track", seqdir / "syn1", "--output", tmp_path / "d.txt", "--matcher", "ncc",
                "--variant", "single", "--scale-lr", "0.5")           # a setting single reads
     assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+    import warnings
+    from rdt_jax import cli
+    args = cli.build_parser().parse_args(["track", "x", "--output", "x.txt", "--matcher", "ncc", "--variant", "ml",
+                                         "--interval", "5"])
+    with warnings.catch_warnings(record=True) as rec:         # another variant reads them
+        warnings.simplefilter("always")
+        assert cli._make_tracker(args).config.interval == 5
+    assert not rec, [str(w.message) for w in rec]
 
 
 def test_eval_warns_before_replacing_another_trackers_results(seqdir, tmp_path):

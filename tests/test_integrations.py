@@ -95,6 +95,7 @@ def test_lost_target_gives_not_ok(video):
     assert never_lost.update(noise)[0]
 
 
+@pytest.mark.exact          # the thresholds were measured on the optimised build users run
 @pytest.mark.parametrize("matcher", ["nanotrack", "ncc", "xcorr", "xcorr_nano"])
 def test_ok_reads_true_on_the_target_and_false_on_noise_for_every_shipped_matcher(matcher):
     """The calibrated thresholds (experiments/ok_threshold.py): on 20 frames of the demo
