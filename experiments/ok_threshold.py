@@ -85,8 +85,34 @@ def measure(matcher, paths, progress=True):
     return trk.config.variant, np.concatenate(ps), np.concatenate(fs)
 
 
+def load_cached(cached: Path, matcher: str, splits_wanted: dict):
+    """``(variant, {split: (peaks, found)})`` from an earlier run's ``.npz``, or an
+    ``InputError`` when it is missing or holds other splits than ``splits_wanted``
+    (``{"fit": names, "check": names}``; an empty one is not read)."""
+    from rdt_jax.api import default_variant
+    from rdt_jax.errors import InputError
+    if not cached.is_file():
+        raise InputError(f"--reuse: no {cached}")
+    d = np.load(cached)
+    variant = str(d["variant"]) if "variant" in d.files else default_variant(matcher)
+    got = {}
+    for split, wanted in splits_wanted.items():
+        if not wanted:
+            continue
+        if f"{matcher}_{split}_peaks" not in d.files:
+            raise InputError(f"--reuse: {cached} holds no {split} split; run without --reuse")
+        stored = [str(x) for x in d[f"{split}_names"]] if f"{split}_names" in d.files else None
+        if stored is not None and stored != list(wanted):
+            raise InputError(f"--reuse: {cached} holds the {split} split {', '.join(stored)}, not "
+                             f"{', '.join(wanted)}")
+        got[split] = d[f"{matcher}_{split}_peaks"], d[f"{matcher}_{split}_found"]
+    return variant, got
+
+
 @one_line_errors
 def main(argv=None):
+    from rdt_jax.errors import InputError
+    from rdt_jax.opencv import default_peak_threshold
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--matchers", nargs="*", default=["nanotrack", "ncc", "xcorr", "xcorr_nano"])
     ap.add_argument("--data", default=DEFAULT_DATA)
@@ -98,68 +124,45 @@ def main(argv=None):
     ap.add_argument("--reuse", action="store_true", help="read the peaks from an earlier run's .npz files")
     a = ap.parse_args(argv)
     if not 0 < a.found_ok <= 1:
-        print(f"error: --found-ok must be in (0, 1], got {a.found_ok}", file=sys.stderr)
-        return 2
-    fit_names = splits.resolve(a.sequences)
-    check_names = splits.resolve(a.check) if a.check else []
+        raise InputError(f"--found-ok must be in (0, 1], got {a.found_ok}")
+    wanted = {"fit": splits.resolve(a.sequences), "check": splits.resolve(a.check) if a.check else []}
     if not a.reuse:            # --reuse reads no frames: the sequences need not be there
-        sequence_paths(a.data, fit_names + check_names)
-    fit_paths = [Path(a.data) / n for n in fit_names]
-    check_paths = [Path(a.data) / n for n in check_names]
+        sequence_paths(a.data, wanted["fit"] + wanted["check"])
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    out = {"sequences": fit_names, "check": check_names,
+    out = {"sequences": wanted["fit"], "check": wanted["check"],
            "found": "annotated and IoU >= 0.2", "found_ok": a.found_ok, "matchers": {}}
-    from rdt_jax.opencv import default_peak_threshold
     names = ("balanced", "found_ok", "lost_flagged")
     for m in a.matchers:
         cached = Path(a.out).with_name(Path(a.out).stem + f"_{m}.npz")
         if a.reuse:
-            if not cached.is_file():
-                print(f"error: --reuse: no {cached}", file=sys.stderr)
-                return 2
-            d = np.load(cached)
-            from rdt_jax.api import default_variant
-            variant = str(d["variant"]) if "variant" in d.files else default_variant(m)
-            for split, wanted in (("fit", fit_names), ("check", check_names)):
-                if not wanted:
-                    continue
-                if f"{m}_{split}_peaks" not in d.files:
-                    print(f"error: --reuse: {cached} holds no {split} split; run without --reuse",
-                          file=sys.stderr)
-                    return 2
-                stored = [str(x) for x in d[f"{split}_names"]] if f"{split}_names" in d.files else None
-                if stored is not None and stored != list(wanted):
-                    print(f"error: --reuse: {cached} holds the {split} split {', '.join(stored)}, not "
-                          f"{', '.join(wanted)}", file=sys.stderr)
-                    return 2
-            p, f = d[f"{m}_fit_peaks"], d[f"{m}_fit_found"]
+            variant, got = load_cached(cached, m, wanted)
         else:
-            variant, p, f = measure(m, fit_paths)
+            got = {}
+            for split, seqs in wanted.items():
+                if seqs:
+                    variant, *got[split] = measure(m, [Path(a.data) / n for n in seqs])
+            arrays = {f"{m}_{split}_{k}": v for split, (pk, fd) in got.items()
+                      for k, v in (("peaks", pk), ("found", fd))}
+            np.savez_compressed(cached, variant=np.array(variant), fit_names=np.array(wanted["fit"]),
+                                check_names=np.array(wanted["check"]), **arrays)
+        p, f = got["fit"]
         t = best_threshold(p, f, a.found_ok)
         now = default_peak_threshold(m)            # the threshold TrackerRDT uses now
         row = {"variant": variant, "threshold": t, "frames": int(len(p)), "not_found": int((~f).sum()),
                "current_threshold": now}
-        row["fit"] = dict(zip(names, rates(p, f, t)))
-        row["fit_current"] = dict(zip(names, rates(p, f, now)))
-        arrays = {f"{m}_fit_peaks": p, f"{m}_fit_found": f, "variant": np.array(variant),
-                  "fit_names": np.array(fit_names), "check_names": np.array(check_names)}
-        if check_paths:
-            if a.reuse:
-                pc, fc = d[f"{m}_check_peaks"], d[f"{m}_check_found"]
-            else:
-                _, pc, fc = measure(m, check_paths)
-            row["check"] = dict(zip(names, rates(pc, fc, t)))
-            row["check_current"] = dict(zip(names, rates(pc, fc, now)))
+        for split, (ps, fs) in got.items():
+            row[split] = dict(zip(names, rates(ps, fs, t)))
+            row[f"{split}_current"] = dict(zip(names, rates(ps, fs, now)))
+        if "check" in got:
+            pc, fc = got["check"]
             row["check_frames"], row["check_not_found"] = int(len(pc)), int((~fc).sum())
-            arrays.update({f"{m}_check_peaks": pc, f"{m}_check_found": fc})
-        if not a.reuse:
-            np.savez_compressed(cached, **arrays)
         out["matchers"][m] = row
+        check = "check" in got
         print(f"{m} ({variant}): threshold {t:.3f}; balanced accuracy {row['fit']['balanced']:.3f} "
               f"on {len(p)} frames ({row['not_found']} not found)"
-              + (f", {row['check']['balanced']:.3f} on the check split" if check_paths else "")
+              + (f", {row['check']['balanced']:.3f} on the check split" if check else "")
               + f"; at the current {now:.3f}: {row['fit_current']['balanced']:.3f}"
-              + (f" and {row['check_current']['balanced']:.3f}" if check_paths else ""), flush=True)
+              + (f" and {row['check_current']['balanced']:.3f}" if check else ""), flush=True)
         write_json(a.out, out)
     print(f"wrote {a.out}")
     return 0
