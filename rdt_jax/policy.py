@@ -60,7 +60,9 @@ class PolicyNet(nn.Module):
         x = nn.relu(nn.Conv(8, (3, 3), padding="SAME", kernel_init=init)(x))
         x = x.reshape(-1)
         if self.n_extra:
-            e = jnp.zeros((self.n_extra,)) if extra is None else extra
+            # the first n_extra columns: 1 and 2 read the is-initial flag and the age of
+            # template_features' three
+            e = jnp.zeros((self.n_extra,)) if extra is None else extra[:self.n_extra]
             x = jnp.concatenate([x, e.astype(x.dtype)])
         x = nn.Dropout(1.0 - self.keep_prob, deterministic=not train)(x)
         x = nn.Dense(128, kernel_init=init)(x)
@@ -123,9 +125,9 @@ def rich_features(base: jax.Array, maps: jax.Array, boxes: jax.Array, valid: jax
 
 def net_features(net: PolicyNet, base: jax.Array, maps: jax.Array, boxes: jax.Array,
                  valid: jax.Array, prev: jax.Array | None = None) -> jax.Array:
-    """The per-template inputs ``net`` reads: ``base`` for up to 3 extras, else the first
-    ``net.n_extra`` columns of ``rich_features`` (the 7th needs ``prev``, the last frame's
-    box)."""
+    """The per-template inputs ``net`` reads: ``base`` for up to 3 extras (the net reads its
+    first ``net.n_extra`` columns), else the first ``net.n_extra`` columns of
+    ``rich_features`` (the 7th needs ``prev``, the last frame's box)."""
     if net.n_extra <= N_EXTRA:
         return base
     if net.n_extra > N_EXTRA_RICH:

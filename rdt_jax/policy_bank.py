@@ -129,8 +129,8 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
 
     from rdt_jax import tracker
     from rdt_jax.api import matcher_for
-    from rdt_jax.train_policy import (bucket, init_policy_params, load_canvases, matcher_params,
-                                      policy_net, sample_batch, tracker_config)
+    from rdt_jax.train_policy import (bucket, host_rng, init_policy_params, load_canvases,
+                                      matcher_params, policy_net, sample_batch, tracker_config)
 
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
@@ -161,7 +161,7 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     with tqdm(total=rollouts, initial=done, desc=f"bank/{m.name}", unit="rollout",
               disable=not progress) as bar:
         for i in todo:          # the chunks still missing (a killed run leaves no partial one)
-            rs = np.random.RandomState(cfg.seed * 100003 + i)
+            rs = host_rng(cfg.seed, i)
             c, starts, lengths = sample_batch(rs, seqs, cfg.batch, cfg.min_len, cfg.max_len)
             rng = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7), i)
             ro = reinforce.rollout(params, c.frames, gts[c.name], jnp.asarray(starts),

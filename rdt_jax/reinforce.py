@@ -383,15 +383,17 @@ def update_frame_iou(ts: PolicyTrainState, ro: Rollout, optimizer,
     real = flat(ro.mask) & (valid.sum(-1) > 1)
     replay = ts.replay
     if replay_samples > 0:
-        succ = flat(jnp.broadcast_to(ro.success[:, None], (B, T)))
+        # the draw comes before the batch is stored: past decisions only, as the episode
+        # path does
+        drawn = (memory_sample_frames(replay.success, k_s, replay_samples),
+                 memory_sample_frames(replay.failure, k_f, replay_samples))
         if store:
+            succ = flat(jnp.broadcast_to(ro.success[:, None], (B, T)))
             acts, zero = flat(ro.actions), jnp.zeros((B * T,), jnp.float32)
             replay = Replay(memory_add(replay.success, maps, valid, acts, zero, real & succ, ex, tiou),
                             memory_add(replay.failure, maps, valid, acts, zero, real & ~succ, ex, tiou))
         maps, valid, ex, tiou, real = jax.tree_util.tree_map(
-            lambda *xs: jnp.concatenate(xs), (maps, valid, ex, tiou, real),
-            memory_sample_frames(replay.success, k_s, replay_samples),
-            memory_sample_frames(replay.failure, k_f, replay_samples))
+            lambda *xs: jnp.concatenate(xs), (maps, valid, ex, tiou, real), *drawn)
     keys = jax.random.split(k_d, real.shape[0])
 
     def total(p):

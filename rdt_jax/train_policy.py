@@ -205,8 +205,24 @@ def drift_canvas(rs: np.random.RandomState, c: Canvas, kind: str, strength: floa
 
 
 def matcher_params(m, weights_path: Optional[str] = None):
+    """The frozen matcher's parameters: those of ``weights_path`` (checked against ``m``, as
+    ``Tracker`` checks a weights file), else its pretrained or shipped ones."""
     if weights_path:
-        return weights.load(weights_path)[1]
+        path = weights.resolve(weights_path)
+        if hasattr(m, "pretrained_params") and weights.is_foreign_npz(path):
+            try:                                     # the matcher's own converted file
+                return m.pretrained_params(path)
+            except ValueError as e:
+                raise InputError(f"matcher_weights: {e}") from None
+        meta, params, _ = weights.load(path)
+        if meta.get("matcher") not in (None, m.name):
+            raise InputError(f"matcher_weights {weights_path} is for matcher {meta['matcher']!r}, "
+                             f"not {m.name!r}")
+        if params is None:
+            raise InputError(f"matcher_weights {weights_path} holds no matcher parameters "
+                             "(a policy-only file?)")
+        weights.check_like(path, m.export_params(m.init_params(jax.random.PRNGKey(0))), params, "matcher")
+        return params
     if hasattr(m, "pretrained_params"):
         return m.pretrained_params()
     w = Path(__file__).resolve().parent / "weights" / f"{m.name}.npz"
@@ -280,6 +296,12 @@ def load_canvases(cfg, data_root: str, progress: bool = True, mesh=None) -> List
         c = letterbox(datasets.load_sequence(Path(data_root) / name), tuple(cfg.canvas))
         seqs.append(Canvas(c.name, parallel.replicate(jnp.asarray(c.frames), mesh), c.gt))
     return seqs
+
+
+def host_rng(seed: int, step: int) -> np.random.RandomState:
+    """The host random stream (sequences, starts, lengths, drift) of a run of ``seed``
+    started at update ``step``; any seed in [0, 2**32) (the value is reduced mod 2**32)."""
+    return np.random.RandomState((int(seed) * 100003 + int(step)) % 2 ** 32)
 
 
 def _save_host_rng(work: Path, step: int, rs: np.random.RandomState, keep=()) -> None:
@@ -425,7 +447,7 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     gts = {c.name: jnp.asarray(c.gt) for c in seqs}
     # the host stream (sequences, starts, lengths, drift) is checkpointed beside the state,
     # so a resumed run draws what the uninterrupted one would have
-    rs = np.random.RandomState(cfg.seed * 100003 + int(ts.step))
+    rs = host_rng(cfg.seed, int(ts.step))
     if mgr.latest_step() is not None:
         if not _restore_host_rng(work, int(mgr.latest_step()), rs):
             print("warning: no host random state saved with this checkpoint; the resumed run "

@@ -195,6 +195,15 @@ def test_extended_policy_features_and_net():
     a = policy.scores(p, maps, net, extra=f)
     b = policy.scores(p, maps, net, extra=f.at[:, 0].set(0.0))
     assert a.shape == (4,) and not np.allclose(a[0], b[0])
+    # n_extra 1 and 2 read the first columns of the three (the flag, then the age)
+    for k in (1, 2):
+        net = policy.PolicyNet(n_extra=k)
+        p = policy.init_policy(jax.random.PRNGKey(0), net)
+        assert p["Dense_0"]["kernel"].shape == (5 * 5 * 8 + k, 128)
+        a = policy.scores(p, maps, net, extra=f)
+        assert a.shape == (4,)
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(policy.scores(p, maps, net, extra=f.at[:, k:].set(7.0))))
+        assert not np.allclose(a[0], policy.scores(p, maps, net, extra=f.at[:, k - 1].set(7.0))[0])
 
 
 def test_rich_features_compare_each_template_with_the_pool():
@@ -356,8 +365,9 @@ def test_frame_iou_replay_keeps_past_decisions_in_every_step():
                                      capacity_failure=8)
     good = _one_decision_rollout(True)._replace(template_ious=jnp.array([[[0.1, 0.8, 0.3, 0.2]]]))
     flat = _one_decision_rollout(True)._replace(template_ious=jnp.full((1, 1, 4), 0.5))
-    ts, _ = reinforce.update_frame_iou(ts0, good, opt, dropout=False, replay_samples=4)
+    ts, m = reinforce.update_frame_iou(ts0, good, opt, dropout=False, replay_samples=4)
     assert int(ts.replay.success.size) == 1 and int(ts.replay.failure.size) == 0
+    assert int(m["decisions"]) == 1        # the draw precedes the store: nothing past yet
     np.testing.assert_allclose(np.asarray(ts.replay.success.tiou[0]), [0.1, 0.8, 0.3, 0.2])
     ts, _ = reinforce.update_frame_iou(ts, good, opt, dropout=False, replay_samples=4, store=False)
     assert int(ts.replay.success.size) == 1            # not stored twice

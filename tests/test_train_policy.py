@@ -8,6 +8,7 @@ import pytest
 from rdt_jax import synthetic, train_policy, weights
 
 ROOT = Path(__file__).resolve().parents[1]
+WEIGHTS = ROOT / "rdt_jax" / "weights"
 sys.path.insert(0, str(ROOT / "experiments"))
 from common import load_config  # noqa: E402
 from conftest import synthetic_sequences  # noqa: E402
@@ -30,8 +31,17 @@ def test_default_and_paper_configs_hold_the_papers_numbers():
 def test_a_learned_matcher_without_weights_is_refused_before_anything_is_written(tmp_path):
     from rdt_jax.errors import InputError
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["matcher=ycnn"])
+    data = str(_synthetic_data(tmp_path))
     with pytest.raises(InputError, match="matcher ycnn has no trained weights: give matcher_weights=FILE"):
-        train_policy.train(cfg, str(tmp_path / "run"), str(_synthetic_data(tmp_path)), progress=False)
+        train_policy.train(cfg, str(tmp_path / "run"), data, progress=False)
+    # another matcher's file, a policy-only file: refused as Tracker refuses them, not
+    # failing inside the first rollout
+    for name, file, msg in (("xcorr", "xcorr_nano.npz", "is for matcher 'xcorr_nano', not 'xcorr'"),
+                            ("xcorr_nano", "policy_xcorr_nano.npz", "holds no matcher parameters")):
+        cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"),
+                          [f"matcher={name}", f"matcher_weights={WEIGHTS / file}"])
+        with pytest.raises(InputError, match=msg):
+            train_policy.train(cfg, str(tmp_path / "run"), data, progress=False)
     assert not (tmp_path / "run").exists()
 
 
@@ -279,3 +289,15 @@ def test_a_second_ctrl_c_abandons_the_rollout_but_not_an_update(tmp_path, monkey
     seqs = [[json.loads(ln)["seq"] for ln in (tmp_path / d / "log.jsonl").read_text().splitlines()]
             for d in ("rollout", "one")]
     assert seqs[0] == seqs[1]
+
+
+def test_host_rng_takes_every_allowed_seed_and_differs_by_seed_and_step():
+    """Seeds up to 2**32 - 1 pass ``check_config``; the host stream takes all of them (a
+    seed times 100003 past 2**32 used to fail once the run had started)."""
+    rs = train_policy.host_rng(2 ** 32 - 1, 7)
+    assert 0 <= rs.randint(10) < 10
+    draw = lambda seed, step: train_policy.host_rng(seed, step).randint(1 << 30, size=4).tolist()
+    assert draw(0, 3) == draw(0, 3)
+    assert draw(0, 3) != draw(0, 4) and draw(0, 3) != draw(1, 3)
+    # the stream of the seeds runs used before is unchanged
+    assert draw(2, 5) == np.random.RandomState(2 * 100003 + 5).randint(1 << 30, size=4).tolist()
