@@ -113,10 +113,19 @@ def _fmt_box(b) -> str:
     return "(" + ", ".join(f"{float(v):g}" for v in b) + ")"
 
 
+MIN_BOX_SIDE = 1e-3     # a given box's smallest side: 0.001 px, the boxes file's last decimal
+
+
 def check_box(box, image_hw) -> np.ndarray:
     """Validate an ``(x, y, w, h)`` box: 4 finite numbers, positive size, overlapping the image."""
     if box is None:
         raise InputError("box must be 4 numbers (x, y, w, h), got None")
+    if isinstance(box, np.ma.MaskedArray) and np.ma.is_masked(box):
+        raise InputError(f"box has masked (missing) values: {np.ma.getdata(box).tolist()} "
+                         f"with mask {np.ma.getmaskarray(box).tolist()}")
+    if getattr(box, "dtype", None) == np.bool_ or (
+            isinstance(box, (list, tuple)) and any(isinstance(v, (bool, np.bool_)) for v in box)):
+        raise InputError(f"box must be 4 numbers (x, y, w, h), got booleans: {box!r}")
     try:
         b = np.asarray(box, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
@@ -128,6 +137,9 @@ def check_box(box, image_hw) -> np.ndarray:
     x, y, w, h = b
     if w <= 0 or h <= 0:
         raise InputError(f"box must have positive width and height, got w={w:g}, h={h:g}")
+    if w < MIN_BOX_SIDE or h < MIN_BOX_SIDE:    # boxes files keep 3 decimals
+        raise InputError(f"box width and height must be at least {MIN_BOX_SIDE:g} px, got "
+                         f"w={w:g}, h={h:g}")
     hh, ww = image_hw
     if x >= ww or y >= hh or x + w <= 0 or y + h <= 0:
         raise InputError(f"box {_fmt_box(b)} lies outside the {ww}x{hh} image")
@@ -308,6 +320,8 @@ class Tracker(_Frames):
                  config: Optional[TrackerConfig] = None, weights: Optional[str] = None,
                  color: str = "rgb", seed: int = 0, params: Optional[tracker.Params] = None,
                  policy_weights: Optional[str] = None, **overrides):
+        if config is not None and not isinstance(config, TrackerConfig):
+            raise InputError(f"config must be a TrackerConfig, got {type(config).__name__}")
         cfg = config or TrackerConfig()
         if variant is not None:
             overrides["variant"] = variant
@@ -334,6 +348,10 @@ class Tracker(_Frames):
         self._rng, k_m, k_p = jax.random.split(rng, 3)
         self.policy_net = policy.PolicyNet()   # _load_params replaces it from the policy file
         self.params = params or self._load_params(weights, k_m, k_p, policy_weights)
+        if not cfg.keep_initial and cfg.variant == "rdt" and self.policy_net.n_extra:
+            raise InputError(f"this policy reads slot 0 as the initial template (n_extra="
+                             f"{self.policy_net.n_extra}), which keep_initial=False lets the pool "
+                             "discard")
         self.state: Optional[tracker.TrackerState] = None
         self.info: Optional[tracker.StepInfo] = None
 
@@ -475,7 +493,13 @@ class Tracker(_Frames):
         if self.config.variant == "oracle":
             if gt_box is None:
                 raise InputError("variant 'oracle' picks templates by ground truth: pass gt_box")
-            gt = jnp.asarray(np.nan_to_num(np.asarray(gt_box, np.float32)))
+            try:
+                g = np.asarray(gt_box, np.float32).reshape(-1)
+            except (TypeError, ValueError):
+                raise InputError(f"gt_box must be 4 numbers (x, y, w, h), got {gt_box!r}") from None
+            if g.shape != (4,):
+                raise InputError(f"gt_box must be 4 numbers (x, y, w, h), got {g.size} values")
+            gt = jnp.asarray(np.nan_to_num(g))      # NaN: a frame without ground truth
         self.state, box, self.info = tracker.step(self.params, self.state, self._on_device(img),
                                                   self.matcher, self.config, gt, self.policy_net)
         jax.block_until_ready((self.state, self.info))   # before the frame's memory is reused
@@ -637,9 +661,10 @@ class MultiTracker(_Frames):
         t = self.tracker
         self.state, self.info, self._ids, self._size, self._next_id = None, None, [], None, 0
         img = as_rgb_uint8(image, t.color)
-        if isinstance(boxes, (str, bytes, dict)) or np.ndim(boxes) == 0:
+        if isinstance(boxes, (str, bytes, dict)) or not hasattr(boxes, "__iter__") \
+                or (isinstance(boxes, np.ndarray) and boxes.ndim == 0):
             raise InputError(f"boxes must be a list of (x, y, w, h) boxes, got {boxes!r}")
-        rows = list(boxes)
+        rows = list(boxes)          # rows of unequal lengths: check_box names the target
         if not rows:
             raise InputError("boxes is empty: give at least one (x, y, w, h) box")
         if all(np.ndim(r) == 0 for r in rows):
@@ -693,7 +718,10 @@ class MultiTracker(_Frames):
             return None
         if gt_boxes is None:
             raise InputError("variant 'oracle' picks templates by ground truth: pass gt_boxes")
-        g = np.nan_to_num(np.asarray(gt_boxes, np.float32))
+        try:
+            g = np.nan_to_num(np.asarray(gt_boxes, np.float32))
+        except (TypeError, ValueError):
+            raise InputError(f"gt_boxes must be ({len(self)}, 4) numbers, got {gt_boxes!r}") from None
         if g.shape != (len(self), 4):
             raise InputError(f"gt_boxes must be ({len(self)}, 4), got shape {g.shape}")
         return jnp.asarray(g)

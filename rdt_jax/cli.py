@@ -715,6 +715,19 @@ def _exit_interrupted() -> None:
     os._exit(130)
 
 
+def _check_backend() -> None:
+    """JAX's devices, or one line on why there are none (``JAX_PLATFORMS=cuda`` on a
+    machine without CUDA fails deep inside JAX, with an empty AssertionError)."""
+    import jax
+    try:
+        jax.devices()
+    except Exception as e:          # noqa: BLE001 (JAX raises several kinds here)
+        asked = os.environ.get("JAX_PLATFORMS")
+        why = f"{type(e).__name__}: {e}".strip(": ") if str(e) else type(e).__name__
+        where = f" for JAX_PLATFORMS={asked} (unset it to run on the CPU)" if asked else ""
+        raise CLIError(f"JAX cannot start a device{where}; {why.splitlines()[0]}") from None
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     as_program = argv is None       # the `rdt` command, not a call from Python
     ap = build_parser()
@@ -736,6 +749,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         try:
             with interrupts.deferred(), warnings.catch_warnings():   # Ctrl-C acted on between frames
                 _quiet_random_weights()
+                _check_backend()
                 code = args.func(args)
             if code == 130 and as_program:   # interrupted, what finished written
                 _exit_interrupted()

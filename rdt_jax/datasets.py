@@ -19,6 +19,7 @@ Conventions
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import re
@@ -150,6 +151,19 @@ def _to_rgb8(img: np.ndarray) -> np.ndarray:
     return swap_red_blue(img)
 
 
+@contextlib.contextmanager
+def quiet_opencv():
+    """OpenCV's own log lines off (its ``[ERROR:...]`` lines for a file it cannot decode):
+    the caller reports the failure itself, in one line."""
+    log = cv2.utils.logging
+    level = log.getLogLevel()
+    log.setLogLevel(log.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        log.setLogLevel(level)
+
+
 def read_frame(path: PathLike) -> np.ndarray:
     """Decode one image file to uint8 RGB ``(H, W, 3)``.
 
@@ -174,7 +188,11 @@ def read_frame(path: PathLike) -> np.ndarray:
             raise FrameError(path, "truncated or corrupt JPEG (no end-of-image marker after the last scan)")
     elif path.suffix.lower() in (".jpg", ".jpeg") and data.size < 4:
         raise FrameError(path, "corrupt JPEG (too short)")
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    try:
+        with quiet_opencv():
+            img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:          # e.g. a header claiming more pixels than OpenCV allows
+        raise FrameError(path, f"cannot decode image (OpenCV: {getattr(e, 'err', '') or e})") from None
     if img is None or img.size == 0:
         raise FrameError(path, "cannot decode image")
     return _to_rgb8(img)
@@ -746,10 +764,11 @@ class VideoSequence(_FirstFrameSize):
         self._last: Optional[tuple[int, np.ndarray]] = None
         self._len: Optional[int] = None
         self._size: Optional[tuple[int, int]] = None
-        cap = cv2.VideoCapture(str(self.path))
-        ok = cap.isOpened()
-        first = cap.read()[0] if ok else False
-        cap.release()
+        with quiet_opencv():
+            cap = cv2.VideoCapture(str(self.path))
+            ok = cap.isOpened()
+            first = cap.read()[0] if ok else False
+            cap.release()
         if not ok:
             raise DatasetError(f"cannot open video {self.path}")
         if not first:

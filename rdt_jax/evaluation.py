@@ -65,12 +65,12 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
         try:
             img = seq.frame(i)
         except datasets.FrameError as e:
-            warnings.warn(f"{seq.name}: frame {i}: {e}; keeping the last box")
+            warnings.warn(f"{seq.name}: frame {i + 1}: {e}; keeping the last box")
             bad.append(i)
             boxes[i - start] = last
             continue
         except IndexError:  # a video shorter than its header says (truncated file)
-            warnings.warn(f"{seq.name}: the stream ends at frame {i}, not {n}; stopping there")
+            warnings.warn(f"{seq.name}: the stream ends after frame {i}, not {n}; stopping there")
             boxes = boxes[: i - start]
             break
         t0 = time.perf_counter()
@@ -137,13 +137,13 @@ def run_targets(tracker, seq, boxes: np.ndarray, starts: Sequence[int],
             late = [k for k in pending if starts[k] <= i and (ends[k] is None or ends[k] > i)]
             note = (f"; target(s) {', '.join(str(k + 1) for k in late)} start on the next frame"
                     if late and i < n - 1 else "")
-            warnings.warn(f"{seq.name}: frame {i}: {e}; keeping the last box{note}")
+            warnings.warn(f"{seq.name}: frame {i + 1}: {e}; keeping the last box{note}")
             bad.append(i)
             if last is not None:
                 out[i, columns] = last
             continue
         except IndexError:
-            warnings.warn(f"{seq.name}: the stream ends at frame {i}, not {n}; stopping there")
+            warnings.warn(f"{seq.name}: the stream ends after frame {i}, not {n}; stopping there")
             out = out[:i]
             break
         if columns:

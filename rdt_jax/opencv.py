@@ -56,6 +56,18 @@ DEFAULT_PEAK_THRESHOLDS = {"nanotrack": 0.963, "ncc": 0.72, "xcorr": 0.146, "xco
 GENERIC_PEAK_THRESHOLD = 0.5      # other matchers (ycnn, plug-ins): not calibrated
 
 
+def _threshold(name: str, v) -> float:
+    import math
+    from rdt_jax.errors import InputError
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {v!r}") from None
+    if isinstance(v, bool) or math.isnan(f):
+        raise InputError(f"{name} must be a number, got {v!r}")
+    return f
+
+
 def default_peak_threshold(matcher: str) -> float:
     """The peak below which ``TrackerRDT`` calls ``matcher``'s target lost by default."""
     return float(DEFAULT_PEAK_THRESHOLDS.get(matcher, GENERIC_PEAK_THRESHOLD))
@@ -91,9 +103,10 @@ class TrackerRDT:
             self.tracker = Tracker.from_pretrained(matcher=matcher, variant=variant,
                                                    color=color, **kw)
         name = self.tracker.matcher.name
-        self.peak_threshold = (float(peak_threshold) if peak_threshold is not None
+        self.peak_threshold = (_threshold("peak_threshold", peak_threshold) if peak_threshold is not None
                                else default_peak_threshold(name))
-        self.score_threshold = None if score_threshold is None else float(score_threshold)
+        self.score_threshold = None if score_threshold is None else _threshold("score_threshold",
+                                                                              score_threshold)
         self.uses_policy = (self.score_threshold is not None
                             and self.tracker.config.variant == "rdt"
                             and self.tracker.params.policy is not None

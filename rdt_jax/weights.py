@@ -79,6 +79,8 @@ def resolve(path) -> Path:
     file name (``policy_ncc.npz``) or by its place in the source tree
     (``rdt_jax/weights/policy_ncc.npz``, as the README writes it), so that those names work
     from an installed package and from any folder."""
+    if not isinstance(path, (str, Path)) or not str(path):
+        raise InputError(f"weights must be a file path, got {path!r}")
     p = Path(path)
     if p.exists() or p.is_absolute():
         return p
@@ -89,6 +91,8 @@ def resolve(path) -> Path:
 
 
 def not_found(path) -> InputError:
+    if Path(path).is_dir():
+        return InputError(f"weights {path} is a folder, not a weights file (.npz)")
     names = ", ".join(sorted(f.name for f in SHIPPED_DIR.glob("*.npz")))
     return InputError(f"weights file not found: {path} (shipped weights go by file name: {names})")
 

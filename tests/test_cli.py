@@ -608,3 +608,20 @@ def test_eval_warns_before_replacing_another_trackers_results(seqdir, tmp_path):
     assert json.loads((out / "single" / "summary.json").read_text())["config"]["scale_lr"] == 0.5
     r = run_in(*base, "--variant", "single", "--name", "single")           # named: the other hint
     assert "another --name keeps both" in r.stderr
+
+
+def test_a_backend_jax_cannot_start_is_one_line(seqdir, tmp_path, monkeypatch):
+    """``JAX_PLATFORMS=cuda`` on a machine without CUDA: JAX fails with an empty
+    AssertionError deep inside; ``rdt`` says which setting in one line, exit 2."""
+    import jax
+    from rdt_jax import cli
+
+    def no_backend(*a, **k):
+        raise AssertionError()
+    monkeypatch.setattr(jax, "devices", no_backend)
+    monkeypatch.setenv("JAX_PLATFORMS", "cuda")
+    r = call_main(cli.main, ["rdt", "track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--matcher", "ncc"])
+    assert r.returncode == 2 and not (tmp_path / "b.txt").exists()
+    assert r.stderr.strip().splitlines() == [
+        "rdt: error: JAX cannot start a device for JAX_PLATFORMS=cuda (unset it to run on the CPU); "
+        "AssertionError"]

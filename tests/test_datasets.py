@@ -327,6 +327,24 @@ def test_corrupt_and_truncated_jpeg_raise_frame_error(tmp_path):
         s.frame(0)
 
 
+def test_an_image_header_past_opencvs_pixel_limit_is_a_frame_error(tmp_path):
+    """A PNG whose header claims 60000x60000 pixels: OpenCV refuses it with ``cv2.error``,
+    which must reach the caller as the ``FrameError`` of that file (a warning in ``rdt``)."""
+    import struct
+    import zlib
+    ok, png = cv2.imencode(".png", np.zeros((8, 8, 3), np.uint8))
+    png = bytearray(png.tobytes())
+    ihdr = bytearray(png[12:29])                   # b"IHDR" + 13 bytes of data
+    ihdr[4:12] = struct.pack(">II", 60000, 60000)
+    png[12:29] = ihdr
+    png[29:33] = struct.pack(">I", zlib.crc32(bytes(ihdr)))
+    f = tmp_path / "huge.png"
+    f.write_bytes(bytes(png))
+    with pytest.raises(D.FrameError, match="huge.png") as e:
+        D.read_frame(f)
+    assert "cannot decode image" in str(e.value)
+
+
 def test_sequence_interface(tmp_path):
     s = D.load_otb(otb(tmp_path, n=4))
     assert s.size == (W, H)

@@ -171,7 +171,7 @@ def test_cli_bad_frames_and_annotation_lines(cli):
     warned = [ln for ln in r.stderr.splitlines() if ln.startswith("rdt: warning: ") and "keeping the last box" in ln]
     assert len(warned) == len(BAD_FRAMES), r.stderr
     for i in BAD_FRAMES:
-        assert any(f"frame {i}:" in ln for ln in warned), (i, warned)
+        assert any(f"frame {i + 1}:" in ln for ln in warned), (i, warned)        # counted from 1
         np.testing.assert_array_equal(boxes[i], boxes[i - 1])  # the last box is kept
     assert "AUC" in r.stdout
 
@@ -429,6 +429,11 @@ def test_wrong_images_on_update_are_input_errors(img, msg):
     ({"x": 1}, "4 numbers"),
     ((W, 0, 10, 10), "outside"),
     ((-10, 0, 10, 10), "outside"),
+    ([True, True, True, True], "booleans"),
+    (np.ones(4, bool), "booleans"),
+    (np.ma.masked_array([30, 20, 22, 22], [0, 1, 0, 0]), "masked"),
+    ((30, 20, 1e-4, 22), "at least 0.001 px"),          # the boxes file would read 0.000
+    ((30, 20, 22, 1e-46), "positive width and height|at least 0.001 px"),
 ])
 def test_box_types(box, expect):
     t = Tracker(matcher="ncc", variant="ml")
@@ -458,3 +463,34 @@ def test_decodable_files_named_jpg(tmp_path, kind):
     data = enc.tobytes() + (b"SEFT trailer " * 20 if kind == "jpeg_with_trailer" else b"")
     (tmp_path / "0001.jpg").write_bytes(data)
     assert datasets.read_frame(tmp_path / "0001.jpg").shape == (H, W, 3)
+
+
+def test_api_arguments_that_are_not_what_they_should_be_are_input_errors(tmp_path):
+    """Each a one-line ``InputError``, not an error from numpy, pathlib or PIL."""
+    from PIL import Image
+    from rdt_jax import MultiTracker, TrackerRDT
+    from rdt_jax.integrations.got10k import RDTTracker
+    img = frame_img(1)
+    mt = MultiTracker(matcher="ncc", variant="single")
+    with pytest.raises(InputError, match="target 1: box must be 4 numbers"):
+        mt.init(img, [[30, 20, 22, 22], [1, 2, 3]])             # rows of unequal lengths
+    oracle = Tracker(matcher="ncc", variant="oracle")
+    oracle.init(img, (30, 20, 22, 22))
+    for gt, msg in (("abc", "gt_box must be 4 numbers"), ([1, 2, 3], "got 3 values")):
+        with pytest.raises(InputError, match=msg):
+            oracle.update(img, gt_box=gt)
+    with pytest.raises(InputError, match="config must be a TrackerConfig, got str"):
+        Tracker(matcher="ncc", config="x")
+    with pytest.raises(InputError, match="weights must be a file path, got None"):
+        Tracker.from_weights(None)
+    with pytest.raises(InputError, match="is a folder, not a weights file"):
+        Tracker.from_weights(str(tmp_path))
+    with pytest.raises(InputError, match="peak_threshold must be a number, got 'x'"):
+        TrackerRDT.create(matcher="ncc", peak_threshold="x")
+    g = RDTTracker(matcher="ncc", variant="single")
+    pil = Image.fromarray(img)
+    for box in ({"x": 1}, "abc"):
+        with pytest.raises(InputError, match="box must be 4 numbers"):
+            g.init(pil, box)
+    with pytest.raises(InputError, match="cannot convert a PIL image of mode La to RGB"):
+        g.init(pil.convert("La"), (30, 20, 22, 22))

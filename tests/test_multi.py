@@ -261,7 +261,7 @@ def test_run_targets_starts_each_target_on_its_own_frame(seq, frames):
     np.testing.assert_array_equal(res.boxes[:, 2], Tracker(**CFG).track(frames, boxes[2]))
     np.testing.assert_array_equal(res.boxes[5:, 1], Tracker(**CFG).track(frames[5:], boxes[1]))
     assert len(res.times) == len(frames) - 1
-    with pytest.warns(UserWarning, match=r"frame 3: .*target\(s\) 2 start on the next frame"):
+    with pytest.warns(UserWarning, match=r"frame 4: .*target\(s\) 2 start on the next frame"):
         res = evaluation.run_targets(MultiTracker(**CFG), Holey(), boxes[:2], [0, 3])
     assert res.bad_frames == [3] and (res.boxes[:4, 1] == 0).all()
     np.testing.assert_array_equal(res.boxes[3, 0], res.boxes[2, 0])      # the last box kept
@@ -321,7 +321,7 @@ def test_run_targets_stops_each_target_after_its_end_frame(seq, frames):
     said = [str(w.message) for w in rec]
     assert any("target 2 never started (no readable frame among its frames 3-4, counted from 1)" in w
                for w in said), said
-    assert not any("start on the next frame" in w for w in said if "frame 3:" in w), said  # its last frame
+    assert not any("start on the next frame" in w for w in said if "frame 4:" in w), said  # its last frame
     assert (res.boxes[:, 1] == 0).all()
 
     class Counting(Holey):                 # every frame readable; counts the reads

@@ -554,6 +554,10 @@ def test_options_that_use_the_initial_template_need_keep_initial():
     TrackerConfig(keep_initial=False)                       # the paper's rules need no anchor
     with pytest.raises(InputError, match="reference head"):
         Tracker(matcher="xcorr_nano", variant="ml", keep_initial=False)   # shipped: ref_quality
+    # the shipped ncc policy reads the is-initial flag and the agreement with slot 0
+    with pytest.raises(InputError, match=r"policy reads slot 0 as the initial template \(n_extra=3\)"):
+        Tracker.from_pretrained(matcher="ncc", variant="rdt", keep_initial=False)
+    Tracker.from_pretrained(matcher="ncc", variant="ml", keep_initial=False)      # no policy read
 
 
 def test_a_map_that_says_nothing_moves_nothing():

@@ -31,6 +31,7 @@ except ImportError as e:  # pragma: no cover - exercised only without got10k
         f"(import failed: {e})") from e
 
 from rdt_jax.api import Tracker
+from rdt_jax.errors import InputError
 
 __all__ = ["RDTTracker"]
 
@@ -51,7 +52,10 @@ def _to_array(image) -> np.ndarray:
             a = np.clip(a, 0, 65535).astype(np.uint16)
         return a
     if mode is not None and mode not in ("RGB", "L"):
-        image = image.convert("RGB")
+        try:
+            image = image.convert("RGB")
+        except ValueError as e:
+            raise InputError(f"cannot convert a PIL image of mode {mode} to RGB ({e})") from None
     return np.asarray(image)
 
 
@@ -62,7 +66,7 @@ class RDTTracker(_Got10kTracker):
       name: the tracker name (result folder) the toolkit records under.
       matcher, variant: as for ``Tracker.from_pretrained`` (None: the best shipped ones), or
         with ``weights`` as for ``Tracker.from_weights`` (None: the file's matcher; ``rdt``
-        for a file holding a policy, else ``ml``).
+        for a file holding a policy, else ``api.default_variant``'s).
       **kw: passed to ``Tracker`` (``weights``, ``seed``, ``TrackerConfig`` fields).
     """
 
@@ -78,7 +82,7 @@ class RDTTracker(_Got10kTracker):
 
     def init(self, image, box):
         img = _to_array(image)
-        self.tracker.init(img, np.asarray(box, np.float64))
+        self.tracker.init(img, box)              # check_box: one InputError for a bad box
         if img.shape not in self._warm:           # compile now, not in a timed update
             self.tracker.warm_up(img)
             self._warm.add(img.shape)
