@@ -95,15 +95,20 @@ policy-bank: $(STAMP)
 	$(PY) experiments/policy_bank.py collect --workdir runs/bank-$(BMATCHER) --rollouts $(ROLLOUTS) matcher=$(BMATCHER) $(BANK_ARGS)
 	$(PY) experiments/policy_bank.py fit --bank runs/bank-$(BMATCHER) --out runs/bank-$(BMATCHER)/policy_$(BMATCHER).npz matcher=$(BMATCHER) $(BANK_ARGS) $(FIT_ARGS)
 
-## make internal-comparison [MATCHER=ncc] [POLICY=file.npz]: rdt / ml / rand / single / oracle
-## on validation (rdt uses the shipped policy of the matcher unless POLICY is given)
+## make internal-comparison [MATCHER=ncc] [POLICY=file.npz] [SEQUENCES="Couple Girl"] [DATA=root]:
+## rdt / ml / rand / single / oracle on validation (rdt uses the shipped policy of the matcher
+## unless POLICY is given; SEQUENCES: a few of them, for a first look)
 POLICY ?=
+SEQUENCES ?=
+COMPARE_ARGS = $(if $(POLICY),--policy-weights $(POLICY)) $(if $(SEQUENCES),--sequences $(SEQUENCES)) \
+  $(if $(filter command line environment,$(origin DATA)),--data "$(DATA)")
 internal-comparison: $(STAMP)
-	$(PY) experiments/internal_comparison.py --matcher $(PMATCHER) $(if $(POLICY),--policy-weights $(POLICY))
+	$(PY) experiments/internal_comparison.py --matcher $(PMATCHER) $(COMPARE_ARGS)
 
-## make ablation-interval [MATCHER=ncc] [POLICY=file.npz]: the paper's Table 4 (K = 20, 50, 100, 300)
+## make ablation-interval [MATCHER=ncc] [POLICY=file.npz] [SEQUENCES=...] [DATA=root]: the
+## paper's Table 4 (K = 20, 50, 100, 300)
 ablation-interval: $(STAMP)
-	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag K$$k $(if $(POLICY),--policy-weights $(POLICY)) || exit 1; done
+	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag K$$k $(COMPARE_ARGS) || exit 1; done
 
 ## make policy-seeds [MATCHER=xcorr_nano SEEDS="0 1 2 3 4" EPISODES=80 SEED_ARGS="key=value ..." SEED_TAG=T]:
 ## the shipped policies' recipe once per seed (runs/policy-M[-T]-seedS; resumable: rerun to go
@@ -143,7 +148,7 @@ vot-test: $(VOT_STAMP)
 	    echo "vot-test: FAILED (log: $(VOT_VENV)/vot-test.log)"; exit 1; fi; \
 	  echo "vot-test: OK (log: $(VOT_VENV)/vot-test.log)"
 
-## make train-matching [MATCHER=xcorr|ycnn] [TRAIN_ARGS='--config.max_minutes=30']
+## make train-matching [MATCHER=xcorr|ycnn|xcorr_nano] [TRAIN_ARGS='--config.max_minutes=30']
 ##                      [MATCHING_CONFIG=experiments/configs/matching.py]: train the
 ## matching network; resumes from the latest checkpoint in runs/matching-$(MATCHER)/
 .PHONY: export-matching
@@ -153,7 +158,7 @@ MATCHING_CONFIG ?= experiments/configs/matching.py
 train-matching: $(STAMP)
 	$(PY) experiments/train_matching.py --config=$(MATCHING_CONFIG) --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) $(TRAIN_ARGS)
 
-## make export-matching [MATCHER=xcorr|ycnn] [FORCE=1]: weights of the latest checkpoint to
+## make export-matching [MATCHER=xcorr|ycnn|xcorr_nano] [FORCE=1]: weights of the latest checkpoint to
 ## runs/matching-$(MATCHER)/$(MATCHER)_last.npz, and the best-validation weights to
 ## rdt_jax/weights/$(MATCHER).npz if they beat NCC on the validation sequences
 export-matching: $(STAMP)

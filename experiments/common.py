@@ -26,13 +26,22 @@ DEFAULT_DATA = _default_data()
 def one_line_errors(fn):
     """Decorate a script's ``main``: an ``InputError`` (a bad file or option), a
     ``DatasetError`` (missing or unreadable data) or an ``OSError`` (a folder that cannot be
-    written) prints one ``error:`` line and returns exit status 2 instead of a traceback."""
+    written) prints one ``error:`` line and returns exit status 2 instead of a traceback; a
+    Ctrl-C the script does not handle itself (during the imports, say) prints
+    ``interrupted`` and returns 130."""
     @functools.wraps(fn)
     def run(*args, **kwargs):
-        from rdt_jax.datasets import DatasetError
-        from rdt_jax.errors import InputError
+        try:
+            from rdt_jax.datasets import DatasetError
+            from rdt_jax.errors import InputError
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return 130
         try:
             return fn(*args, **kwargs)
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return 130
         except (InputError, DatasetError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

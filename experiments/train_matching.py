@@ -75,20 +75,42 @@ def main(argv):
     return 130 if res["stopped"] in ("SIGINT", "SIGTERM") else 0
 
 
+def _override_error(e: BaseException) -> str:
+    """One line for an override absl or ml_collections refused."""
+    while isinstance(e, AttributeError) and e.args and isinstance(e.args[0], KeyError):
+        e = e.args[0]                           # ml_collections wraps its KeyError
+    if isinstance(e, KeyError) and e.args:      # str() of a KeyError is its repr
+        lines = [ln.strip().strip("'\"") for ln in str(e.args[0]).splitlines() if ln.strip()]
+        key = lines[0] if lines else "?"
+        flag = next((a.split("=")[0] for a in sys.argv[1:]
+                     if a.startswith("--config.") and a.split("=")[0].endswith("." + key)), None)
+        return f"unknown key {key}" + (f" ({flag})" if flag else "") + "".join(f"; {ln}" for ln in lines[1:])
+    return "; ".join(ln.strip() for ln in str(e).splitlines()[:2] if ln.strip())
+
+
 def _run() -> None:
     """``app.run(main)``, with an override absl's parser turns into an exception (an unknown
-    key, a value of the wrong type) reported on one line, exit 2."""
+    key or flag, a value of the wrong type, a flag without its value) reported on one
+    line, exit 2, where absl prints its own two and exits 1."""
     started = []
 
     def go(argv):
         started.append(True)
         sys.exit(main(argv))
+    def parse(argv):            # absl's parser, with its errors ours
+        try:
+            return FLAGS(argv)
+        except flags.Error as e:
+            print(f"error: bad flag: {_override_error(e)}", file=sys.stderr)
+        except (AttributeError, KeyError, TypeError, ValueError) as e:
+            print(f"error: bad --config override: {_override_error(e)}", file=sys.stderr)
+        sys.exit(2)
     try:
-        app.run(go)
+        app.run(go, flags_parser=parse)
     except (AttributeError, KeyError, TypeError, ValueError) as e:
         if started:
             raise
-        print(f"error: bad --config override: {str(e).splitlines()[0]}", file=sys.stderr)
+        print(f"error: bad --config override: {_override_error(e)}", file=sys.stderr)
         sys.exit(2)
 
 

@@ -550,6 +550,17 @@ def check_config(cfg) -> None:
     need(float(cfg.learning_rate) > 0, f"learning_rate must be positive, got {cfg.learning_rate}")
     need(float(cfg.max_minutes) >= 0, f"max_minutes must be >= 0, got {cfg.max_minutes}")
     need(0 <= int(cfg.seed) < 2 ** 32, f"seed must be in [0, 2**32), got {cfg.seed}")
+    pairs = cfg.get("pairs") or {}
+    for k in sorted(pairs.keys()) if hasattr(pairs, "keys") else ():
+        if not k.startswith("p_"):
+            continue
+        v = pairs[k]
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (
+            v >= 0 if k in ("p_sequence", "p_still") else 0 <= v <= 1)   # weights; probabilities
+        need(ok, f"pairs.{k} must be " + ("a weight >= 0" if k in ("p_sequence", "p_still")
+                                          else "a probability in [0, 1]") + f", got {v!r}")
+    if hasattr(pairs, "keys") and "p_sequence" in pairs and "p_still" in pairs:
+        need(pairs["p_sequence"] + pairs["p_still"] > 0, "pairs.p_sequence + pairs.p_still must be > 0")
     unknown = [n for n in _settings_names(cfg) if n not in cfg.track_settings]
     need(not unknown, f"track_use names {', '.join(unknown)}, not in track_settings "
          f"({', '.join(cfg.track_settings.keys())})")
@@ -593,9 +604,16 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
     anything is written. SIGINT/SIGTERM are caught from the data loading to the exports: the
     first stops at the next step (or after the evaluation in progress), a second at once;
     a rerun of a run stopped after its last step does the final evaluation and exports.
+    One during the setup before that (the network's first compilation, a checkpoint's
+    restore) is acted on at the first step.
     """
+    with _Stop() as stopper:
+        return _train(cfg, workdir, hooks, max_steps, progress, stopper)
+
+
+def _train(cfg, workdir, hooks, max_steps, progress, stopper) -> dict:
+    """``train`` under ``stopper`` (entered before the setup)."""
     import orbax.checkpoint as ocp
-    from tqdm import tqdm
 
     check_config(cfg)
     # devices > 1 (0: all): each batch of pairs split over them, the state on every one
@@ -646,20 +664,18 @@ def train(cfg, workdir, hooks: Sequence[Callable[[int, Any], None]] = (),
         result["params"] = jax.tree_util.tree_map(np.asarray, state.params)
         mngr.close()
         return result
-    stopper = _Stop()
-    with stopper:
-        try:
-            return _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path,
-                               start, end, result, stopper, hooks, max_steps, progress)
-        except KeyboardInterrupt:      # a second signal, outside the steps
-            mngr.wait_until_finished()
-            step = mngr.latest_step() or start
-            mngr.close()
-            log.write(kind="info", step=step, time=time.time(), event="stop",
-                      reason=signal.Signals(stopper.signum or signal.SIGINT).name)
-            result.update(step=step, stopped=signal.Signals(stopper.signum or signal.SIGINT).name,
-                          params=None)
-            return result
+    try:
+        return _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path,
+                           start, end, result, stopper, hooks, max_steps, progress)
+    except KeyboardInterrupt:      # a second signal, outside the steps
+        mngr.wait_until_finished()
+        step = mngr.latest_step() or start
+        mngr.close()
+        log.write(kind="info", step=step, time=time.time(), event="stop",
+                  reason=signal.Signals(stopper.signum or signal.SIGINT).name)
+        result.update(step=step, stopped=signal.Signals(stopper.signum or signal.SIGINT).name,
+                      params=None)
+        return result
 
 
 def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path, start, end,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -403,7 +404,26 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     (``check_resume``), a training sequence that is not there or a checkpoint that does not
     fit is an ``InputError`` before anything is written. A first SIGINT/SIGTERM stops
     after the rollout in progress (checkpoint, weights, ``interrupted``); a second one
-    abandons the rollout at once, and the checkpoint is that of the last update."""
+    abandons the rollout at once, and the checkpoint is that of the last update. One
+    during the setup (loading, the first compilations) is acted on once the setup is done:
+    no rollout starts, and the run is written as it stands (a second one stops at once)."""
+    early = {"flag": False}
+
+    def on_signal(signum, frame):
+        if early["flag"]:
+            raise KeyboardInterrupt
+        early["flag"] = True
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _train(cfg, workdir, data_root, progress, early)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Dict:
     import orbax.checkpoint as ocp
     from tqdm import tqdm
 
@@ -480,7 +500,9 @@ def train(cfg, workdir: str, data_root: str, progress: bool = True) -> Dict:
     log = open(work / "log.jsonl", "a")
     bar = tqdm(total=cfg.episodes, initial=episodes, desc=f"policy/{m.name}", unit="ep",
                disable=not progress)
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = ({s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+           if threading.current_thread() is threading.main_thread() else {})
+    stop["flag"] = stop["flag"] or early["flag"]        # a signal during the setup
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             drawn = rs.get_state()          # restored if the rollout is abandoned

@@ -360,6 +360,17 @@ def test_bad_matching_settings_are_one_line_before_anything_is_written(tmp_path)
     with pytest.raises(InputError, match="validation sequences not found in .*: v1, v2$"):
         train_matching.train(cfg, tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
+    for key, value, msg in [("p_flip", 2.0, r"pairs.p_flip must be a probability in \[0, 1\], got 2.0"),
+                            ("p_negative", -0.1, "pairs.p_negative must be a probability"),
+                            ("p_still", -1.0, "pairs.p_still must be a weight >= 0")]:
+        cfg = _config("matching_smoke")
+        cfg.pairs[key] = value
+        with pytest.raises(InputError, match=msg):
+            train_matching.check_config(cfg)
+    cfg = _config("matching_smoke")
+    cfg.pairs.p_sequence, cfg.pairs.p_still = 0.0, 0.0
+    with pytest.raises(InputError, match="p_sequence \\+ pairs.p_still must be > 0"):
+        train_matching.check_config(cfg)
     (tmp_path / "file").write_text("")
     with pytest.raises(InputError, match="is a file"):
         train_matching.train(_config("matching_smoke"), tmp_path / "file", progress=False)
@@ -632,7 +643,10 @@ def test_train_step_and_predict_read_reference_templates():
 def test_script_reports_a_bad_override_on_one_line(tmp_path):
     import subprocess
     import sys
-    for flag, msg in [("--config.num_step=5", "bad --config override"),
+    for flag, msg in [("--config.num_step=5", "error: bad --config override: unknown key num_step "
+                                              "(--config.num_step); Did you mean"),
+                      ("--config.num_steps=abc", "error: bad flag: flag --config.num_steps=abc: invalid literal"),
+                      ("--config.num_steps", "error: bad flag: Missing value for flag --config.num_steps"),
                       ("--config.batch_size=0", "error: batch_size must be an integer >= 1")]:
         r = subprocess.run([sys.executable, str(REPO / "experiments/train_matching.py"),
                             f"--config={REPO / 'experiments/configs/matching_smoke.py'}",
@@ -640,6 +654,8 @@ def test_script_reports_a_bad_override_on_one_line(tmp_path):
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-1500:]
         assert [ln for ln in r.stderr.splitlines() if ln.startswith("error:")] and msg in r.stderr
+        if "bad " in msg:                      # absl's own parser errors: one line, not two, exit 2
+            assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 @pytest.mark.parametrize("matcher, kwargs, msg", [
@@ -688,3 +704,28 @@ def test_still_pairs_put_the_label_where_the_template_centre_lands(name):
         flips += flip
     assert len(errs) > 80 and flips > 30
     assert max(errs) < 0.5                        # frame pixels (a wrong sign is tens off)
+
+
+def test_a_signal_during_the_setup_is_caught_by_the_runs_handler(tmp_path, monkeypatch):
+    """SIGINT before the loop (while the network compiles) reaches the run's flag, which the
+    loop acts on at its first step, not a KeyboardInterrupt from inside JAX."""
+    import os
+    import signal
+    cfg = _config("matching_smoke")
+    check = train_matching.check_config
+    seen = {}
+
+    def check_then_signal(c):
+        check(c)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    def loop(*args):
+        stopper = next(a for a in args if isinstance(a, train_matching._Stop))
+        seen["flag"] = stopper.flag
+        return {"step": 0, "stopped": "SIGINT"}
+    monkeypatch.setattr(train_matching, "check_config", check_then_signal)
+    monkeypatch.setattr(train_matching, "_train_loop", loop)
+    before = signal.getsignal(signal.SIGINT)
+    train_matching.train(cfg, tmp_path / "run", progress=False)
+    assert seen == {"flag": True}
+    assert signal.getsignal(signal.SIGINT) is before

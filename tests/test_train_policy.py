@@ -301,3 +301,24 @@ def test_host_rng_takes_every_allowed_seed_and_differs_by_seed_and_step():
     assert draw(0, 3) != draw(0, 4) and draw(0, 3) != draw(1, 3)
     # the stream of the seeds runs used before is unchanged
     assert draw(2, 5) == np.random.RandomState(2 * 100003 + 5).randint(1 << 30, size=4).tolist()
+
+
+def test_a_signal_during_the_setup_stops_before_the_first_rollout(tmp_path, monkeypatch):
+    """Ctrl-C while the run loads and compiles (before its loop's handler) only sets the
+    flag: no KeyboardInterrupt from inside JAX, no rollout, the run written as it stands,
+    and the caller's handler back afterwards."""
+    import os
+    import signal
+    data = _synthetic_data(tmp_path)
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=2"])
+    check = train_policy.check_config
+
+    def check_then_signal(c):
+        check(c)
+        os.kill(os.getpid(), signal.SIGINT)        # arrives during the setup
+    monkeypatch.setattr(train_policy, "check_config", check_then_signal)
+    before = signal.getsignal(signal.SIGINT)
+    r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
+    assert r["interrupted"] and r["episodes"] == 0 and r["updates"] == 0
+    assert not (tmp_path / "run" / "log.jsonl").read_text().strip()        # no rollout
+    assert signal.getsignal(signal.SIGINT) is before
