@@ -469,7 +469,6 @@ def test_api_arguments_that_are_not_what_they_should_be_are_input_errors(tmp_pat
     """Each a one-line ``InputError``, not an error from numpy, pathlib or PIL."""
     from PIL import Image
     from rdt_jax import MultiTracker, TrackerRDT
-    from rdt_jax.integrations.got10k import RDTTracker
     img = frame_img(1)
     mt = MultiTracker(matcher="ncc", variant="single")
     with pytest.raises(InputError, match="target 1: box must be 4 numbers"):
@@ -487,6 +486,8 @@ def test_api_arguments_that_are_not_what_they_should_be_are_input_errors(tmp_pat
         Tracker.from_weights(str(tmp_path))
     with pytest.raises(InputError, match="peak_threshold must be a number, got 'x'"):
         TrackerRDT.create(matcher="ncc", peak_threshold="x")
+    pytest.importorskip("got10k.trackers", reason="got10k not installed: pip install got10k six")
+    from rdt_jax.integrations.got10k import RDTTracker
     g = RDTTracker(matcher="ncc", variant="single")
     pil = Image.fromarray(img)
     for box in ({"x": 1}, "abc"):
@@ -494,3 +495,6 @@ def test_api_arguments_that_are_not_what_they_should_be_are_input_errors(tmp_pat
             g.init(pil, box)
     with pytest.raises(InputError, match="cannot convert a PIL image of mode La to RGB"):
         g.init(pil.convert("La"), (30, 20, 22, 22))
+    for bad in (None, b"\xff\xd8"):
+        with pytest.raises(InputError, match="image must be a PIL image, a numpy array or an image"):
+            g.init(bad, (30, 20, 22, 22))

@@ -65,10 +65,13 @@ def test_per_frame_time_flat(run):
     """CPU time, not wall time: other jobs on a shared machine make wall time swing by 2x
     within a minute, while this process's CPU time per frame stays put."""
     t, wall = run["times"], run["walls"]
-    early = np.median(t[100:1100])
-    late = np.median(t[-1000:])
-    print(f"\nlong run: {N_FRAMES} frames in {run['total']:.1f} s; median frame CPU "
-          f"{1e3 * early:.2f} ms (frames 100-1100), {1e3 * late:.2f} ms (last 1000); wall "
+    # the 10th percentile of each block: the frames other processes left alone (when the
+    # test suite's other session shares the cores, a block's median swung by 1.5x), which a
+    # real slowdown (work that grows with the frames tracked) moves with the rest
+    early = np.percentile(t[100:1100], 10)
+    late = np.percentile(t[-1000:], 10)
+    print(f"\nlong run: {N_FRAMES} frames in {run['total']:.1f} s; frame CPU "
+          f"{1e3 * early:.2f} ms (frames 100-1100, 10th percentile), {1e3 * late:.2f} ms (last 1000); wall "
           f"{1e3 * np.median(wall[100:1100]):.2f} / {1e3 * np.median(wall[-1000:]):.2f} ms; "
           f"RSS {(run['rss']['end'] - run['rss']['start']) / 2**20:+.1f} MB; "
           f"compiled steps {run['caches']['end']}")

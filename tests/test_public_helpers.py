@@ -289,11 +289,19 @@ def test_check_drift_kind_rejects_naming_the_kinds(kind):
 
 
 def test_matcher_params_from_a_weights_file(tmp_path):
-    p = weights.save(tmp_path / "w.npz", "xcorr", {}, {"g": {"w": np.full((2, 3), 1.5)}})
-    m = types.SimpleNamespace(name="no_such", learned=True)
+    m = matchers.get("xcorr")
+    ref = m.export_params(m.init_params(jax.random.PRNGKey(3)))
+    p = weights.save(tmp_path / "w.npz", "xcorr", {}, ref)
     got = train_policy.matcher_params(m, str(p))
-    assert list(got) == ["g"] and got["g"]["w"].dtype == np.float32
-    np.testing.assert_array_equal(got["g"]["w"], np.full((2, 3), 1.5))
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(ref)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
+        assert a.dtype == np.float32 and a.shape == b.shape
+        np.testing.assert_array_equal(a, np.asarray(b, np.float32))
+    with pytest.raises(InputError, match="is for matcher 'xcorr', not 'ncc'"):
+        train_policy.matcher_params(matchers.get("ncc"), str(p))
+    bad = weights.save(tmp_path / "bad.npz", "xcorr", {}, {"g": {"w": np.full((2, 3), 1.5)}})
+    with pytest.raises(InputError, match="bad.npz"):                 # arrays of another net
+        train_policy.matcher_params(m, str(bad))
 
 
 def test_matcher_params_prefers_pretrained_then_shipped():

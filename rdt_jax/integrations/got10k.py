@@ -46,12 +46,15 @@ def _to_array(image) -> np.ndarray:
         from rdt_jax import datasets
         return datasets.read_frame(image)
     mode = getattr(image, "mode", None)
-    if mode is not None and (mode.startswith("I;16") or mode in ("I", "F")):
+    if mode is None:            # not a PIL image: None, bytes, a list ...
+        raise InputError(f"image must be a PIL image, a numpy array or an image file's path, "
+                         f"got {type(image).__name__}")
+    if mode.startswith("I;16") or mode in ("I", "F"):
         a = np.asarray(image)
         if mode == "I":         # 16-bit data (PNG, TIFF), whatever one frame's range
             a = np.clip(a, 0, 65535).astype(np.uint16)
         return a
-    if mode is not None and mode not in ("RGB", "L"):
+    if mode not in ("RGB", "L"):
         try:
             image = image.convert("RGB")
         except ValueError as e:
