@@ -388,8 +388,13 @@ def check_config(cfg) -> None:
         raise InputError(str(e)) from None
 
 
-# keys newer than some runs, with the value such a run was made with
-ADDED_KEYS = {"reverse_prob": 0.0, "flip_prob": 0.0}
+# keys newer than some runs, with the value such a run was made with (the value ``train``
+# reads for a config without the key): a run whose config.json lacks one is resumed only
+# with that value
+ADDED_KEYS = {"reverse_prob": 0.0, "flip_prob": 0.0, "admit_from": "box", "appearance_drift": 0.0,
+              "drift_kind": "colour", "iou_replay": 0, "iou_steps": 1, "policy_extra": 0,
+              "policy_init_gain": 0.0, "policy_peak_gain": 0.0, "policy_softmax": False,
+              "reward": "episode", "scale_from": "chosen", "stale_initial": 0, "template_mix": 0.0}
 
 
 def check_resume(work: Path, cfg, resumable=RESUMABLE_KEYS) -> None:

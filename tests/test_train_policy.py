@@ -240,6 +240,14 @@ def test_a_resume_with_other_settings_is_refused(tmp_path):
             train_policy.train(load_config(smoke, ["episodes=4", *extra]), str(tmp_path / "run"),
                                str(data), progress=False)
     assert (tmp_path / "run" / "config.json").read_text() == saved     # the run's own record
+    # a run older than a key: resumed only with the value it was made with
+    old = json.loads(saved)
+    old.pop("stale_initial")
+    (tmp_path / "run" / "config.json").write_text(json.dumps(old))
+    with pytest.raises(InputError, match="holds a run started with stale_initial=0 \\(now 5\\)"):
+        train_policy.train(load_config(smoke, ["episodes=4", "stale_initial=5"]), str(tmp_path / "run"),
+                           str(data), progress=False)
+    (tmp_path / "run" / "config.json").write_text(saved)
     # a checkpoint that does not fit (its record gone) is one line too
     (tmp_path / "run" / "config.json").unlink()
     with pytest.raises(InputError, match="does not fit this config"):
