@@ -67,7 +67,17 @@ def make_matcher(cfg):
                          f"(--config=CONFIG.py:{cfg.matcher})") from None
     if not m.learned:
         raise InputError(f"matcher {cfg.matcher!r} has no trainable weights: nothing to train")
+    # the pairs (pairs.Geometry) rebuild the base class's crop windows and map cells; a
+    # matcher with its own (nanotrack's) would train on another geometry than it tracks with
+    own = [n for n in PAIR_GEOMETRY if m._overrides(matchers.Matcher, n)]
+    if own:
+        raise InputError(f"matcher {cfg.matcher!r} has its own {', '.join(own)}, which the training "
+                         f"pairs do not model: it cannot be trained here")
     return m
+
+
+# the Matcher methods whose geometry the training pairs reproduce
+PAIR_GEOMETRY = ("template_window", "search_window", "peak_offset", "crop_template", "crop_search")
 
 
 def matcher_kwargs(m) -> dict:

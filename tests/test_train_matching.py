@@ -661,7 +661,10 @@ def test_script_reports_a_bad_override_on_one_line(tmp_path):
 @pytest.mark.parametrize("matcher, kwargs, msg", [
     ("ycnn", {"channels": (8, 8, 8, 8)}, r"'ycnn' does not take matcher_kwargs \['channels'\].*"
                                          r"--config=CONFIG.py:ycnn"),
-    ("ncc", {}, "'ncc' has no trainable weights: nothing to train")])
+    ("ncc", {}, "'ncc' has no trainable weights: nothing to train"),
+    # its crop windows and cells are not the ones the pairs are built with
+    ("nanotrack", {}, "'nanotrack' has its own template_window, search_window, which the training "
+                      "pairs do not model")])
 def test_a_matcher_that_cannot_train_is_refused_before_anything_is_written(tmp_path, matcher,
                                                                           kwargs, msg):
     from conftest import load_module
