@@ -150,12 +150,19 @@ def _warn_other_tracker(summary: Path, trk, key: str, default_name: bool) -> Non
            "weights": trk.weights_note}
     diff = [f"{k} {old[k]} -> {v}" for k, v in now.items() if k in old and old[k] != v]
     was, cfg = old.get("config") or {}, json.loads(json.dumps(trk.config.to_dict()))   # as stored
-    diff += [f"{k} {was[k]} -> {cfg[k]}" for k in cfg if k in was and was[k] != cfg[k]]
+    diff += [f"{k} {was[k]} -> {cfg[k]}" for k in cfg
+             if k in was and was[k] != cfg[k] and k not in now]
     what = "; ".join(diff) if diff else "the same settings, another revision of the code or weights"
     hint = ("--name N keeps both (the default name is the variant)" if default_name
             else "another --name keeps both")
     warnings.warn(f"{summary.parent} holds the results of another tracker ({what}); "
                   f"they are replaced: {hint}")
+    # its boxes files go too: a run over fewer sequences (--limit) would leave them beside a
+    # summary of this tracker
+    for name in old.get("sequences") or {}:
+        f = summary.parent / f"{name}.txt"
+        if isinstance(name, str) and Path(name).name == name and f.is_file():
+            f.unlink()
 
 
 def _bars_off() -> bool:

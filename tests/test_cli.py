@@ -608,6 +608,13 @@ def test_eval_warns_before_replacing_another_trackers_results(seqdir, tmp_path):
     assert json.loads((out / "single" / "summary.json").read_text())["config"]["scale_lr"] == 0.5
     r = run_in(*base, "--variant", "single", "--name", "single")           # named: the other hint
     assert "another --name keeps both" in r.stderr
+    # the variant named once, and the other tracker's boxes files go with its results
+    two = ("eval", seqdir / "syn1", seqdir / "syn2", "--output-dir", out, "--matcher", "ncc", "--name", "t")
+    assert run_in(*two, "--variant", "single").returncode == 0
+    assert sorted(p.name for p in (out / "t").glob("*.txt")) == ["syn1.txt", "syn2.txt"]
+    r = run_in(*two, "--variant", "ml", "--limit", "1")
+    assert r.returncode == 0 and r.stderr.count("variant single -> ml") == 1, r.stderr
+    assert sorted(p.name for p in (out / "t").glob("*.txt")) == ["syn1.txt"]
 
 
 def test_a_backend_jax_cannot_start_is_one_line(seqdir, tmp_path, monkeypatch):
