@@ -499,28 +499,41 @@ def cmd_eval(args) -> int:
             # are collected in the sequences' order, and each worker writes its own cache files
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
+            from concurrent.futures import Future
             os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")   # GPUs: N processes
             signal.signal(signal.SIGTERM, signal.default_int_handler)       # kill: clean up too
-            pool = ProcessPoolExecutor(min(jobs, len(paths)), mp_context=multiprocessing.get_context("spawn"),
-                                       initializer=_eval_worker_init, initargs=(args,))
-            # the workers start blocked for Ctrl-C (they ignore it once they run)
-            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            try:
-                for p in paths:
-                    try:
-                        seq = load(p)
-                    except errors as e:
-                        pending[p] = (None, failure(p, e))      # reported in its turn
-                        continue
-                    pending[p] = (seq, pool.submit(_eval_worker, str(p), protocol, name, key, args.force,
-                                                   variant == "oracle", str(args.output_dir)))
-            finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+            todo = []
+            for p in paths:
+                try:
+                    seq = load(p)
+                except errors as e:
+                    pending[p] = (None, failure(p, e))      # reported in its turn
+                    continue
+                hit = None if args.force else cache.load(
+                    name, protocol, seq.name, key, benchmark.sequence_digest(seq),
+                    benchmark.sequence_digest(seq, 1))
+                if hit is not None:         # cached: no worker needed (each starts JAX)
+                    done = Future()
+                    done.set_result((hit, True, None))
+                    pending[p] = (seq, done)
+                else:
+                    todo.append((p, seq))
+            if todo:
+                pool = ProcessPoolExecutor(min(jobs, len(todo)), mp_context=multiprocessing.get_context("spawn"),
+                                           initializer=_eval_worker_init, initargs=(args,))
+                # the workers start blocked for Ctrl-C (they ignore it once they run)
+                blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                try:
+                    for p, seq in todo:
+                        pending[p] = (seq, pool.submit(_eval_worker, str(p), protocol, name, key, args.force,
+                                                       variant == "oracle", str(args.output_dir)))
+                finally:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         bar = tqdm(paths, desc=f"eval {variant} {protocol}", unit="seq", leave=False, disable=quiet)
         for p in bar:
             interrupts.check()      # also between cached sequences, which track no frame
             try:
-                if pool is None:
+                if not parallel:
                     seq = load(p)
                     bar.set_postfix_str(seq.name)
                     res, cached = benchmark.cached_run(cache, lambda: trk, seq, protocol, name, key,
@@ -549,7 +562,7 @@ def cmd_eval(args) -> int:
         finished = True
     except KeyboardInterrupt:
         interrupted = True
-        if pool is not None:      # --jobs: the sequences the workers finished ahead count too
+        if parallel:              # --jobs: the sequences the workers finished ahead count too
             for seq, res, cached in _done_ahead([p for p in paths if p not in collected], pending):
                 n_cached += cached
                 keep(seq, res)

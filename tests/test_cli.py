@@ -190,6 +190,17 @@ def test_eval_jobs_track_in_worker_processes_as_one_process_does(seqdir, tmp_pat
     monkeypatch.undo()
     again = run_in(*args, tmp_path / "two")       # the workers' cache files, read by one process
     assert "(cached)" in again.stderr and "from the cache" in again.stdout
+    # every sequence cached: no worker is started (each would import JAX for nothing)
+    import concurrent.futures
+
+    def no_pool(*a, **k):
+        raise AssertionError("a worker pool for cached sequences")
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", no_pool)
+    cached = run_in("eval", root / "r1" / "syn1", root / "r2" / "syn2", "--matcher", "ncc", "--variant", "ml",
+                    "--output-dir", tmp_path / "two", "--jobs", "2")
+    assert cached.returncode == 0 and cached.stderr.count("(cached)") == 2, cached.stderr
+    for n in ("syn1", "syn2"):
+        assert (tmp_path / "two" / "ml" / f"{n}.txt").read_bytes() == (tmp_path / "one" / "ml" / f"{n}.txt").read_bytes()
 
 
 def test_eval_tre_protocol_caches_and_force(seqdir, tmp_path):
