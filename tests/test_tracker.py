@@ -374,17 +374,23 @@ def test_template_mix_blends_each_new_pool_entry_with_the_initial_one():
 
 def _reference_pool(m, params, frame, box, pool, fill, cfg):
     """``evaluate_pool`` written the direct way: every template embeds its own shifted
-    search crops (what the shared, scale-skipping implementation must reproduce)."""
+    search crops (what the shared, scale-skipping implementation must reproduce). Each
+    part is jitted only to compile it once instead of dispatching op by op."""
     scales = jnp.asarray(cfg.scales, jnp.float32)
     emb = lambda w: m.embed_search(params, m.crop_search(frame, w, fill))
-    s_embs = jax.vmap(lambda sc: emb(m.search_window(box, sc)))(scales)
-    maps = jax.vmap(lambda t: jax.vmap(lambda s: m.head(params, t, s))(s_embs))(pool)
-    peaks_s = maps.reshape(maps.shape[0], len(cfg.scales), -1).max(-1)
     unit = int(np.argmin(np.abs(np.asarray(cfg.scales) - 1.0)))
-    pen = jnp.where(jnp.arange(len(cfg.scales)) == unit, 1.0, cfg.scale_penalty)
-    best_scale = scales[jnp.argmax(peaks_s * pen[None], axis=1)]
+
+    @jax.jit
+    def scale_peaks(pool):
+        s_embs = jax.vmap(lambda sc: emb(m.search_window(box, sc)))(scales)
+        maps = jax.vmap(lambda t: jax.vmap(lambda s: m.head(params, t, s))(s_embs))(pool)
+        peaks_s = maps.reshape(maps.shape[0], len(cfg.scales), -1).max(-1)
+        pen = jnp.where(jnp.arange(len(cfg.scales)) == unit, 1.0, cfg.scale_penalty)
+        return peaks_s, scales[jnp.argmax(peaks_s * pen[None], axis=1)]
+    peaks_s, best_scale = scale_peaks(pool)         # (N, S), (N,)
     offs = [(0.0, -1.0), (0.0, 1.0), (-1.0, 0.0), (1.0, 0.0)] + ([(0.0, 0.0)] if cfg.shift_include_center else [])
 
+    @jax.jit
     def one(t, sc):
         cs = []
         for o in offs:
@@ -394,7 +400,7 @@ def _reference_pool(m, params, frame, box, pool, fill, cfg):
             cs.append(w[:2] + off * w[2:])
         return jnp.stack(cs).mean(0)
     centres = jnp.stack([one(jax.tree_util.tree_map(lambda a: a[i], pool), best_scale[i])
-                         for i in range(maps.shape[0])])
+                         for i in range(peaks_s.shape[0])])
     wh = box[2:][None] * (1.0 + cfg.scale_lr * (best_scale[:, None] - 1.0))
     return np.asarray(jnp.concatenate([centres, wh], 1)), np.asarray(peaks_s[:, unit]), np.asarray(best_scale)
 
@@ -410,8 +416,8 @@ def test_evaluate_pool_shares_search_crops_exactly(kw):
     f = jnp.asarray((rs.rand(160, 200, 3) * 255).astype(np.float32))
     fill = f.mean((0, 1))
     box = jnp.array([100.0, 80.0, 40.0, 30.0])
-    pool = jnp.stack([m.crop_template(f, box * jnp.array([1, 1, s, s]), fill) for s in (1.0, 0.8, 1.25, 1.0)])
-    pool = jax.vmap(lambda t: m.embed_template({}, t))(pool)
+    pool = jax.jit(lambda f: jax.vmap(lambda t: m.embed_template({}, t))(jnp.stack(
+        [m.crop_template(f, box * jnp.array([1, 1, s, s]), fill) for s in (1.0, 0.8, 1.25, 1.0)])))(f)
     want_boxes, want_peaks, best = _reference_pool(m, {}, f, box, pool, fill, cfg)
     assert len(set(best.round(4).tolist())) >= 2          # the templates disagree on the scale
     one = jax.jit(lambda fr: m.evaluate_pool({}, fr, box, pool, fill, cfg))
