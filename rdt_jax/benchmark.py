@@ -12,6 +12,8 @@ Protocols, as the OTB toolkit (``tracker_benchmark_v1.0``) defines them:
   ``[floor(1 : E/19 : E), E]`` (MATLAB, 1-based; E = number of candidates), so the first
   start is the first usable frame and the last one is 20 frames from the end. A
   sequence with fewer than 20 frames after its first usable box gets the OPE run only.
+  The toolkit also drops the frames its own ``initOmit/<seq>.txt`` lists (8 OTB-2013
+  sequences, Girl among them); those are not applied here (docs/benchmark.md).
 - ``sre`` (``shiftInitBB.m``): 12 runs from the first frame with a perturbed initial box:
   ``left``/``right``/``up``/``down`` move the box by ``ceil(0.1 w)`` / ``ceil(0.1 h)``;
   ``topLeft``/``topRight``/``bottomLeft``/``bottomRight`` move that corner outwards by
