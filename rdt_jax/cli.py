@@ -202,6 +202,25 @@ def _all_frames(src: Path):
     return seq
 
 
+SAME_TARGET_IOU = 0.5       # a given first box this close to the ground truth's is its target
+
+
+def _scored_against(seq, init):
+    """The sequence's ground truth, or a reason not to score against it: ``(gt, why)``. A
+    box given with ``--init`` that does not overlap the first frame's ground-truth box by
+    ``SAME_TARGET_IOU`` starts another object, which that ground truth does not describe."""
+    import numpy as np
+    from rdt_jax import metrics
+    gt = getattr(seq, "gt", None)
+    if gt is None or not np.any(seq.valid):
+        return None, "no ground truth"
+    if init is not None and seq.valid[0] and np.all(np.isfinite(gt[0])):
+        o = float(metrics.iou(np.asarray(init, np.float64)[None], np.asarray(gt[0], np.float64)[None])[0])
+        if o < SAME_TARGET_IOU:
+            return None, f"--init is not the ground truth's target (IoU {o:.2f} with its first box)"
+    return gt, None
+
+
 def _fps_text(fps: float) -> str:
     """``12.3 fps``; ``fps n/a`` when nothing was timed (a sequence of one or two frames:
     the first update, which compiles, is not counted)."""
@@ -242,6 +261,7 @@ def cmd_track(args) -> int:
         seq = datasets.load_frames_only(src)
         if not inits:
             raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
+    given = list(inits)
     if not inits:
         inits, starts, ends = [evaluation.first_valid_box(seq)], [0], [None]
     from rdt_jax.api import check_box
@@ -300,16 +320,18 @@ def cmd_track(args) -> int:
             spans = f"from frame{s} " + ", ".join(str(r[0] + 1) if r.size else "none" for r in on)
     targets = (f"{len(inits)} target{s}" + (f" ({spans})" if late else "") + ", ") if many else ""
     msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
-    if not many and getattr(seq, "gt", None) is not None and seq.valid.any():
+    gt, why = _scored_against(seq, given[0] if given else None) if not many else (None, None)
+    if gt is not None:
         from rdt_jax import metrics
-        sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
+        sc = metrics.evaluate_sequence(res.boxes, gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
         msg += (f" (AUC {sc.auc:.3f}, P@20 {sc.precision20:.3f})" if sc.n_scored
                 else " (no ground truth after the first frame to score)")
+    elif why and why != "no ground truth":
+        msg += f" (not scored: {why})"
     print(msg)
     if args.save_video:
         from rdt_jax import visualize
-        visualize.write_video(seq, res.boxes, Path(args.save_video),
-                              gt=None if many else getattr(seq, "gt", None), label=trk.description)
+        visualize.write_video(seq, res.boxes, Path(args.save_video), gt=gt, label=trk.description)
         print(f"video -> {args.save_video}")
     return 0
 
@@ -652,6 +674,7 @@ def cmd_demo(args) -> int:
         seq = datasets.load_frames_only(src)
         if init is None:
             raise CLIError(f"{src} has no ground truth: give the first box with --init x,y,w,h")
+    given = init
     if init is None:
         init = evaluation.first_valid_box(seq)
     from rdt_jax.api import check_box
@@ -662,16 +685,19 @@ def cmd_demo(args) -> int:
     print(f"rdt demo: tracking {seq.name} ({len(seq)} frames) with {trk.description}")
     res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init))
     evaluation.write_boxes(out / f"{seq.name}_boxes.txt", res.boxes)
-    strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.png", gt=seq.gt,
+    gt, why = _scored_against(seq, given)
+    strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.png", gt=gt,
                                   label=trk.description)
-    video = visualize.write_video(seq, res.boxes, out / f"{seq.name}.mp4", gt=seq.gt,
+    video = visualize.write_video(seq, res.boxes, out / f"{seq.name}.mp4", gt=gt,
                                   label=trk.description)
     from rdt_jax import metrics
     sc = None
-    if getattr(seq, "gt", None) is not None and np.any(seq.valid):
-        sc = metrics.evaluate_sequence(res.boxes, seq.gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
+    if gt is not None:
+        sc = metrics.evaluate_sequence(res.boxes, gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
     if sc is not None and sc.n_scored:
         print(f"AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  {_fps_text(res.fps)}")
+    elif why and why != "no ground truth":
+        print(f"{_fps_text(res.fps)} (not scored: {why})")
     else:
         print(f"{_fps_text(res.fps)} (no ground truth after the first frame to score)")
     print(f"boxes -> {out / (seq.name + '_boxes.txt')}\nstrip -> {strip}\nvideo -> {video}")

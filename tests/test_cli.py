@@ -643,3 +643,18 @@ def test_a_backend_jax_cannot_start_is_one_line(seqdir, tmp_path, monkeypatch):
     assert r.stderr.strip().splitlines() == [
         "rdt: error: JAX cannot start a device for JAX_PLATFORMS=cuda (unset it to run on the CPU); "
         "AssertionError"]
+
+
+def test_track_scores_only_the_ground_truths_own_target(seqdir, tmp_path):
+    """One --init on another object than the ground truth's: not scored against it (an AUC
+    near 0 would read as a failure); the ground truth's own first box, or one close to it,
+    is scored."""
+    gt0 = datasets.load_sequence(seqdir / "syn1").gt[0]
+    box = lambda b: ",".join(f"{v:g}" for v in b)
+    base = ("track", seqdir / "syn1", "--output", tmp_path / "b.txt", "--matcher", "ncc", "--variant", "single")
+    other = run_in(*base, "--init", "2,2,20,20")
+    assert other.returncode == 0, other.stderr
+    assert "(not scored: --init is not the ground truth's target (IoU 0.00 with its first box))" in other.stdout
+    assert "AUC" not in other.stdout
+    near = run_in(*base, "--init", box(gt0 + np.array([1.0, 1.0, 0.0, 0.0])))
+    assert "AUC" in near.stdout and "not scored" not in near.stdout, near.stdout
