@@ -23,6 +23,7 @@ import contextlib
 import functools
 import os
 import re
+import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -151,17 +152,28 @@ def _to_rgb8(img: np.ndarray) -> np.ndarray:
     return swap_red_blue(img)
 
 
+_QUIET = {"lock": threading.Lock(), "depth": 0, "level": None}
+
+
 @contextlib.contextmanager
 def quiet_opencv():
     """OpenCV's own log lines off (its ``[ERROR:...]`` lines for a file it cannot decode):
-    the caller reports the failure itself, in one line."""
+    the caller reports the failure itself, in one line. The level is process-wide: nested
+    and concurrent blocks (frames decoded in threads) share one silence, and the level
+    before the first is restored after the last."""
     log = cv2.utils.logging
-    level = log.getLogLevel()
-    log.setLogLevel(log.LOG_LEVEL_SILENT)
+    with _QUIET["lock"]:
+        if _QUIET["depth"] == 0:
+            _QUIET["level"] = log.getLogLevel()
+            log.setLogLevel(log.LOG_LEVEL_SILENT)
+        _QUIET["depth"] += 1
     try:
         yield
     finally:
-        log.setLogLevel(level)
+        with _QUIET["lock"]:
+            _QUIET["depth"] -= 1
+            if _QUIET["depth"] == 0:
+                log.setLogLevel(_QUIET["level"])
 
 
 def read_frame(path: PathLike) -> np.ndarray:

@@ -617,3 +617,30 @@ def test_a_folder_whose_annotation_is_not_numbers_fails_alone(tmp_path):
     (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("x,y,w,h\n1,2,3,4\nNaN,NaN,NaN,NaN\n")
     s = D.load_sequence(tmp_path / "Bad")         # a header line is one invalid frame
     assert s.valid.tolist() == [False, True, False]
+
+
+def test_quiet_opencv_restores_the_level_after_nested_and_concurrent_blocks():
+    """Threads decoding frames at once must not leave OpenCV silenced for good: the level
+    before the first block comes back after the last."""
+    import threading
+    log = cv2.utils.logging
+    before = log.getLogLevel()
+    assert before != log.LOG_LEVEL_SILENT
+    with D.quiet_opencv():
+        with D.quiet_opencv():
+            assert log.getLogLevel() == log.LOG_LEVEL_SILENT
+        assert log.getLogLevel() == log.LOG_LEVEL_SILENT
+    assert log.getLogLevel() == before
+    gate = threading.Barrier(4)
+
+    def work():
+        for i in range(50):
+            with D.quiet_opencv():
+                if i == 0:
+                    gate.wait()              # all four inside at once
+    threads = [threading.Thread(target=work) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert log.getLogLevel() == before
