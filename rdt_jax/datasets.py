@@ -230,8 +230,38 @@ def _list_images(d: Path) -> list[Path]:
 _SPLIT_RE = re.compile(r"[,;\s]+")
 
 
+def mask_box(line: str) -> np.ndarray:
+    """A VOT2020+ mask line, ``m<x0>,<y0>,<w>,<h>,<RLE>`` (the toolkit's
+    ``vot/region/io.py``: a ``w`` x ``h`` region at ``x0, y0``, run lengths alternating 0s
+    and 1s, 0s first, row by row) -> ``(4,)`` the bounding box of its pixels, ``x, y, w, h``
+    with ``w, h`` the pixel extent (a one-pixel object is 1 x 1); NaN for an empty mask or
+    a line that is not one."""
+    try:
+        vals = [int(float(t)) for t in _SPLIT_RE.split(line.strip()[1:]) if t]
+    except ValueError:
+        return np.full(4, np.nan)
+    if len(vals) < 4 or vals[2] <= 0 or vals[3] <= 0 or min(vals[4:], default=0) < 0:
+        return np.full(4, np.nan)
+    x0, y0, w, h = vals[:4]
+    runs = np.asarray(vals[4:], np.int64)
+    ends = np.cumsum(runs)
+    if ends.size == 0 or ends[-1] > w * h:
+        return np.full(4, np.nan)
+    flat = np.zeros(w * h, bool)
+    starts = ends - runs
+    for a, b in zip(starts[1::2], ends[1::2]):      # the odd runs are 1s
+        flat[a:b] = True
+    rows, cols = np.nonzero(flat.reshape(h, w))
+    if rows.size == 0:
+        return np.full(4, np.nan)
+    return np.array([x0 + cols.min(), y0 + rows.min(), cols.max() - cols.min() + 1,
+                     rows.max() - rows.min() + 1], np.float64)
+
+
 def _parse_line(line: str) -> np.ndarray:
     """One annotation line -> ``(4,)`` x, y, w, h (NaN row when unusable)."""
+    if line.lstrip().startswith("m"):                 # a VOT2020+ mask
+        return mask_box(line.lstrip())
     toks = [t for t in _SPLIT_RE.split(line.strip()) if t]
     try:
         vals = np.array([float(t) for t in toks], dtype=np.float64)
@@ -251,7 +281,8 @@ def parse_boxes(path: PathLike) -> np.ndarray:
     """Read an annotation file -> ``(M, 4)`` float64 ``x, y, w, h`` (pixels, as written).
 
     Separators may be commas, tabs, semicolons or whitespace (mixed too). 8-value (or any
-    even count >= 6) polygon lines become their axis-aligned bounding box. Blank lines at
+    even count >= 6) polygon lines become their axis-aligned bounding box, and VOT2020+
+    mask lines (``m...``) the bounding box of their pixels (``mask_box``). Blank lines at
     the end are ignored; any other unusable line (blank, NaN, non-numeric, wrong count)
     becomes a NaN row so that line ``i`` stays frame ``i``. A file with no line of numbers
     at all (not an annotation file) is a ``DatasetError``.
@@ -275,8 +306,10 @@ def parse_boxes(path: PathLike) -> np.ndarray:
 
 
 def _numeric(line: str) -> bool:
-    """Whether a line is numbers only (``NaN`` included) and not blank."""
-    toks = [t for t in _SPLIT_RE.split(line.strip()) if t]
+    """Whether a line is numbers only (``NaN`` included; a VOT mask's ``m`` prefix allowed)
+    and not blank."""
+    line = line.strip()
+    toks = [t for t in _SPLIT_RE.split(line[1:] if line.startswith("m") else line) if t]
     try:
         [float(t) for t in toks]
     except ValueError:
@@ -503,11 +536,35 @@ def load_vot(seq_dir: PathLike) -> Sequence:
     gt_file = d / "groundtruth.txt"
     if not gt_file.is_file():
         raise DatasetError(f"no groundtruth.txt in {d}")
-    frames = _list_images(d) or _list_images(d / "color")
+    frames = _list_images(d) or _list_images(d / "color") or _vot_channel_frames(d)
     if not frames:
-        raise DatasetError(f"no frames (*.jpg or color/*.jpg) in {d}")
+        raise DatasetError(f"no frames (*.jpg, color/*.jpg or a channel of its sequence file) in {d}")
     gt = _init_only(d.name, parse_boxes(gt_file), len(frames))
     return _assemble(d.name, frames, gt, "vot", d)
+
+
+def _vot_channel_frames(d: Path) -> list[Path]:
+    """The frames of the channel a VOT ``sequence`` metadata file names
+    (``channels.color=rgb/%08d.jpg``; the colour channel first, then infrared, then any),
+    as the VOT toolkit reads them; ``[]`` without one."""
+    meta = d / "sequence"
+    if not meta.is_file():
+        return []
+    try:
+        lines = meta.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return []
+    channels = {}
+    for ln in lines:
+        key, _, value = ln.partition("=")
+        if key.strip().startswith("channels.") and value.strip():
+            channels[key.strip()[len("channels."):]] = value.strip()
+    for name in ["color", "ir"] + sorted(set(channels) - {"color", "ir", "depth"}):
+        if name in channels:
+            frames = _list_images(d / Path(channels[name]).parent)
+            if frames:
+                return frames
+    return []
 
 
 def load_got10k(seq_dir: PathLike) -> Sequence:
@@ -652,7 +709,7 @@ def detect_layout(d: PathLike) -> Optional[str]:
         return "lasot"
     if any((d / f).exists() for f in ("absence.label", "cover.label", "meta_info.ini")):
         return "got10k"
-    if (d / "color").is_dir() or _list_images(d):
+    if (d / "color").is_dir() or _list_images(d) or _vot_channel_frames(d):
         return "vot"
     return None
 

@@ -158,6 +158,36 @@ def test_vot_color_subfolder(tmp_path):
     np.testing.assert_array_equal(s.gt[0], [1, 1, 4, 4])
 
 
+def test_vot2020_mask_lines_are_the_boxes_of_their_pixels(tmp_path):
+    """VOT2020+ ``m<x0>,<y0>,<w>,<h>,<RLE>`` lines (run lengths of 0s and 1s, 0s first, row
+    by row in the w x h region): the pixels' bounding box; an empty mask is not a box."""
+    assert list(D.mask_box("m5,6,4,3,0,12")) == [5, 6, 4, 3]          # the whole region
+    # region 3 x 2 at (10, 10): 0 1 1 / 1 1 0 -> columns 0-2, rows 0-1
+    assert list(D.mask_box("m10,10,3,2,1,4,1")) == [10, 10, 3, 2]
+    assert list(D.mask_box("m3,4,2,2,3,1")) == [4, 5, 1, 1]              # the last pixel alone
+    for bad in ("m0,0,0,0,0", "m3,4,2,2,4", "m3,4,2,2,0,5", "m1,2,3", "mx"):   # empty, overflow, short
+        assert np.isnan(D.mask_box(bad)).all(), bad
+    d = tmp_path / "vot20seq"
+    write_frames(d / "color", 3, names=[f"{i:08d}.jpg" for i in (1, 2, 3)])
+    (d / "groundtruth.txt").write_text("m5,6,4,3,0,12\nm10,10,3,2,1,4,1\nm0,0,0,0,0\n")
+    s = D.load_sequence(d)
+    assert s.layout == "vot"
+    np.testing.assert_array_equal(s.gt[:2], [[5, 6, 4, 3], [10, 10, 3, 2]])
+    assert list(s.valid) == [True, True, False]
+
+
+def test_vot_frames_of_the_channel_its_sequence_file_names(tmp_path):
+    """A VOT ``sequence`` metadata file: ``channels.color=rgb/%08d.jpg`` (not ``color/``)."""
+    d = tmp_path / "seqRGB"
+    write_frames(d / "rgb", 3, names=[f"{i:08d}.jpg" for i in (1, 2, 3)])
+    (d / "groundtruth.txt").write_text("1,1,5,5\n" * 3)
+    (d / "sequence").write_text("channels.color=rgb/%08d.jpg\nfps=30\n")
+    s = D.load_sequence(d)
+    assert s.layout == "vot" and len(s) == 3 and s.frames[0].parent.name == "rgb"
+    (d / "sequence").write_text("channels.ir=rgb/%08d.jpg\n")            # an infrared-only set
+    assert len(D.load_sequence(d)) == 3
+
+
 def test_got10k_absence_and_init_only(tmp_path):
     d = tmp_path / "GOT-10k_Val_000001"
     write_frames(d, 4, names=[f"{i:08d}.jpg" for i in range(1, 5)])
