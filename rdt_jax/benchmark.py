@@ -465,14 +465,19 @@ def cached_run(cache: ResultCache, make_tracker: Callable[[], object], seq, prot
     """``(SeqResult, was_cached)``: the cached result for (name, protocol, seq) with this
     ``key`` on this very sequence (``sequence_digest``), or a fresh run (saved) when
     absent, stale or ``force``."""
-    digest = sequence_digest(seq)
     if not force:
-        r = cache.load(name, protocol, seq.name, key, digest, sequence_digest(seq, 1))
+        r = cached_result(cache, seq, protocol, name, key)
         if r is not None:
             return r, True
     r = run_protocol(make_tracker(), seq, protocol, name, key, use_gt, on_run)
-    cache.save(r, digest)
+    cache.save(r, sequence_digest(seq))
     return r, False
+
+
+def cached_result(cache: ResultCache, seq, protocol: str, name: str, key: str):
+    """The cached ``SeqResult`` for (name, protocol, seq) made with ``key`` on this very
+    sequence (its digest, or the older digest a result was saved with), else None."""
+    return cache.load(name, protocol, seq.name, key, sequence_digest(seq), sequence_digest(seq, 1))
 
 
 def fps_of(results: Iterable[SeqResult]) -> float:

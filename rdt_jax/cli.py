@@ -206,14 +206,15 @@ SAME_TARGET_IOU = 0.5       # a given first box this close to the ground truth's
 
 
 def _scored_against(seq, init):
-    """The sequence's ground truth, or a reason not to score against it: ``(gt, why)``. A
-    box given with ``--init`` that does not overlap the first frame's ground-truth box by
-    ``SAME_TARGET_IOU`` starts another object, which that ground truth does not describe."""
+    """``(gt, why)``: the sequence's ground truth to score against (None without one), and
+    why it is not used when it is there (None otherwise). A box given with ``--init`` that
+    does not overlap the first frame's ground-truth box by ``SAME_TARGET_IOU`` starts
+    another object, which that ground truth does not describe."""
     import numpy as np
     from rdt_jax import metrics
     gt = getattr(seq, "gt", None)
     if gt is None or not np.any(seq.valid):
-        return None, "no ground truth"
+        return None, None
     if init is not None and seq.valid[0] and np.all(np.isfinite(gt[0])):
         o = float(metrics.iou(np.asarray(init, np.float64)[None], np.asarray(gt[0], np.float64)[None])[0])
         if o < SAME_TARGET_IOU:
@@ -326,7 +327,7 @@ def cmd_track(args) -> int:
         sc = metrics.evaluate_sequence(res.boxes, gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
         msg += (f" (AUC {sc.auc:.3f}, P@20 {sc.precision20:.3f})" if sc.n_scored
                 else " (no ground truth after the first frame to score)")
-    elif why and why != "no ground truth":
+    elif why:
         msg += f" (not scored: {why})"
     print(msg)
     if args.save_video:
@@ -520,8 +521,7 @@ def cmd_eval(args) -> int:
             # worker processes, each with its own tracker built from these arguments; results
             # are collected in the sequences' order, and each worker writes its own cache files
             import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-            from concurrent.futures import Future
+            from concurrent.futures import Future, ProcessPoolExecutor
             os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")   # GPUs: N processes
             signal.signal(signal.SIGTERM, signal.default_int_handler)       # kill: clean up too
             todo = []
@@ -531,9 +531,7 @@ def cmd_eval(args) -> int:
                 except errors as e:
                     pending[p] = (None, failure(p, e))      # reported in its turn
                     continue
-                hit = None if args.force else cache.load(
-                    name, protocol, seq.name, key, benchmark.sequence_digest(seq),
-                    benchmark.sequence_digest(seq, 1))
+                hit = None if args.force else benchmark.cached_result(cache, seq, protocol, name, key)
                 if hit is not None:         # cached: no worker needed (each starts JAX)
                     done = Future()
                     done.set_result((hit, True, None))
@@ -696,7 +694,7 @@ def cmd_demo(args) -> int:
         sc = metrics.evaluate_sequence(res.boxes, gt[: len(res.boxes)], seq.valid[: len(res.boxes)])
     if sc is not None and sc.n_scored:
         print(f"AUC {sc.auc:.3f}  P@20 {sc.precision20:.3f}  {_fps_text(res.fps)}")
-    elif why and why != "no ground truth":
+    elif why:
         print(f"{_fps_text(res.fps)} (not scored: {why})")
     else:
         print(f"{_fps_text(res.fps)} (no ground truth after the first frame to score)")

@@ -244,13 +244,10 @@ def mask_box(line: str) -> np.ndarray:
         return np.full(4, np.nan)
     x0, y0, w, h = vals[:4]
     runs = np.asarray(vals[4:], np.int64)
-    ends = np.cumsum(runs)
-    if ends.size == 0 or ends[-1] > w * h:
+    if runs.size == 0 or runs.sum() > w * h:
         return np.full(4, np.nan)
-    flat = np.zeros(w * h, bool)
-    starts = ends - runs
-    for a, b in zip(starts[1::2], ends[1::2]):      # the odd runs are 1s
-        flat[a:b] = True
+    flat = np.repeat(np.arange(runs.size) % 2 == 1, runs)      # the odd runs are 1s
+    flat = np.pad(flat, (0, w * h - flat.size))
     rows, cols = np.nonzero(flat.reshape(h, w))
     if rows.size == 0:
         return np.full(4, np.nan)

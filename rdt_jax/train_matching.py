@@ -560,17 +560,15 @@ def check_config(cfg) -> None:
     need(float(cfg.learning_rate) > 0, f"learning_rate must be positive, got {cfg.learning_rate}")
     need(float(cfg.max_minutes) >= 0, f"max_minutes must be >= 0, got {cfg.max_minutes}")
     need(0 <= int(cfg.seed) < 2 ** 32, f"seed must be in [0, 2**32), got {cfg.seed}")
-    pairs = cfg.get("pairs") or {}
-    for k in sorted(pairs.keys()) if hasattr(pairs, "keys") else ():
-        if not k.startswith("p_"):
-            continue
-        v = pairs[k]
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (
-            v >= 0 if k in ("p_sequence", "p_still") else 0 <= v <= 1)   # weights; probabilities
-        need(ok, f"pairs.{k} must be " + ("a weight >= 0" if k in ("p_sequence", "p_still")
-                                          else "a probability in [0, 1]") + f", got {v!r}")
-    if hasattr(pairs, "keys") and "p_sequence" in pairs and "p_still" in pairs:
-        need(pairs["p_sequence"] + pairs["p_still"] > 0, "pairs.p_sequence + pairs.p_still must be > 0")
+    opts = dict(cfg.get("pairs") or {})
+    sources = ("p_sequence", "p_still")          # source weights (normalised); the rest: probabilities
+    for k in sorted(k for k in opts if k.startswith("p_")):
+        v, weight = opts[k], k in sources
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        need(number and (v >= 0 if weight else 0 <= v <= 1),
+             f"pairs.{k} must be {'a weight >= 0' if weight else 'a probability in [0, 1]'}, got {v!r}")
+    if all(k in opts for k in sources):
+        need(sum(opts[k] for k in sources) > 0, "pairs.p_sequence + pairs.p_still must be > 0")
     unknown = [n for n in _settings_names(cfg) if n not in cfg.track_settings]
     need(not unknown, f"track_use names {', '.join(unknown)}, not in track_settings "
          f"({', '.join(cfg.track_settings.keys())})")
