@@ -111,6 +111,15 @@ def box_iou_np(a: np.ndarray, b: np.ndarray) -> float:
     return float(metrics.iou(xywh(a), xywh(b))[0])
 
 
+def scale_height(window: np.ndarray, wh: np.ndarray, geo: Geometry, power: float) -> float:
+    """``min(m, 1/m) ** power``, ``m`` the search window's side over
+    ``search_factor`` times the target's (``wh``): 1 when the target fills the search crop
+    as the template's box fills the template, less when it is seen larger or smaller."""
+    m = math.sqrt(float(window[2] * window[3])) / (
+        geo.search_factor * math.sqrt(float(wh[0] * wh[1])))
+    return float(min(m, 1.0 / m) ** power)
+
+
 def gaussian_map(cell_xy: np.ndarray, n: int, sigma: float) -> np.ndarray:
     """``(n, n)`` float32 Gaussian of std ``sigma`` cells centred at ``(col, row)``, peak 1."""
     g = np.arange(n, dtype=np.float32)
@@ -174,6 +183,12 @@ class PairOptions:
     # |Δ| cap for misaligned pairs (0: ``max_gap``): a small cap pits recently cut, drifted
     # templates (which match the current frame's appearance) against the initial one
     misalign_gap: int = 0
+    # scale-aware targets (off by default): each target's height is multiplied by
+    # min(m, 1/m) ** scale_power, m the search window's side over the side that shows the
+    # target at the template's scale (the scale jitter, over a still pair's warp scale), so
+    # the peak falls with the scale mismatch the tracker's scale search compares (2: the
+    # IoU of two concentric boxes of that size ratio)
+    scale_power: float = 0.0
     # reference templates (off by default): each pair also carries the true box's crop at
     # another frame of its sequence, |Δ| ≤ ``max_gap`` from the template's (at the
     # template's own frame with probability ``p_ref_self``; a still pair's own template),
@@ -344,7 +359,7 @@ class Batch:
     targets: ``(B, m, m)`` float32 Gaussian maps (all zero for negatives);
     cells: ``(B, 2)`` true ``(col, row)`` map coordinates (NaN for negatives);
     heights: ``(B,)`` peak of each target map (1, the template's IoU when misaligned, 0
-    for negatives);
+    for negatives; times ``scale_height`` when ``scale_power`` > 0);
     cell_px: ``(B, 2)`` frame pixels per map cell along x and y (for peak errors in pixels);
     box_wh: ``(B, 2)`` target size in frame pixels;
     refs: ``(B, T, T, 3)`` reference templates (``PairOptions.with_ref``; else None).
@@ -433,6 +448,8 @@ class PairSampler:
         if o.augment:
             tmpl, search = self._augment(rng, tmpl, search, cell)
         cell_px = win[2:] * g.map_span / (g.map_size - 1)
+        if o.scale_power > 0:
+            height *= scale_height(win, wh, g, o.scale_power)
         if not o.with_ref:
             return tmpl, search, cell, cell_px, wh, float(height)
         return tmpl, search, cell, cell_px, wh, float(height), \

@@ -42,7 +42,8 @@ def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str,
     as its ``config.json`` records them: resuming would mix two runs' settings, or fail on
     another shape. A workdir without a checkpoint (a run that failed before its first save)
     starts afresh. ``added``: keys newer than some runs, with the value a run whose
-    ``config.json`` lacks them was made with (such a run resumed with another is refused)."""
+    ``config.json`` lacks them was made with (such a run resumed with another is refused);
+    a dotted key (``pairs.scale_power``) names a key of a nested dict."""
     work = Path(work)
     f = work / "config.json"
     if not f.is_file() or not has_checkpoint(work / checkpoints):
@@ -54,7 +55,12 @@ def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str,
     new = json.loads(cfg.to_json())
     keep = set(resumable)
     for k, v in (added or {}).items():
-        old.setdefault(k, v)
+        *outer, last = k.split(".")
+        d = old
+        for o in outer:
+            d = d.get(o) if isinstance(d, dict) else None
+        if isinstance(d, dict):
+            d.setdefault(last, v)
     diff = [k for k in sorted(set(old) & set(new)) if k not in keep and old[k] != new[k]]
     if diff:
         said = ", ".join(f"{k}={old[k]!r} (now {new[k]!r})" for k in diff[:4])

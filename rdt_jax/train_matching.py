@@ -579,9 +579,13 @@ def check_config(cfg) -> None:
         need(not missing, f"{kind} sequences not found in {cfg.data_root}: {', '.join(missing)}")
 
 
+# keys newer than some runs, with the value such a run was made with
+ADDED_KEYS = {"pairs.scale_power": 0.0}
+
+
 def check_resume(workdir: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
     """``runs.check_resume`` for a matching run (checkpoints in ``workdir/checkpoints``)."""
-    runs.check_resume(workdir, cfg, resumable, "checkpoints")
+    runs.check_resume(workdir, cfg, resumable, "checkpoints", ADDED_KEYS)
 
 
 def _final_done(workdir: Path, name: str, step: int) -> bool:

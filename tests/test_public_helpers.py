@@ -582,6 +582,15 @@ def test_run_folders_checkpoint_and_resume_check(tmp_path):
         runs.check_resume(tmp_path, newer, ["episodes"], "ckpt", {"flip": 0.0})
     newer.flip = 0.0
     runs.check_resume(tmp_path, newer, ["episodes"], "ckpt", {"flip": 0.0})
+    # a nested key (dotted): a run whose pairs lack it resumes only with its old value
+    (tmp_path / "config.json").write_text(ml_collections.ConfigDict(
+        {"lr": 0.1, "pairs": {"sigma": 1.5}}).to_json())
+    nested = ml_collections.ConfigDict({"lr": 0.1, "pairs": {"sigma": 1.5, "power": 2.0}})
+    with pytest.raises(InputError, match=r"started with pairs=\{'sigma': 1.5, 'power': 0.0\}"):
+        runs.check_resume(tmp_path, nested, [], "ckpt", {"pairs.power": 0.0})
+    nested.pairs.power = 0.0
+    runs.check_resume(tmp_path, nested, [], "ckpt", {"pairs.power": 0.0})
+    runs.check_resume(tmp_path, nested, [], "ckpt", {"pairs.power": 0.0, "other.x": 1})  # no such dict
 
 
 def test_truncate_log_drops_records_past_the_step(tmp_path):

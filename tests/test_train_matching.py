@@ -205,6 +205,35 @@ def test_regions_cover_every_window_misaligned_pairs_ask_for(name):
     assert len(worst) == 600 and min(worst) >= -1e-9
 
 
+def test_scale_aware_heights_fall_with_the_search_windows_scale_mismatch():
+    geo = pairs.Geometry.from_matcher(matchers.get("xcorr"))
+    wh = np.array([30.0, 20.0])
+    win = np.array([0.0, 0.0, *(wh * geo.search_factor)])
+    assert pairs.scale_height(win, wh, geo, 2.0) == pytest.approx(1.0)
+    big = win * np.array([1, 1, 1.25, 1.25])
+    small = win * np.array([1, 1, 1 / 1.25, 1 / 1.25])
+    assert pairs.scale_height(big, wh, geo, 2.0) == pytest.approx(1 / 1.25 ** 2)
+    assert pairs.scale_height(small, wh, geo, 2.0) == pytest.approx(1 / 1.25 ** 2)
+    assert pairs.scale_height(big, wh, geo, 4.0) == pytest.approx(1 / 1.25 ** 4)
+    # anisotropic: the geometric mean of the sides decides
+    assert pairs.scale_height(win * np.array([1, 1, 1.5, 1 / 1.5]), wh, geo, 2.0) == pytest.approx(1.0)
+    # in batches: off, every aligned height is 1; on, each is its pair's window mismatch
+    base = pairs.PairOptions(p_negative=0.0, p_still=0.0)
+    _, cache = _synthetic_cache(geo, base, n_seq=1)
+    on = dataclasses.replace(base, scale_power=2.0)
+    off_b = pairs.PairSampler(geo, base, cache, None, seed=1).batch(0, 12)
+    smp = pairs.PairSampler(geo, on, cache, None, seed=1)
+    on_b = smp.batch(0, 12)
+    assert np.all(off_b.heights == 1.0)
+    np.testing.assert_array_equal(on_b.searches, off_b.searches)    # same stream, other heights
+    assert 1 / 1.25 ** 2 - 1e-6 <= on_b.heights.min() < 0.97 and on_b.heights.max() <= 1.0
+    for i in range(12):
+        t, s_, cell, cell_px, wh_i, h = smp.pair(np.random.default_rng([1, 0, i]))
+        win_side = cell_px * (geo.map_size - 1) / geo.map_span
+        assert h == pytest.approx(pairs.scale_height(np.r_[0, 0, win_side], wh_i, geo, 2.0))
+        assert on_b.heights[i] == pytest.approx(h, rel=1e-6)
+
+
 def test_target_cell_inverts_peak_offset_and_respects_span():
     m = matchers.get("xcorr")
     geo = pairs.Geometry.from_matcher(m)

@@ -64,7 +64,7 @@ def get_config(matcher: str = "xcorr") -> ml_collections.ConfigDict:
     c.pairs = ml_collections.ConfigDict(dict(
         sigma=1.5, max_gap=100, scale_jitter=1.25, shift_jitter=0.9, center_prob=0.3,
         p_sequence=0.6, p_still=0.4, p_negative=0.05, p_misalign=0.0, misalign_shift=0.5,
-        misalign_scale=1.25, misalign_gap=0, with_ref=False, p_ref_self=0.25,
+        misalign_scale=1.25, misalign_gap=0, scale_power=0.0, with_ref=False, p_ref_self=0.25,
         colour_jitter=0.25, p_gray=0.1, p_flip=0.5, p_blur=0.2, p_erase=0.3, p_distractor=0.3,
         rotate_deg=15.0, warp_scale=1.15, shear=0.1))
 
