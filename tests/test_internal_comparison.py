@@ -55,3 +55,18 @@ def test_split_names_resolve_and_a_name_counts_once(tmp_path):
     f = tmp_path / "attr.csv"
     f.write_text("sequence,IV\nGirl,1\nWoman,0\n")
     assert splits.resolve(["ATTRIBUTED"], f) == ["Girl", "Woman"]
+
+
+def test_scale_moves_counts_size_changes_toward_the_ground_truth():
+    import sys
+    import numpy as np
+    sys.path.insert(0, str(ROOT / "experiments"))
+    from experiments import scale_moves
+    gt = np.array([[0, 0, 10, 10], [0, 0, 12, 12], [0, 0, 12, 12], [0, 0, 9, 9], [0, 0, 9, 9]], float)
+    # frame 1: 10 -> 11 (toward 12); 2: unchanged; 3: 11 -> 12 (away from 9); 4: 12 -> 10 (toward 9)
+    boxes = np.array([[0, 0, 10, 10], [0, 0, 11, 11], [0, 0, 11, 11], [0, 0, 12, 12], [0, 0, 10, 10]], float)
+    valid = np.ones(5, bool)
+    assert scale_moves.moves(boxes, gt, valid) == (3, 2)
+    valid[4] = False                                  # an unscored frame is not counted
+    assert scale_moves.moves(boxes, gt, valid) == (2, 1)
+    np.testing.assert_allclose(scale_moves.side(np.array([[0, 0, 4, 9.0]])), [6.0])
