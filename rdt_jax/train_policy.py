@@ -366,6 +366,8 @@ def check_config(cfg) -> None:
     need(0 <= int(cfg.get("policy_extra", 0)) <= policy.N_EXTRA_RICH,
          f"policy_extra must be in [0, {policy.N_EXTRA_RICH}], got {cfg.get('policy_extra')}")
     need(float(cfg.lr) > 0, f"lr must be positive, got {cfg.lr}")
+    need(isinstance(cfg.get("policy_dropout", True), bool),
+         f"policy_dropout must be True or False, got {cfg.get('policy_dropout')!r}")
     need(0 < float(cfg.beta) <= 1, f"beta must be in (0, 1], got {cfg.beta}")
     need(float(cfg.get("appearance_drift", 0.0)) >= 0, "appearance_drift must be >= 0")
     for k in ("reverse_prob", "flip_prob"):
@@ -393,7 +395,8 @@ def check_config(cfg) -> None:
 # with that value
 ADDED_KEYS = {"reverse_prob": 0.0, "flip_prob": 0.0, "admit_from": "box", "appearance_drift": 0.0,
               "drift_kind": "colour", "iou_replay": 0, "iou_steps": 1, "policy_extra": 0,
-              "policy_init_gain": 0.0, "policy_peak_gain": 0.0, "policy_softmax": False,
+              "policy_dropout": True, "policy_init_gain": 0.0, "policy_peak_gain": 0.0,
+              "policy_softmax": False,
               "reward": "episode", "scale_from": "chosen", "stale_initial": 0, "template_mix": 0.0}
 
 
@@ -497,6 +500,7 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
     reward = str(cfg.get("reward", "episode"))
     iou_steps = max(1, int(cfg.get("iou_steps", 1)))
     iou_replay = max(0, int(cfg.get("iou_replay", 0)))
+    dropout = bool(cfg.get("policy_dropout", True))
     mode = str(cfg.get("rollout_mode", "auto"))
     stale = max(0, int(cfg.get("stale_initial", 0)))
     drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
@@ -545,10 +549,10 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
                 stop["abortable"] = False
             if reward == "iou":      # exact per-state objective: several steps on one rollout
                 for k in range(iou_steps):
-                    ts, met = reinforce.update_frame_iou(ts, ro, opt, net, replay_samples=iou_replay,
+                    ts, met = reinforce.update_frame_iou(ts, ro, opt, net, dropout, iou_replay,
                                                          store=k == 0)
             else:
-                ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net)
+                ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net, dropout)
             met = {k: float(v) for k, v in met.items()}
             episodes += cfg.batch
             recent = (recent + [met["success_rate"]])[-20:]

@@ -54,11 +54,18 @@ def test_smoke_sequences_are_the_smoke_configs_training_sequences(tmp_path):
     assert len(seq) == 12 and seq.frame(0).shape == (96, 128, 3)
 
 
-def test_smoke_run_and_resume(tmp_path):
+def test_smoke_run_and_resume(tmp_path, monkeypatch):
     data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=2"])
+    seen, real = [], train_policy.reinforce.update
+
+    def spy(ts, ro, opt, beta, samples, net, dropout=True):
+        seen.append(dropout)
+        return real(ts, ro, opt, beta, samples, net, dropout)
+    monkeypatch.setattr(train_policy.reinforce, "update", spy)
     r1 = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
     assert r1["episodes"] == 2 and r1["updates"] == 1
+    assert seen == [True]                  # the paper's dropout in the update by default
     cfg.episodes = 4
     r2 = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
     assert r2["episodes"] == 4 and r2["updates"] == 2       # resumed, not restarted
@@ -113,13 +120,20 @@ def test_augment_canvas_reverses_and_mirrors_frames_with_their_boxes():
     assert not np.isnan(c.gt[0]).any()                     # the input is left as it was
 
 
-def test_smoke_run_frame_iou_reward(tmp_path):
+def test_smoke_run_frame_iou_reward(tmp_path, monkeypatch):
     data = _synthetic_data(tmp_path)
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"),
                       ["episodes=2", "reward=iou", "iou_steps=3", "policy_softmax=True",
-                       "iou_replay=4", "reverse_prob=1.0", "flip_prob=1.0"])
+                       "iou_replay=4", "reverse_prob=1.0", "flip_prob=1.0", "policy_dropout=False"])
+    seen, real = [], train_policy.reinforce.update_frame_iou
+
+    def spy(ts, ro, opt, net, dropout=True, *a, **k):
+        seen.append(dropout)
+        return real(ts, ro, opt, net, dropout, *a, **k)
+    monkeypatch.setattr(train_policy.reinforce, "update_frame_iou", spy)
     r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
     assert r["episodes"] == 2 and r["updates"] == 3        # 3 optimiser steps on one rollout
+    assert seen == [False] * 3                             # policy_dropout=False reaches the update
     import json
     logged = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert logged and all(rec["seq"].endswith("~rf") for rec in logged)   # reversed and mirrored

@@ -37,6 +37,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.canvas = (480, 360)       # training frames letterboxed to one size (W, H)
     c.policy_extra = 0          # 0: the paper's policy (map only); 3: + template features (4-7: policy.rich_features)
     c.policy_softmax = False    # False: pi = sigma_i / sum sigma_j (paper); True: softmax of logits
+    c.policy_dropout = True     # True: the update's log pi under dropout (keep 0.7; the paper's
+                                # regularisation); False: the policy that sampled the actions
     c.policy_peak_gain = 0.0    # > 0: logit += g · max(map), last layer zero (starts as ml)
     c.policy_init_gain = 0.0    # > 0: logit += g · is-initial, last layer zero (starts as single)
     c.reward = "episode"        # "episode": +-1 per episode (paper); "iou": per-frame IoU of every template
