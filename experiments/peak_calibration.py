@@ -16,6 +16,13 @@ On the validation sequences, two measures per weights file:
   how often the better one gives the higher peak, across different search crops, and the
   correlation of peak and IoU (``train_matching.peak_ranking``).
 
+- *scale*: the tracker's scale search in isolation. The true template from frame t, and
+  frame u's target seen through 3 search windows around its centre (off by up to 0.1 of
+  its side), sized from a previous box ``r`` times the true size (r log-uniform within
+  ±``--size-error``) times the tracker's scales 1/1.05, 1 and 1.05: how often the highest
+  peak is the window whose size is nearest the true one (the paper's rule reads that
+  choice; a third of the time by chance, and a coin flip between 1 and the right side).
+
 A matcher that scores templates against the pool's initial one (``ref_quality``) reads
 the true template as the reference in *paired*, and a true-box crop from another frame
 of the sequence in *pooled*.
@@ -66,6 +73,37 @@ def paired(smp, predict, params, batches: int, shift: float, recent: int = 0):
     return np.concatenate(wins), np.asarray(ious)
 
 
+def scale_choice(smp, predict, params, batches: int, size_error: float = 0.1,
+                 scales=(1 / 1.05, 1.0, 1.05)):
+    """Per search: does the highest of the 3 scales' peaks pick the window nearest the
+    true size? Returns ``(correct (N,), nearest index (N,))``."""
+    c, g = smp.cache, smp.geo
+    rng = np.random.default_rng(13)
+    sc = np.asarray(scales, np.float64)
+    right, near = [], []
+    for _ in range(batches):
+        ts, ss, idx = [], [[] for _ in sc], []
+        for _ in range(32):
+            s = int(rng.integers(len(c.seq_len)))
+            n = int(c.seq_len[s])
+            t = int(rng.integers(n))
+            u = int(np.clip(t + rng.integers(-100, 101), 0, n - 1))
+            kt, ku = int(c.seq_start[s] + t), int(c.seq_start[s] + u)
+            bu = c.boxes[ku]
+            r = float(np.exp(rng.uniform(-1, 1) * np.log(1 + size_error)))
+            prev = np.concatenate([bu[:2] + rng.uniform(-0.1, 0.1, 2) * bu[2:], bu[2:] * r])
+            idx.append(int(np.argmin(np.abs(np.log(r * sc)))))
+            ts.append(c.crop(kt, g.template_window(c.boxes[kt]), g.template_size))
+            for j, f in enumerate(sc):
+                ss[j].append(c.crop(ku, g.search_window(prev, float(f)), g.search_size))
+        ts = np.stack(ts)
+        peaks = np.stack([np.asarray(predict(params, ts, np.stack(x), ts)).reshape(len(ts), -1).max(-1)
+                          for x in ss], 1)
+        right.append(peaks.argmax(1) == np.asarray(idx))
+        near.append(np.asarray(idx))
+    return np.concatenate(right), np.concatenate(near)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--weights", nargs="+", required=True)
@@ -73,6 +111,8 @@ def main():
     ap.add_argument("--shift", type=float, default=0.5)
     ap.add_argument("--recent", type=int, default=0,
                     help="cut the shifted template within this many frames of the search frame")
+    ap.add_argument("--size-error", type=float, default=0.1,
+                    help="scale: the previous box's size is off by up to this fraction")
     ap.add_argument("--max-region", type=int, default=384)
     a = ap.parse_args()
     cfg = load_config(str(ROOT / "experiments/configs/matching.py"), [])
@@ -103,6 +143,10 @@ def main():
               f"{len(wins)} searches (shifted templates' IoU {ious.mean():.2f}); pooled: "
               f"{100 * r['rank_agreement']:.1f} % of {r['pairs']} comparisons, corr(peak, IoU) "
               f"{r['corr']:.3f}", flush=True)
+        ok, near = scale_choice(smp, predict, params, a.batches, a.size_error)
+        print(f"{w}: scale: the highest of 3 scales' peaks is the nearest size in "
+              f"{100 * ok.mean():.1f} % of {len(ok)} searches (always 1.0 would be "
+              f"{100 * (near == 1).mean():.1f} %)", flush=True)
     return 0
 
 

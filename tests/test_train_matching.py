@@ -761,3 +761,24 @@ def test_a_signal_during_the_setup_is_caught_by_the_runs_handler(tmp_path, monke
     train_matching.train(cfg, tmp_path / "run", progress=False)
     assert seen == {"flag": True}
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_peak_calibration_scale_choice_scores_the_argmax_against_the_nearest_size():
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from experiments import peak_calibration
+    geo = pairs.Geometry.from_matcher(matchers.get("xcorr"))
+    opts = pairs.PairOptions(p_still=0.0)
+    _, cache = _synthetic_cache(geo, opts, n_seq=1)
+    smp = pairs.PairSampler(geo, opts, cache, None, seed=0)
+    calls = []
+
+    def flat(params, t, s, ref):           # every scale's peak is equal: argmax is the first
+        calls.append(s.shape)
+        return np.zeros((len(s), 31, 31), np.float32)
+    ok, near = peak_calibration.scale_choice(smp, flat, None, 2, size_error=0.1)
+    assert ok.shape == near.shape == (64,) and calls[0] == (32, geo.search_size, geo.search_size, 3)
+    np.testing.assert_array_equal(ok, near == 0)
+    assert set(near) == {0, 1, 2}          # ±10 % off: each of 1/1.05, 1 and 1.05 is sometimes nearest
+    _, near0 = peak_calibration.scale_choice(smp, flat, None, 1, size_error=0.0)
+    assert np.all(near0 == 1)              # the previous size is right: 1.0 is nearest
