@@ -39,6 +39,16 @@ from rdt_jax import pairs, train_matching, weights
 from rdt_jax.api import matcher_for
 
 
+def frame_pair(rng, c, gap: int = 100):
+    """A sequence ``s`` of the cache ``c`` (its length ``n``), frames t and u within
+    ``gap`` of each other: ``(s, n, u, k_t, k_u)``, the k's indices into the cache."""
+    s = int(rng.integers(len(c.seq_len)))
+    n = int(c.seq_len[s])
+    t = int(rng.integers(n))
+    u = int(np.clip(t + rng.integers(-gap, gap + 1), 0, n - 1))
+    return s, n, u, int(c.seq_start[s] + t), int(c.seq_start[s] + u)
+
+
 def paired(smp, predict, params, batches: int, shift: float, recent: int = 0):
     """Per search crop: is the true template's peak above a shifted template's?"""
     c, g = smp.cache, smp.geo
@@ -47,11 +57,7 @@ def paired(smp, predict, params, batches: int, shift: float, recent: int = 0):
     for _ in range(batches):
         ta, tb, ss = [], [], []
         for _ in range(32):
-            s = int(rng.integers(len(c.seq_len)))
-            n = int(c.seq_len[s])
-            t = int(rng.integers(n))
-            u = int(np.clip(t + rng.integers(-100, 101), 0, n - 1))
-            kt, ku = int(c.seq_start[s] + t), int(c.seq_start[s] + u)
+            s, n, u, kt, ku = frame_pair(rng, c)
             bt = c.boxes[kt]
             ang = rng.uniform(0, 2 * np.pi)
             rel = rng.uniform(0.25, shift) * np.array([np.cos(ang), np.sin(ang)])
@@ -84,11 +90,7 @@ def scale_choice(smp, predict, params, batches: int, size_error: float = 0.1,
     for _ in range(batches):
         ts, ss, idx = [], [[] for _ in sc], []
         for _ in range(32):
-            s = int(rng.integers(len(c.seq_len)))
-            n = int(c.seq_len[s])
-            t = int(rng.integers(n))
-            u = int(np.clip(t + rng.integers(-100, 101), 0, n - 1))
-            kt, ku = int(c.seq_start[s] + t), int(c.seq_start[s] + u)
+            s, n, u, kt, ku = frame_pair(rng, c)
             bu = c.boxes[ku]
             r = float(np.exp(rng.uniform(-1, 1) * np.log(1 + size_error)))
             prev = np.concatenate([bu[:2] + rng.uniform(-0.1, 0.1, 2) * bu[2:], bu[2:] * r])
