@@ -33,7 +33,9 @@ def build(matcher, variant, policy_weights=None, weights=None, **over) -> Tracke
 
 
 def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=None, weights=None,
-                tracker=None, **over):
+                tracker=None, each=None, **over):
+    """The variant's scores over ``seq_paths`` (cached per sequence); ``each(seq, result)``
+    is called with every sequence's ``SeqResult`` when given."""
     t = tracker or build(matcher, variant, policy_weights, weights, **over)
     key = t.fingerprint()              # config, weights and policy: what decides the boxes
     name = f"{matcher}-{variant}-{key}"
@@ -44,6 +46,8 @@ def run_variant(matcher, variant, seq_paths, cache, force=False, policy_weights=
             seq = datasets.load_sequence(p)
         r, _ = benchmark.cached_run(cache, lambda: t, seq, "ope", name, key, force,
                                     use_gt=variant == "oracle")
+        if each is not None:
+            each(seq, r)
         sc = r.score(seq)
         scores.append(sc)
         per[seq.name] = round(float(sc.auc), 4)

@@ -13,7 +13,6 @@ that help; 50 % is a coin flip.
 """
 import argparse
 import sys
-import warnings
 
 from common import DEFAULT_DATA, ROOT, one_line_errors, sequence_paths  # noqa: F401
 
@@ -21,7 +20,7 @@ import numpy as np
 
 from experiments.configs import splits
 from experiments.internal_comparison import build, run_variant
-from rdt_jax import benchmark, datasets
+from rdt_jax import benchmark
 from rdt_jax.cli import add_config_args, config_overrides
 
 
@@ -55,17 +54,11 @@ def main():
     over = config_overrides(a)
     cache = benchmark.ResultCache(a.cache)
     for w in a.weights:
-        t = build(a.matcher, a.variant, None, w, **over)
-        res = run_variant(a.matcher, a.variant, paths, cache, tracker=t)
-        name = f"{a.matcher}-{a.variant}-{t.fingerprint()}"
-        n = k = 0
-        for p in paths:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                seq = datasets.load_sequence(p)
-            r = benchmark.cached_result(cache, seq, "ope", name, t.fingerprint())
-            m, tw = moves(r.boxes[0], seq.gt, seq.valid)
-            n, k = n + m, k + tw
+        got = []                    # (moves, toward) per sequence
+        res = run_variant(a.matcher, a.variant, paths, cache,
+                          tracker=build(a.matcher, a.variant, None, w, **over),
+                          each=lambda seq, r: got.append(moves(r.boxes[0], seq.gt, seq.valid)))
+        n, k = (int(v) for v in np.sum(got, axis=0)) if got else (0, 0)
         print(f"{w or 'shipped'}: AUC {res['auc']:.3f}; {n} moves, {k} toward the ground truth "
               f"({100.0 * k / max(n, 1):.1f} %)", flush=True)
     return 0

@@ -275,17 +275,17 @@ def tracker_config(cfg) -> TrackerConfig:
     paper's rule)."""
     return TrackerConfig(pool_size=cfg.pool_size, interval=cfg.interval,
                          scale_lr=cfg.scale_lr, scale_penalty=cfg.scale_penalty,
-                         scale_from=cfg.get("scale_from", "chosen"),
-                         admit_from=cfg.get("admit_from", "box"),
-                         template_mix=float(cfg.get("template_mix", 0.0)), variant="rdt")
+                         scale_from=setting(cfg, "scale_from"),
+                         admit_from=setting(cfg, "admit_from"),
+                         template_mix=float(setting(cfg, "template_mix")), variant="rdt")
 
 
 def policy_net(cfg) -> policy.PolicyNet:
     """The ``PolicyNet`` a policy config names (keys a config lacks: the paper's net)."""
-    return policy.PolicyNet(n_extra=int(cfg.get("policy_extra", 0)),
-                            softmax=bool(cfg.get("policy_softmax", False)),
-                            peak_gain=float(cfg.get("policy_peak_gain", 0.0)),
-                            init_gain=float(cfg.get("policy_init_gain", 0.0)))
+    return policy.PolicyNet(n_extra=int(setting(cfg, "policy_extra")),
+                            softmax=bool(setting(cfg, "policy_softmax")),
+                            peak_gain=float(setting(cfg, "policy_peak_gain")),
+                            init_gain=float(setting(cfg, "policy_init_gain")))
 
 
 def load_canvases(cfg, data_root: str, progress: bool = True, mesh=None) -> List[Canvas]:
@@ -363,21 +363,21 @@ def check_config(cfg) -> None:
     for k in ("replay_samples", "snapshot_every", "stale_initial", "iou_replay", "devices"):
         count(k, 0)
     need(0 <= cfg.seed < 2 ** 32, f"seed must be in [0, 2**32), got {cfg.seed}")
-    need(0 <= int(cfg.get("policy_extra", 0)) <= policy.N_EXTRA_RICH,
+    need(0 <= int(setting(cfg, "policy_extra")) <= policy.N_EXTRA_RICH,
          f"policy_extra must be in [0, {policy.N_EXTRA_RICH}], got {cfg.get('policy_extra')}")
     need(float(cfg.lr) > 0, f"lr must be positive, got {cfg.lr}")
-    need(isinstance(cfg.get("policy_dropout", True), bool),
+    need(isinstance(setting(cfg, "policy_dropout"), bool),
          f"policy_dropout must be True or False, got {cfg.get('policy_dropout')!r}")
     need(0 < float(cfg.beta) <= 1, f"beta must be in (0, 1], got {cfg.beta}")
-    need(float(cfg.get("appearance_drift", 0.0)) >= 0, "appearance_drift must be >= 0")
+    need(float(setting(cfg, "appearance_drift")) >= 0, "appearance_drift must be >= 0")
     for k in ("reverse_prob", "flip_prob"):
-        need(0 <= float(cfg.get(k, 0.0)) <= 1, f"{k} must be in [0, 1], got {cfg.get(k)}")
-    need(str(cfg.get("reward", "episode")) in REWARDS,
+        need(0 <= float(setting(cfg, k)) <= 1, f"{k} must be in [0, 1], got {cfg.get(k)}")
+    need(str(setting(cfg, "reward")) in REWARDS,
          f"reward must be one of {', '.join(REWARDS)}, not {cfg.get('reward')!r}")
     need(str(cfg.get("rollout_mode", "auto")) in ROLLOUT_MODES,
          f"rollout_mode must be one of {', '.join(ROLLOUT_MODES)}, not {cfg.get('rollout_mode')!r}")
     try:
-        check_drift_kind(str(cfg.get("drift_kind", "colour")))
+        check_drift_kind(str(setting(cfg, "drift_kind")))
     except ValueError as e:
         raise InputError(str(e)) from None
     canvas = tuple(cfg.canvas)
@@ -398,6 +398,11 @@ ADDED_KEYS = {"reverse_prob": 0.0, "flip_prob": 0.0, "admit_from": "box", "appea
               "policy_dropout": True, "policy_init_gain": 0.0, "policy_peak_gain": 0.0,
               "policy_softmax": False,
               "reward": "episode", "scale_from": "chosen", "stale_initial": 0, "template_mix": 0.0}
+
+
+def setting(cfg, key: str):
+    """``cfg[key]``, or for a config without it (an older run's) the value in ``ADDED_KEYS``."""
+    return cfg.get(key, ADDED_KEYS[key])
 
 
 def check_resume(work: Path, cfg, resumable=RESUMABLE_KEYS) -> None:
@@ -497,15 +502,15 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
     t_start = time.time()
     recent = []
     snap = int(cfg.get("snapshot_every", 0) or 0)     # weights files every `snap` rollouts
-    reward = str(cfg.get("reward", "episode"))
-    iou_steps = max(1, int(cfg.get("iou_steps", 1)))
-    iou_replay = max(0, int(cfg.get("iou_replay", 0)))
-    dropout = bool(cfg.get("policy_dropout", True))
+    reward = str(setting(cfg, "reward"))
+    iou_steps = max(1, int(setting(cfg, "iou_steps")))
+    iou_replay = max(0, int(setting(cfg, "iou_replay")))
+    dropout = bool(setting(cfg, "policy_dropout"))
     mode = str(cfg.get("rollout_mode", "auto"))
-    stale = max(0, int(cfg.get("stale_initial", 0)))
-    drift = max(0.0, float(cfg.get("appearance_drift", 0.0)))
-    drift_kind = check_drift_kind(str(cfg.get("drift_kind", "colour")))
-    rev_p, flip_p = float(cfg.get("reverse_prob", 0.0)), float(cfg.get("flip_prob", 0.0))
+    stale = max(0, int(setting(cfg, "stale_initial")))
+    drift = max(0.0, float(setting(cfg, "appearance_drift")))
+    drift_kind = check_drift_kind(str(setting(cfg, "drift_kind")))
+    rev_p, flip_p = float(setting(cfg, "reverse_prob")), float(setting(cfg, "flip_prob"))
     log = open(work / "log.jsonl", "a")
     bar = tqdm(total=cfg.episodes, initial=episodes, desc=f"policy/{m.name}", unit="ep",
                disable=not progress)
