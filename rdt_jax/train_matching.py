@@ -400,7 +400,8 @@ def plot_curves(log_path: Path, out: Path) -> Optional[Path]:
         if pts:
             ax[1].plot(*zip(*pts), marker=".", label=lab)
     ax[1].set(title="peak error (target sizes)", xlabel="step")
-    ax[1].legend(fontsize=8)
+    if ax[1].lines:
+        ax[1].legend(fontsize=8)
     names = sorted({r["setting"] for r in tk})
     for n in names:
         pts = [(r["step"], r["auc"]) for r in tk if r["setting"] == n]
@@ -728,9 +729,13 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
             for k in errs[0]:
                 rec[f"{key}_{k}"] = float(np.mean([e[k] for e in errs]))
         log.write(**rec)
-        bar.write(f"step {step}: val peak error {rec.get('val_err_px', float('nan')):.1f} px "
-                  f"({rec.get('val_err_box', float('nan')):.3f} box), train pairs "
-                  f"{rec.get('train_err_box', float('nan')):.3f} box")
+        parts = []      # nothing to say without held-out pairs (val_batches=0)
+        if "val_err_px" in rec:
+            parts.append(f"val peak error {rec['val_err_px']:.1f} px ({rec['val_err_box']:.3f} box)")
+        if "train_err_box" in rec:
+            parts.append(f"train pairs {rec['train_err_box']:.3f} box")
+        if parts:
+            bar.write(f"step {step}: " + ", ".join(parts))
         do_track = track_seqs and (final or (cfg.track_every and step % cfg.track_every == 0))
         if do_track:
             if "ncc" not in saved and cfg.track_baseline:

@@ -405,21 +405,29 @@ def test_bad_matching_settings_are_one_line_before_anything_is_written(tmp_path)
         train_matching.train(_config("matching_smoke"), tmp_path / "file", progress=False)
 
 
-def test_validation_tracking_is_logged_and_exports_the_best(tmp_path):
+def test_validation_tracking_is_logged_and_exports_the_best(tmp_path, capsys):
     """A run that tracks its validation sequences (as ``make train-matching`` does every
     ``track_every`` steps and at the end) logs the tracking AUC and exports the best step
-    (the ncc baseline goes through the same ``track_auc``; off here to keep the test short)."""
+    (the ncc baseline goes through the same ``track_auc``; off here to keep the test short).
+    Without held-out pairs (``val_batches=0``) no peak error is printed (no "nan")."""
     import json
+    import warnings
 
     from conftest import synthetic_sequences
     cfg = _config("matching_smoke")
-    cfg.num_steps, cfg.ckpt_every, cfg.val_every = 2, 2, 0
+    cfg.num_steps, cfg.ckpt_every, cfg.val_every, cfg.val_batches = 2, 2, 0, 0
     cfg.data_root = str(synthetic_sequences(tmp_path / "data", seeds=(5,), n_frames=6))
     cfg.val_sequences = ("syn5",)
     cfg.track_every, cfg.track_at_end, cfg.track_baseline = 100, True, False   # at the end
     cfg.track_max_frames, cfg.track_use = 5, "paper"
-    out = train_matching.train(cfg, tmp_path / "run", progress=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = train_matching.train(cfg, tmp_path / "run", progress=False)
     assert out["step"] == 2
+    printed = capsys.readouterr()
+    assert "nan" not in (printed.out + printed.err).lower()
+    assert "peak error" not in printed.out
+    assert not [w for w in caught if "legend" in str(w.message)]   # the plot's empty panel
     recs = [json.loads(ln) for ln in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     track = [r for r in recs if r["kind"] in ("track", "baseline")]
     assert [r["kind"] for r in track] == ["track"]
