@@ -335,6 +335,7 @@ def _restore_host_rng(work: Path, step: int, rs: np.random.RandomState) -> bool:
 REWARDS = ("episode", "iou")
 ROLLOUT_MODES = ("auto", "map", "vmap")
 # keys a resumed run may change: how long it goes on, how often it saves, where it runs
+# (validation_sequences: a key of older runs' configs, never read)
 RESUMABLE_KEYS = ("episodes", "ckpt_every", "snapshot_every", "devices", "rollout_mode",
                   "validation_sequences", "init_policy")     # init_policy: unread on a resume
 

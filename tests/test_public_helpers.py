@@ -591,6 +591,12 @@ def test_run_folders_checkpoint_and_resume_check(tmp_path):
     nested.pairs.power = 0.0
     runs.check_resume(tmp_path, nested, [], "ckpt", {"pairs.power": 0.0})
     runs.check_resume(tmp_path, nested, [], "ckpt", {"pairs.power": 0.0, "other.x": 1})  # no such dict
+    # a key older runs had and the config no longer has (policy: validation_sequences)
+    (tmp_path / "config.json").write_text(ml_collections.ConfigDict(
+        {"lr": 0.1, "gone": ("x",)}).to_json())
+    runs.check_resume(tmp_path, ml_collections.ConfigDict({"lr": 0.1}), [], "ckpt")
+    with pytest.raises(InputError, match=r"lr=0.1 \(now 0.2\)"):
+        runs.check_resume(tmp_path, ml_collections.ConfigDict({"lr": 0.2}), [], "ckpt")
 
 
 def test_truncate_log_drops_records_past_the_step(tmp_path):

@@ -26,6 +26,9 @@ def test_default_and_paper_configs_hold_the_papers_numbers():
     p = load_config(str(ROOT / "experiments/configs/policy_paper.py"), [])
     assert p.episodes == 50_000 and {**p.to_dict(), "episodes": c.episodes,
                                    "snapshot_every": c.snapshot_every} == c.to_dict()
+    from configs import splits      # policies train on the training split only
+    assert set(c.train_sequences) == set(splits.TRAIN) and not set(c.train_sequences) & set(splits.VALIDATION)
+    assert "validation_sequences" not in c       # (never read; evaluation: internal_comparison.py)
 
 
 def test_a_learned_matcher_without_weights_is_refused_before_anything_is_written(tmp_path):

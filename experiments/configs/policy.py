@@ -53,6 +53,5 @@ def get_config() -> ml_collections.ConfigDict:
     c.devices = 1               # local devices the batch's episodes are split over (0: all; batch must divide)
     c.ckpt_every = 5            # rollouts (= updates unless reward="iou" with iou_steps > 1)
     c.snapshot_every = 10       # rollouts: a policy weights file in WORKDIR/snapshots (0: off)
-    c.train_sequences = splits.TRAIN
-    c.validation_sequences = splits.VALIDATION
+    c.train_sequences = splits.TRAIN     # validation (splits.VALIDATION): experiments/internal_comparison.py
     return c
