@@ -114,11 +114,13 @@ ablation-interval: $(STAMP)
 ## the shipped policies' recipe once per seed (runs/policy-M[-T]-seedS; resumable: rerun to go
 ## on), the seeds' policies stacked into one ensemble (runs/policy-M[-T]-ensemble.npz), then
 ## `rdt` on validation for every seed and for the ensemble (reports/internal_M_[T_]seedS, _ensemble);
-## SEED_TAG names a variant of the recipe (its own runs and reports)
+## SEED_TAG names a variant of the recipe (its own runs and reports); SEED_EVAL: options of
+## the evaluations (internal_comparison.py's, e.g. "--interval 20" for a recipe trained at K = 20)
 SEEDS     ?= 0 1 2 3 4
 EPISODES  ?= 80
 SEED_ARGS ?= lr=0.003 policy_extra=3 reward=iou policy_softmax=True iou_steps=8
 SEED_TAG  ?=
+SEED_EVAL ?=
 SMATCHER  ?= $(or $(MATCHER),xcorr_nano)
 SRUN      := runs/policy-$(SMATCHER)$(if $(SEED_TAG),-$(SEED_TAG))
 STAG      := $(if $(SEED_TAG),$(SEED_TAG)_)
@@ -126,8 +128,8 @@ STAG      := $(if $(SEED_TAG),$(SEED_TAG)_)
 policy-seeds: $(STAMP)
 	for s in $(SEEDS); do $(PY) experiments/train_policy.py --workdir $(SRUN)-seed$$s matcher=$(SMATCHER) $(SEED_ARGS) episodes=$(EPISODES) seed=$$s || exit 1; done
 	$(PY) experiments/average_policy.py --ensemble --out $(SRUN)-ensemble.npz $(foreach s,$(SEEDS),$(SRUN)-seed$(s)/policy_$(SMATCHER).npz)
-	for s in $(SEEDS); do $(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-seed$$s/policy_$(SMATCHER).npz --tag $(STAG)seed$$s || exit 1; done
-	$(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-ensemble.npz --tag $(STAG)ensemble
+	for s in $(SEEDS); do $(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-seed$$s/policy_$(SMATCHER).npz --tag $(STAG)seed$$s $(SEED_EVAL) || exit 1; done
+	$(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-ensemble.npz --tag $(STAG)ensemble $(SEED_EVAL)
 
 ## make vot-test: `vot test rdt` (VOT toolkit 0.9, TraX) in its own venv, .venv-vot (Python 3.11)
 PYTHON311 ?= python3.11
