@@ -247,6 +247,24 @@ def _check_writable_folder(folder: Path, what: str) -> None:
         raise CLIError(f"cannot write {what}: {e.strerror or e} in {base}") from None
 
 
+# Files a sequence folder's loaders read beside its frames (datasets.load_*): annotations,
+# per-frame labels, metadata. An output of ``rdt track`` never replaces one of them.
+_INPUT_NAMES = re.compile(r"(groundtruth.*\.txt|.*\.label|.*\.ini|full_occlusion\.txt|"
+                          r"out_of_view\.txt|nlp\.txt|sequence)$")
+
+
+def _inputs(src: Path, seq) -> set:
+    """The resolved paths of the files ``rdt track`` reads for ``src``: the source file (a
+    video, an annotation file), the frames, and the folder's annotation and label files."""
+    found = {src.resolve()} if src.is_file() else set()
+    for d in {src if src.is_dir() else src.parent, getattr(seq, "root", None) or src}:
+        d = Path(d)
+        if d.is_dir():
+            found |= {f.resolve() for f in d.iterdir() if f.is_file() and _INPUT_NAMES.match(f.name)}
+    found |= {Path(f).resolve() for f in getattr(seq, "frames", None) or ()}
+    return found
+
+
 def cmd_track(args) -> int:
     import numpy as np
     from rdt_jax import datasets, evaluation
@@ -281,23 +299,33 @@ def cmd_track(args) -> int:
     ends = [None if e is None or e == len(seq) - 1 else e for e in ends]   # L = the last frame: to the end
     late = any(starts) or any(e is not None for e in ends)   # a target that starts late or stops early
     out = Path(args.output)
+    inputs = _inputs(src, seq)
     for flag, path in (("--output", out), ("--save-video", args.save_video)):
         if path is None:
             continue
         path = Path(path)
         if path.is_dir():
             raise CLIError(f"{flag} {path} is a folder; give a file name")
+        if path.resolve() in inputs:
+            raise CLIError(f"{flag} {path} is an input of this run (a file {src} is read from); "
+                           "give another file name")
         _check_writable_folder(path.parent, f"{flag} {path}")
+    if args.save_video and Path(args.save_video).resolve() == out.resolve():
+        raise CLIError(f"--save-video and --output are the same file ({out})")
     if args.save_video and Path(args.save_video).suffix.lower() != ".mp4":
         raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
     many = len(inits) > 1 or late
     if many and args.variant == "oracle":
         raise CLIError("variant oracle reads one target's ground truth: give one --init, from frame 1 to the end")
+    if args.variant == "oracle":        # before anything is built or printed: one line
+        if getattr(seq, "gt", None) is None or not np.any(getattr(seq, "valid", False)):
+            raise CLIError(f"variant oracle picks templates by ground truth, and {src} has none")
+        other = _scored_against(seq, given[0])[1] if given else None
+        if other:
+            raise CLIError(f"variant oracle picks templates by {src}'s ground truth, and {other}")
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
-    if use_gt and (getattr(seq, "gt", None) is None or not np.any(getattr(seq, "valid", False))):
-        raise CLIError(f"variant oracle picks templates by ground truth, and {src} has none")
     if many:
         from rdt_jax.api import MultiTracker
         trk = MultiTracker(tracker=trk)

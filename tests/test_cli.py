@@ -230,6 +230,12 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     r = run_in("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc")
     assert r.returncode == 2 and "--init" in r.stderr and "Traceback" not in r.stderr
     x, y, w, h = seq.gt[0]
+    video = vid.read_bytes()
+    for flag in ("--output", "--save-video"):       # the video it reads is never replaced
+        r = run_in("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc",
+                   "--init", f"{x},{y},{w},{h}", flag, vid)
+        assert r.returncode == 2 and "is an input of this run" in r.stderr, r.stderr
+    assert vid.read_bytes() == video
     r = run_in("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc", "--variant", "ml",
             "--init", f"{x},{y},{w},{h}", "--save-video", tmp_path / "o.mp4")
     assert r.returncode == 0, r.stderr
@@ -280,9 +286,18 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
      "--init 2: box (900, 9, 5, 5) lies outside"),
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--variant", "oracle", "--init", "5,5,20,20",
       "--init", "9,9,20,20"], "oracle reads one target's ground truth"),
+    # oracle steering by the ground truth of another object than --init's
+    (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--variant", "oracle", "--init", "5,5,20,20"],
+     "--init is not the ground truth's target (IoU 0.00"),
+    # an output that would replace what the run reads
+    (["track", "{seq}", "--output", "{seq}/groundtruth_rect.txt", "--matcher", "ncc"], "is an input of this run"),
+    (["track", "{seq}", "--output", "{seq}/img/0003.jpg", "--matcher", "ncc"], "is an input of this run"),
+    (["track", "{seq}", "--output", "v.mp4", "--save-video", "v.mp4", "--matcher", "ncc"], "are the same file"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
+    before = {f: f.read_bytes() for f in (seqdir / "syn1").rglob("*") if f.is_file()}
     _check_one_line_error(run_in, seqdir, tmp_path, args, needle)
+    assert {f: f.read_bytes() for f in (seqdir / "syn1").rglob("*") if f.is_file()} == before
 
 
 @pytest.mark.parametrize("args,needle", [
