@@ -52,8 +52,9 @@ def load_side(spec: str) -> Tuple[Dict[str, float], float, str]:
             per, overall = {k: float(v) for k, v in r["per_sequence"].items()}, float(r["auc"])
             protocol = "ope"                                   # its runs are one-pass
         elif isinstance(d, dict) and isinstance(d.get("sequences"), dict):   # rdt eval summary
-            per = {k: float(v["auc"]) for k, v in d["sequences"].items()}
-            overall = float(d["auc"])
+            score = lambda v: float("nan") if v is None else float(v)   # null: nothing scored
+            per = {k: score(v["auc"]) for k, v in d["sequences"].items()}
+            overall = score(d["auc"])
             protocol = str(d.get("protocol") or ("tre" if p.name == "summary_tre.json" else
                                                  "sre" if p.name == "summary_sre.json" else "ope"))
         else:

@@ -471,6 +471,9 @@ def _stop_workers(pool) -> None:
 
 
 def cmd_eval(args) -> int:
+    import math
+
+    import numpy as np
     from rdt_jax import benchmark, datasets, evaluation, metrics
     protocol = benchmark.check_protocol(args.protocol)
     paths: List[Path] = []
@@ -640,22 +643,30 @@ def cmd_eval(args) -> int:
     if not results:
         raise CLIError(f"no sequence could be evaluated ({len(failed)} failed)")
     scores = [r.score(s) for r, s in zip(results, seqs)]
-    agg = metrics.aggregate(scores) if scores else {}
+    with warnings.catch_warnings():     # the sequences left out are named below, once
+        warnings.filterwarnings("ignore", "aggregate: ", RuntimeWarning)
+        agg = metrics.aggregate(scores) if scores else {}
     # GOT-10k's metrics: one-pass runs only (TRE's and SRE's runs are not GOT-10k's)
     ope = protocol == "ope"
     tracked = [r.tracked_ious(s) if ope else None for r, s in zip(results, seqs)]
     ao = metrics.average_overlap([t for t in tracked if t is not None])
+    def num(v):         # JSON has no NaN: a score with no frame to score is null
+        v = float(v)
+        return v if math.isfinite(v) else None
+
+    curves = lambda key: [float(v) for v in agg.get(key, [])] \
+        if np.all(np.isfinite(agg.get(key, []))) else []
     summary = {
         "protocol": protocol,
-        "auc": float(agg.get("auc", float("nan"))),
-        "precision20": float(agg.get("precision20", float("nan"))),
-        **({"ao": ao["ao"], "sr50": ao["sr50"], "sr75": ao["sr75"]} if ope else {}),
-        "fps": benchmark.fps_of(results),
-        "success_curve": [float(v) for v in agg.get("success_curve", [])],
-        "precision_curve": [float(v) for v in agg.get("precision_curve", [])],
-        "sequences": {s.name: {"auc": float(sc.auc), "precision20": float(sc.precision20),
-                               **({"ao": metrics.average_overlap([t])["ao"]} if ope else {}),
-                               "fps": benchmark.fps_of([r]), "runs": len(r.runs),
+        "auc": num(agg.get("auc", float("nan"))),
+        "precision20": num(agg.get("precision20", float("nan"))),
+        **({"ao": num(ao["ao"]), "sr50": num(ao["sr50"]), "sr75": num(ao["sr75"])} if ope else {}),
+        "fps": num(benchmark.fps_of(results)),
+        "success_curve": curves("success_curve"),
+        "precision_curve": curves("precision_curve"),
+        "sequences": {s.name: {"auc": num(sc.auc), "precision20": num(sc.precision20),
+                               **({"ao": num(metrics.average_overlap([t])["ao"])} if ope else {}),
+                               "fps": num(benchmark.fps_of([r])), "runs": len(r.runs),
                                "frames": int(sc.n_scored)}
                       for s, sc, r, t in zip(seqs, scores, results, tracked)},
         "machine": machine_string(), "matcher": trk.matcher.name, "variant": variant,
@@ -665,11 +676,14 @@ def cmd_eval(args) -> int:
     out_json = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
     evaluation.write_json(out_json, summary)
     wide = max([16, *map(len, summary["sequences"])])
+    cell = lambda v, w, f: f"{'n/a':>{w}}" if v is None else f"{v:{w}.{f}f}"
     print(f"{'sequence':<{wide}} {'runs':>4} {'AUC':>6} {'P@20':>6} {'fps':>7}")
     for sname, v in summary["sequences"].items():
-        print(f"{sname:<{wide}} {v['runs']:>4} {v['auc']:6.3f} {v['precision20']:6.3f} {v['fps']:7.1f}")
-    print(f"{'mean (' + protocol.upper() + ')':<{wide + 5}} {summary['auc']:6.3f} {summary['precision20']:6.3f} "
-          f"{summary['fps']:7.1f}")
+        print(f"{sname:<{wide}} {v['runs']:>4} {cell(v['auc'], 6, 3)} {cell(v['precision20'], 6, 3)} "
+              f"{cell(v['fps'], 7, 1)}")
+    print(f"{'mean (' + protocol.upper() + ')':<{wide + 5}} {cell(summary['auc'], 6, 3)} "
+          f"{cell(summary['precision20'], 6, 3)} {cell(summary['fps'], 7, 1)}")
+    unscored = [n for n, v in summary["sequences"].items() if v["auc"] is None]
     got = [t for s, t in zip(seqs, tracked) if ope and getattr(s, "layout", "") == "got10k"]
     if got:            # GOT-10k's own metrics, over its sequences (summary.json: over all)
         g = metrics.average_overlap(got)
@@ -684,6 +698,13 @@ def cmd_eval(args) -> int:
               f"{', '.join(failed)}", file=sys.stderr)
     if interrupted:
         return 130
+    if summary["auc"] is None:      # tracked, and nothing to score: not a result
+        print(f"rdt: error: no sequence has ground truth after its first frame to score "
+              f"({', '.join(unscored)}); the boxes are in {outdir}", file=sys.stderr)
+        return 2
+    if unscored:
+        print(f"rdt: warning: not scored (no ground truth after the first frame), not in the mean: "
+              f"{', '.join(unscored)}", file=sys.stderr)
     return 2 if failed else 0
 
 

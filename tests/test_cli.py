@@ -460,6 +460,37 @@ def test_eval_reports_a_bad_sequence_and_scores_the_others(seqdir, tmp_path):
     assert 0.0 < s["auc"] <= 1.0
 
 
+def test_eval_of_sequences_with_nothing_to_score(seqdir, tmp_path):
+    """A sequence annotated on its first frame only is tracked and left out of the mean:
+    ``n/a`` in the table, ``null`` in summary.json (strict JSON: no NaN), one warning; when
+    no sequence can be scored, one error line and exit 2."""
+    import shutil
+    root = tmp_path / "data"
+    shutil.copytree(seqdir / "syn1", root / "syn1")
+    one = root / "one"
+    (one / "img").mkdir(parents=True)
+    shutil.copy(seqdir / "syn1" / "img" / "0001.jpg", one / "img")
+    (one / "groundtruth_rect.txt").write_text(
+        (seqdir / "syn1" / "groundtruth_rect.txt").read_text().splitlines()[0] + "\n")
+
+    def strict(path):           # json.loads would take NaN; a strict reader does not
+        return json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in {path}"))
+    r = run_in("eval", root, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o")
+    assert r.returncode == 0, r.stderr
+    assert "nan" not in r.stdout.lower() and any(
+        ln.split()[:4] == ["one", "1", "n/a", "n/a"] for ln in r.stdout.splitlines()), r.stdout
+    assert "rdt: warning: not scored (no ground truth after the first frame), not in the mean: one" \
+        in r.stderr.splitlines() and "aggregate:" not in r.stderr, r.stderr
+    s = strict(tmp_path / "o" / "ml" / "summary.json")
+    assert s["sequences"]["one"]["auc"] is None and s["sequences"]["one"]["fps"] is None
+    assert s["auc"] == s["sequences"]["syn1"]["auc"] > 0.0
+    r = run_in("eval", one, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o1")
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith(
+        "rdt: error: no sequence has ground truth after its first frame to score (one)"), r.stderr
+    s = strict(tmp_path / "o1" / "ml" / "summary.json")
+    assert s["auc"] is None and s["success_curve"] == [] and "n/a" in r.stdout
+
+
 def test_oracle_without_ground_truth_and_one_line_warnings(seqdir, tmp_path, capsys):
     import shutil
     frames = tmp_path / "frames"

@@ -168,12 +168,12 @@ def test_paired_compare_by_hand_and_errors(tmp_path):
     assert json.loads(out.read_text())["wins"] == ["x"]
     other = tmp_path / "other.json"
     other.write_text(json.dumps({"auc": 0.5, "sequences": {"x": {"auc": 0.5}}}))
-    part = tmp_path / "part" / "summary.json"           # one sequence unscored, one failed
+    part = tmp_path / "part" / "summary.json"    # unscored (null as rdt eval writes it; NaN, older), failed
     part.parent.mkdir()
     part.write_text(json.dumps({"auc": 0.5, "failed": ["z"], "sequences": {
-        "x": {"auc": 0.5}, "y": {"auc": 0.7}, "w": {"auc": float("nan")}}}))
+        "x": {"auc": 0.5}, "y": {"auc": 0.7}, "w": {"auc": float("nan")}, "v": {"auc": None}}}))
     p = subprocess.run([sys.executable, script, str(part), f"{rep}:ml"], capture_output=True, text=True)
-    assert p.returncode == 0 and f"note: {part} leaves out w, z (no score; failed)" in p.stderr, p.stderr
+    assert p.returncode == 0 and f"note: {part} leaves out v, w, z (no score; failed)" in p.stderr, p.stderr
     tre = tmp_path / "summary_tre.json"
     tre.write_text(json.dumps({"protocol": "tre", "auc": 0.6, "sequences": {"x": {"auc": 0.5},
                                                                             "y": {"auc": 0.7}}}))
