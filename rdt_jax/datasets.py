@@ -299,7 +299,32 @@ def parse_boxes(path: PathLike) -> np.ndarray:
         first = next((ln for ln in lines if ln.strip()), "")
         raise DatasetError(f"annotation file {path} has no line of numbers (its first line reads "
                            f"{first.strip()[:40]!r}; expected x,y,w,h or polygon corners)")
+    problems = [_line_problem(ln) for ln in lines]
+    if all(problems):                 # numbers, but no line is a box: not a box file
+        raise DatasetError(f"annotation file {path}: no line is a box (line 1: {problems[0]}; "
+                           "expected x,y,w,h or polygon corners)")
+    if problems[0]:                   # a header, or a broken first line: frame 1 gets no box
+        warnings.warn(f"{path.name} line 1 is {problems[0]} ({lines[0].strip()[:40]!r}): frame 1 "
+                      "has no box (line i is frame i; a header line shifts every box)",
+                      DatasetWarning, stacklevel=2)
     return boxes
+
+
+def _line_problem(line: str) -> Optional[str]:
+    """Why an annotation line is not a box (``"blank"``, ``"not numbers"``, ``"3 values"``),
+    or None for a box line: 4 numbers, polygon corners or a VOT mask (NaN values included:
+    an absent target's line)."""
+    if line.lstrip().startswith("m"):
+        return None
+    toks = [t for t in _SPLIT_RE.split(line.strip()) if t]
+    if not toks:
+        return "blank"
+    try:
+        [float(t) for t in toks]
+    except ValueError:
+        return "not numbers"
+    n = len(toks)
+    return None if n == 4 or (n >= 6 and n % 2 == 0) else f"{n} value{'s' if n != 1 else ''}"
 
 
 def _numeric(line: str) -> bool:

@@ -645,8 +645,22 @@ def test_a_folder_whose_annotation_is_not_numbers_fails_alone(tmp_path):
         D.load_sequence(tmp_path / "Bad")
     assert len(D.load_sequence(tmp_path / "Good")) == 3
     (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("x,y,w,h\n1,2,3,4\nNaN,NaN,NaN,NaN\n")
-    s = D.load_sequence(tmp_path / "Bad")         # a header line is one invalid frame
+    with pytest.warns(D.DatasetWarning, match=r"groundtruth_rect\.txt line 1 is not numbers \('x,y,w,h'\): "
+                                              r"frame 1 has no box .*a header line shifts every box"):
+        s = D.load_sequence(tmp_path / "Bad")     # a header line is one invalid frame, said once
     assert s.valid.tolist() == [False, True, False]
+    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("1,2,3\n4,5,6\n7,8,9\n")  # no line is a box
+    with pytest.raises(D.DatasetError, match=r"groundtruth_rect\.txt: no line is a box \(line 1: 3 values; "
+                                             r"expected x,y,w,h or polygon corners\)"):
+        D.load_sequence(tmp_path / "Bad")
+    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("1,2,3\n1,2,3,4\nnan,nan,nan,nan\n")
+    with pytest.warns(D.DatasetWarning, match="line 1 is 3 values"):
+        assert D.load_sequence(tmp_path / "Bad").valid.tolist() == [False, True, False]
+    import warnings
+    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("1,2,3,4\nnan,nan,nan,nan\n\n4,5,6\n")
+    with warnings.catch_warnings():               # later bad lines: invalid frames, no warning
+        warnings.simplefilter("error", D.DatasetWarning)
+        assert D.parse_boxes(tmp_path / "Bad" / "groundtruth_rect.txt").shape == (4, 4)
 
 
 def test_quiet_opencv_restores_the_level_after_nested_and_concurrent_blocks():
