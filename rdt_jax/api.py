@@ -223,6 +223,14 @@ def weights_has_policy(path) -> bool:
         return False
 
 
+def _policy_net(meta: dict, path) -> policy.PolicyNet:
+    """The policy network a weights file's policy was trained with (its ``policy_kwargs``)."""
+    try:
+        return policy.PolicyNet(**(meta.get("policy_kwargs") or {}))
+    except TypeError as e:
+        raise InputError(f"weights file {path}: policy options do not fit ({e})") from None
+
+
 def matcher_for(name: str, path=None) -> matchers.Matcher:
     """The matcher ``name``, rebuilt with the constructor arguments its weights file
     (``path``, else the shipped one) stores, so a file trained with non-default options
@@ -413,7 +421,7 @@ class Tracker(_Frames):
             if meta.get("matcher") not in (None, m.name):
                 raise InputError(f"weights file {path} is for matcher {meta['matcher']!r}, not {m.name!r}")
             if p_params is not None:   # the policy network as that file's policy was trained
-                self.policy_net = policy.PolicyNet(**meta.get("policy_kwargs", {}))
+                self.policy_net = _policy_net(meta, path)
                 p_file = path
             self.weights_note = f"weights {path}"
         if m_params is None:
@@ -438,12 +446,16 @@ class Tracker(_Frames):
                     random.append(f"{m.name} with RANDOM weights (none shipped)")
                     self.weights_note += ("; " if self.weights_note else "") + random[-1]
         elif m.learned and path is not None:   # (a converted foreign file was checked by its loader)
-            weights.check_like(path, m.export_params(m.init_params(k_m)), m_params, "matcher")
+            try:
+                like = m.export_params(m.init_params(k_m))
+            except (TypeError, ValueError) as e:   # options the network cannot be built with
+                raise InputError(f"weights file {path}: matcher options do not fit {m.name!r} ({e})") from None
+            weights.check_like(path, like, m_params, "matcher")
         policy_path = weights.resolve(policy_path) if policy_path else (
             None if p_params is not None else default_policy(m.name))
         if policy_path is not None and self.config.variant == "rdt":
             meta, _, p_params = weights.load(policy_path)
-            self.policy_net = policy.PolicyNet(**meta.get("policy_kwargs", {}))
+            self.policy_net = _policy_net(meta, policy_path)
             if p_params is None:
                 raise InputError(f"weights file {policy_path} holds no policy parameters")
             if meta.get("matcher") not in (None, m.name):

@@ -119,6 +119,12 @@ def load(path):
         raise InputError(f"weights file {path} has an unreadable __meta__ record (not an object of JSON)")
     if meta.get("format") != FORMAT:
         raise InputError(f"weights file {path} has format {meta.get('format')!r}, expected {FORMAT!r}")
+    for key, kind in (("matcher", str), ("matcher_kwargs", dict), ("policy_kwargs", dict)):
+        if key in meta and meta[key] is not None and not isinstance(meta[key], kind):
+            got = {list: "a list", str: "a string", bool: "a boolean", int: "a number",
+                   float: "a number", dict: "an object"}.get(type(meta[key]), type(meta[key]).__name__)
+            raise InputError(f"weights file {path}: __meta__ {key} is {got}, "
+                             f"not {'a string' if kind is str else 'an object of JSON'}")
     flat = {k: (v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in flat.items()}
     tree = _unflatten(flat)
     return meta, tree.get("matcher"), tree.get("policy")

@@ -64,6 +64,41 @@ def test_an_unreadable_meta_record_is_an_input_error(tmp_path):
             weights.load(f)
 
 
+def _edited(src, dst, **changes):
+    """A copy of weights file ``src`` with its ``__meta__`` fields changed."""
+    import json
+    with np.load(src) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays.pop("__meta__")))
+    for k, v in changes.items():
+        *outer, last = k.split(".")
+        d = meta
+        for o in outer:
+            d = d[o]
+        d[last] = v
+    np.savez(dst, __meta__=np.asarray(json.dumps(meta)), **arrays)
+    return dst
+
+
+def test_edited_meta_records_are_one_line_input_errors(tmp_path):
+    """A weights file whose options are of the wrong kind, or do not build the network, is
+    an ``InputError`` naming the file (never an AttributeError or a bare unpacking error)."""
+    from rdt_jax import Tracker
+    shipped = Path(weights.__file__).parent / "weights"
+    cases = [
+        ({"matcher_kwargs": [1, 2]}, "xcorr.npz", "__meta__ matcher_kwargs is a list, not an object of JSON"),
+        ({"matcher": 3}, "xcorr.npz", "__meta__ matcher is a number, not a string"),
+        ({"matcher_kwargs.channels": [8, 8]}, "xcorr.npz", r"matcher options do not fit 'xcorr' \(not enough values"),
+        ({"policy_kwargs": "x"}, "policy_ncc.npz", "__meta__ policy_kwargs is a string, not an object of JSON"),
+        ({"policy_kwargs.bogus": 1}, "policy_ncc.npz", r"policy options do not fit \(.*bogus"),
+    ]
+    for i, (change, src, msg) in enumerate(cases):
+        f = _edited(shipped / src, tmp_path / f"w{i}.npz", **change)
+        with pytest.raises(InputError, match=msg) as e:
+            Tracker.from_weights(f)
+        assert str(f) in str(e.value) and "\n" not in str(e.value)
+
+
 def test_shipped_files_go_by_their_name_from_any_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)                       # not the source tree
     shipped = weights.SHIPPED_DIR / "policy_ncc.npz"
