@@ -402,6 +402,10 @@ def plot_curves(log_path: Path, out: Path) -> Optional[Path]:
     ax[1].set(title="peak error (target sizes)", xlabel="step")
     if ax[1].lines:
         ax[1].legend(fontsize=8)
+    else:
+        ax[1].text(0.5, 0.5, "no held-out pairs\n(val_batches=0)", ha="center", va="center",
+                   transform=ax[1].transAxes, color="gray")
+        ax[1].set(xticks=[], yticks=[])
     names = sorted({r["setting"] for r in tk})
     for n in names:
         pts = [(r["step"], r["auc"]) for r in tk if r["setting"] == n]
@@ -414,6 +418,10 @@ def plot_curves(log_path: Path, out: Path) -> Optional[Path]:
     ax[2].set(title="validation tracking AUC (ml)", xlabel="step")
     if names:
         ax[2].legend(fontsize=7)
+    elif not base:
+        ax[2].text(0.5, 0.5, "no tracking checks\n(track_every=0, or no val_sequences)", ha="center",
+                   va="center", transform=ax[2].transAxes, color="gray")
+        ax[2].set(xticks=[], yticks=[])
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90)
@@ -728,8 +736,9 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
                 predict(state.params, b.templates, b.searches, b.refs)), b) for b in batches]
             for k in errs[0]:
                 rec[f"{key}_{k}"] = float(np.mean([e[k] for e in errs]))
-        log.write(**rec)
-        parts = []      # nothing to say without held-out pairs (val_batches=0)
+        if len(rec) > 3:    # held-out pairs measured (none with val_batches=0: nothing to log)
+            log.write(**rec)
+        parts = []
         if "val_err_px" in rec:
             parts.append(f"val peak error {rec['val_err_px']:.1f} px ({rec['val_err_box']:.3f} box)")
         if "train_err_box" in rec:

@@ -429,6 +429,7 @@ def test_validation_tracking_is_logged_and_exports_the_best(tmp_path, capsys):
     assert "peak error" not in printed.out
     assert not [w for w in caught if "legend" in str(w.message)]   # the plot's empty panel
     recs = [json.loads(ln) for ln in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert not [r for r in recs if r["kind"] == "val"]        # no empty validation records
     track = [r for r in recs if r["kind"] in ("track", "baseline")]
     assert [r["kind"] for r in track] == ["track"]
     for r in track:
