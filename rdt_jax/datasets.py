@@ -176,6 +176,30 @@ def quiet_opencv():
                 log.setLogLevel(_QUIET["level"])
 
 
+@contextlib.contextmanager
+def _quiet_fd2():
+    """File descriptor 2 sent to the null device for the block: what C code prints there
+    (FFmpeg's and OpenCV's AVI reader's complaints about a file that is not a video, which
+    no log level silences), since the caller reports the failure itself, in one line."""
+    import sys
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):     # no fd 2 (an embedding host): as it is
+        yield
+        return
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 2)
+        finally:
+            os.close(null)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def read_frame(path: PathLike) -> np.ndarray:
     """Decode one image file to uint8 RGB ``(H, W, 3)``.
 
@@ -855,7 +879,7 @@ class VideoSequence(_FirstFrameSize):
         self._last: Optional[tuple[int, np.ndarray]] = None
         self._len: Optional[int] = None
         self._size: Optional[tuple[int, int]] = None
-        with quiet_opencv():
+        with quiet_opencv(), _quiet_fd2():    # the decoders' own lines for a file they refuse
             cap = cv2.VideoCapture(str(self.path))
             ok = cap.isOpened()
             first = cap.read()[0] if ok else False

@@ -35,6 +35,7 @@ def seqdir(tmp_path_factory):
                                     name=f"syn{seed}")
         synthetic.write_sequence(s, root / f"syn{seed}")
     (root / "broken.mp4").write_bytes(np.random.default_rng(0).bytes(20000))   # FFmpeg: "moov atom not found"
+    (root / "broken.avi").write_bytes(b"RIFF....AVI garbage")   # OpenCV's AVI reader prints to fd 2
     np.save(root / "plain.npy", np.zeros(3))               # weights files of the wrong kind
     np.savez(root / "foreign.npz", a=np.zeros(2))
     return root
@@ -304,6 +305,7 @@ def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--save-video", "/proc/no/v.mp4"], "--save-video"),
     (["track", "{seq}"], "required: --output"),
     (["track", "{seq}/../broken.mp4", "--init", "1,1,5,5", "--output", "x.txt"], "cannot open video"),
+    (["track", "{seq}/../broken.avi", "--init", "1,1,5,5", "--output", "x.txt"], "cannot open video"),
 ])
 def test_errors_are_one_line_exit_2_in_a_real_process(seqdir, tmp_path, args, needle):
     """As above through a subprocess: also nothing that C code writes to fd 2."""
