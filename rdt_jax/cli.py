@@ -222,6 +222,11 @@ def _scored_against(seq, init):
     return gt, None
 
 
+def _count(n: int, noun: str) -> str:
+    """``1 frame``, ``2 frames``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _fps_text(fps: float) -> str:
     """``12.3 fps``; ``fps n/a`` when nothing was timed (a sequence of one or two frames:
     the first update, which compiles, is not counted)."""
@@ -348,7 +353,7 @@ def cmd_track(args) -> int:
         else:
             spans = f"from frame{s} " + ", ".join(str(r[0] + 1) if r.size else "none" for r in on)
     targets = (f"{len(inits)} target{s}" + (f" ({spans})" if late else "") + ", ") if many else ""
-    msg = f"{seq.name}: {len(res.boxes)} frames, {targets}{_fps_text(res.fps)} -> {out}"
+    msg = f"{seq.name}: {_count(len(res.boxes), 'frame')}, {targets}{_fps_text(res.fps)} -> {out}"
     gt, why = _scored_against(seq, given[0] if given else None) if not many else (None, None)
     if gt is not None:
         from rdt_jax import metrics
@@ -729,7 +734,7 @@ def cmd_demo(args) -> int:
     out = Path(args.output_dir)
     _check_writable_folder(out, f"--output-dir {out}")
     trk = _make_tracker(args)
-    print(f"rdt demo: tracking {seq.name} ({len(seq)} frames) with {trk.description}")
+    print(f"rdt demo: tracking {seq.name} ({_count(len(seq), 'frame')}) with {trk.description}")
     res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init))
     evaluation.write_boxes(out / f"{seq.name}_boxes.txt", res.boxes)
     gt, why = _scored_against(seq, given)
