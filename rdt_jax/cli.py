@@ -703,11 +703,10 @@ def cmd_eval(args) -> int:
               f"{', '.join(failed)}", file=sys.stderr)
     if interrupted:
         return 130
-    if summary["auc"] is None:      # tracked, and nothing to score: not a result
-        print(f"rdt: error: no sequence has ground truth after its first frame to score "
-              f"({', '.join(unscored)}); the boxes are in {outdir}", file=sys.stderr)
-        return 2
-    if unscored:
+    if summary["auc"] is None:      # tracked, nothing to score (GOT-10k's test split): boxes only
+        print(f"rdt: warning: no sequence has ground truth after its first frame, so nothing is "
+              f"scored ({', '.join(unscored)}); the boxes are in {outdir}", file=sys.stderr)
+    elif unscored:
         print(f"rdt: warning: not scored (no ground truth after the first frame), not in the mean: "
               f"{', '.join(unscored)}", file=sys.stderr)
     return 2 if failed else 0

@@ -465,7 +465,8 @@ def test_eval_reports_a_bad_sequence_and_scores_the_others(seqdir, tmp_path):
 def test_eval_of_sequences_with_nothing_to_score(seqdir, tmp_path):
     """A sequence annotated on its first frame only is tracked and left out of the mean:
     ``n/a`` in the table, ``null`` in summary.json (strict JSON: no NaN), one warning; when
-    no sequence can be scored, one error line and exit 2."""
+    no sequence can be scored (GOT-10k's test split: init-only annotations), the boxes and
+    one warning saying nothing was scored, exit 0."""
     import shutil
     root = tmp_path / "data"
     shutil.copytree(seqdir / "syn1", root / "syn1")
@@ -487,8 +488,9 @@ def test_eval_of_sequences_with_nothing_to_score(seqdir, tmp_path):
     assert s["sequences"]["one"]["auc"] is None and s["sequences"]["one"]["fps"] is None
     assert s["auc"] == s["sequences"]["syn1"]["auc"] > 0.0
     r = run_in("eval", one, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o1")
-    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith(
-        "rdt: error: no sequence has ground truth after its first frame to score (one)"), r.stderr
+    assert r.returncode == 0 and r.stderr.strip().splitlines()[-1].startswith(
+        "rdt: warning: no sequence has ground truth after its first frame, so nothing is scored (one)"), r.stderr
+    assert (tmp_path / "o1" / "ml" / "one.txt").is_file()
     s = strict(tmp_path / "o1" / "ml" / "summary.json")
     assert s["auc"] is None and s["success_curve"] == [] and "n/a" in r.stdout
 
