@@ -15,7 +15,7 @@ import time
 import warnings
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
-from typing import List, Optional
+from typing import Callable, List, Optional
 
 from rdt_jax import interrupts
 from rdt_jax.config import ADMIT_FROM, SCALE_FROM
@@ -253,21 +253,63 @@ def _check_writable_folder(folder: Path, what: str) -> None:
 
 
 # Files a sequence folder's loaders read beside its frames (datasets.load_*): annotations,
-# per-frame labels, metadata. An output of ``rdt track`` never replaces one of them.
+# per-frame labels, metadata. An output of ``rdt`` never takes one of these names there.
 _INPUT_NAMES = re.compile(r"(groundtruth.*\.txt|.*\.label|.*\.ini|full_occlusion\.txt|"
                           r"out_of_view\.txt|nlp\.txt|sequence)$")
 
 
-def _inputs(src: Path, seq) -> set:
-    """The resolved paths of the files ``rdt track`` reads for ``src``: the source file (a
-    video, an annotation file), the frames, and the folder's annotation and label files."""
-    found = {src.resolve()} if src.is_file() else set()
-    for d in {src if src.is_dir() else src.parent, getattr(seq, "root", None) or src}:
-        d = Path(d)
-        if d.is_dir():
-            found |= {f.resolve() for f in d.iterdir() if f.is_file() and _INPUT_NAMES.match(f.name)}
-    found |= {Path(f).resolve() for f in getattr(seq, "frames", None) or ()}
-    return found
+def _real(p) -> Path:
+    """``p`` with links and ``..`` resolved (``os.path.realpath``: a link loop is no error)."""
+    return Path(os.path.realpath(p))
+
+
+def _reads(src: Path, seq, args) -> Callable[[Path], Optional[str]]:
+    """A test of an output path: what of the run's inputs it would replace (``"the video"``,
+    ``"a frame"``, ``"an annotation or label file"``, ``"the weights"``), or None. The
+    sequence folder's annotation names count whether or not the file exists yet (a second
+    ``groundtruth_rect.3.txt`` would become a target of the folder). Cheap for any length:
+    the frames are compared by folder and name, one ``realpath`` per distinct folder."""
+    from rdt_jax import datasets
+    layout = datasets.detect_layout(src) if src.is_file() else None     # an annotation file
+    files = {_real(src): "the annotation file" if layout else "the video"} if src.is_file() else {}
+    for flag in ("weights", "policy_weights"):
+        w = getattr(args, flag, None)
+        if w and Path(w).exists():
+            files[_real(w)] = "the weights"
+    seq_dirs = {_real(d) for d in (src if src.is_dir() else None, getattr(seq, "root", None))
+                if d is not None and Path(d).is_dir()}
+    if layout == "otb":                  # Jogging/groundtruth_rect.2.txt: its sequence folder
+        seq_dirs.add(_real(src.parent))
+    frames: dict = {}
+    for f in getattr(seq, "frames", None) or ():
+        f = Path(f)
+        frames.setdefault(f.parent, set()).add(f.name)
+    frames = {_real(d): names for d, names in frames.items()}
+
+    def what(out: Path) -> Optional[str]:
+        r = _real(out)
+        if r in files:
+            return files[r]
+        if r.name in frames.get(r.parent, ()):
+            return "a frame"
+        if r.parent in seq_dirs and _INPUT_NAMES.match(r.name):
+            return "an annotation or label file"
+        return None
+    return what
+
+
+def _check_oracle(args, seq, src: Path, given) -> None:
+    """``--variant oracle`` steers by the sequence's ground truth: refused, before anything
+    is built or printed, when there is none or ``given`` (an ``--init`` box) starts another
+    object."""
+    import numpy as np
+    if args.variant != "oracle":
+        return
+    if getattr(seq, "gt", None) is None or not np.any(getattr(seq, "valid", False)):
+        raise CLIError(f"variant oracle picks templates by ground truth, and {src} has none")
+    other = _scored_against(seq, given)[1] if given is not None else None
+    if other:
+        raise CLIError(f"variant oracle picks templates by {src}'s ground truth, and {other}")
 
 
 def cmd_track(args) -> int:
@@ -304,30 +346,25 @@ def cmd_track(args) -> int:
     ends = [None if e is None or e == len(seq) - 1 else e for e in ends]   # L = the last frame: to the end
     late = any(starts) or any(e is not None for e in ends)   # a target that starts late or stops early
     out = Path(args.output)
-    inputs = _inputs(src, seq)
+    reads = _reads(src, seq, args)
     for flag, path in (("--output", out), ("--save-video", args.save_video)):
         if path is None:
             continue
         path = Path(path)
         if path.is_dir():
             raise CLIError(f"{flag} {path} is a folder; give a file name")
-        if path.resolve() in inputs:
-            raise CLIError(f"{flag} {path} is an input of this run (a file {src} is read from); "
+        if reads(path):
+            raise CLIError(f"{flag} {path} would replace {reads(path)} this run reads; "
                            "give another file name")
         _check_writable_folder(path.parent, f"{flag} {path}")
-    if args.save_video and Path(args.save_video).resolve() == out.resolve():
+    if args.save_video and _real(args.save_video) == _real(out):
         raise CLIError(f"--save-video and --output are the same file ({out})")
     if args.save_video and Path(args.save_video).suffix.lower() != ".mp4":
         raise CLIError(f"--save-video writes an .mp4 file; got {args.save_video}")
     many = len(inits) > 1 or late
     if many and args.variant == "oracle":
         raise CLIError("variant oracle reads one target's ground truth: give one --init, from frame 1 to the end")
-    if args.variant == "oracle":        # before anything is built or printed: one line
-        if getattr(seq, "gt", None) is None or not np.any(getattr(seq, "valid", False)):
-            raise CLIError(f"variant oracle picks templates by ground truth, and {src} has none")
-        other = _scored_against(seq, given[0])[1] if given else None
-        if other:
-            raise CLIError(f"variant oracle picks templates by {src}'s ground truth, and {other}")
+    _check_oracle(args, seq, src, given[0] if given else None)
     trk = _make_tracker(args)
     print(f"rdt: {trk.description}", file=sys.stderr)
     use_gt = trk.config.variant == "oracle"
@@ -691,8 +728,8 @@ def cmd_eval(args) -> int:
     unscored = [n for n, v in summary["sequences"].items() if v["auc"] is None]
     got = [t for s, t in zip(seqs, tracked) if ope and getattr(s, "layout", "") == "got10k"]
     if got:            # GOT-10k's own metrics, over its sequences (summary.json: over all)
-        g = metrics.average_overlap(got)
-        print(f"GOT-10k AO {g['ao']:.3f}  SR0.5 {g['sr50']:.3f}  SR0.75 {g['sr75']:.3f} "
+        g = {k: num(v) for k, v in metrics.average_overlap(got).items() if k in ("ao", "sr50", "sr75")}
+        print(f"GOT-10k AO {cell(g['ao'], 0, 3)}  SR0.5 {cell(g['sr50'], 0, 3)}  SR0.75 {cell(g['sr75'], 0, 3)} "
               f"({len(got)} GOT-10k sequence{'' if len(got) == 1 else 's'}, every tracked frame pooled)")
     if n_cached:
         print(f"({n_cached} of {len(results)} sequences from the cache in {args.output_dir}; "
@@ -732,9 +769,15 @@ def cmd_demo(args) -> int:
     check_box(init, seq.size[::-1])
     out = Path(args.output_dir)
     _check_writable_folder(out, f"--output-dir {out}")
+    reads = _reads(src, seq, args)
+    for f in (out / f"{seq.name}_boxes.txt", out / f"{seq.name}_strip.png", out / f"{seq.name}.mp4"):
+        if reads(f):
+            raise CLIError(f"--output-dir {out}: {f.name} would replace {reads(f)} this run reads; "
+                           "give another --output-dir")
+    _check_oracle(args, seq, src, given)
     trk = _make_tracker(args)
     print(f"rdt demo: tracking {seq.name} ({_count(len(seq), 'frame')}) with {trk.description}")
-    res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init))
+    res = evaluation.run_sequence(trk, seq, init_box=np.asarray(init), use_gt=trk.config.variant == "oracle")
     evaluation.write_boxes(out / f"{seq.name}_boxes.txt", res.boxes)
     gt, why = _scored_against(seq, given)
     strip = visualize.write_strip(seq, res.boxes, out / f"{seq.name}_strip.png", gt=gt,

@@ -176,28 +176,41 @@ def quiet_opencv():
                 log.setLogLevel(_QUIET["level"])
 
 
+_FD2 = {"lock": threading.Lock(), "depth": 0, "saved": None}
+
+
 @contextlib.contextmanager
 def _quiet_fd2():
     """File descriptor 2 sent to the null device for the block: what C code prints there
     (FFmpeg's and OpenCV's AVI reader's complaints about a file that is not a video, which
-    no log level silences), since the caller reports the failure itself, in one line."""
+    no log level silences), since the caller reports the failure itself, in one line.
+    Nested and concurrent blocks share one redirection: the first saves fd 2, the last
+    restores it."""
     import sys
+    with _FD2["lock"]:
+        if _FD2["depth"] == 0:
+            try:
+                sys.stderr.flush()
+                saved = os.dup(2)
+            except (OSError, ValueError, AttributeError):   # no fd 2 (an embedding host)
+                saved = None
+            if saved is not None:
+                null = os.open(os.devnull, os.O_WRONLY)
+                try:
+                    os.dup2(null, 2)
+                finally:
+                    os.close(null)
+            _FD2["saved"] = saved
+        _FD2["depth"] += 1
     try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError, AttributeError):     # no fd 2 (an embedding host): as it is
-        yield
-        return
-    try:
-        null = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(null, 2)
-        finally:
-            os.close(null)
         yield
     finally:
-        os.dup2(saved, 2)
-        os.close(saved)
+        with _FD2["lock"]:
+            _FD2["depth"] -= 1
+            if _FD2["depth"] == 0 and _FD2["saved"] is not None:
+                os.dup2(_FD2["saved"], 2)
+                os.close(_FD2["saved"])
+                _FD2["saved"] = None
 
 
 def read_frame(path: PathLike) -> np.ndarray:
@@ -323,13 +336,13 @@ def parse_boxes(path: PathLike) -> np.ndarray:
         first = next((ln for ln in lines if ln.strip()), "")
         raise DatasetError(f"annotation file {path} has no line of numbers (its first line reads "
                            f"{first.strip()[:40]!r}; expected x,y,w,h or polygon corners)")
-    problems = [_line_problem(ln) for ln in lines]
-    if all(problems):                 # numbers, but no line is a box: not a box file
-        raise DatasetError(f"annotation file {path}: no line is a box (line 1: {problems[0]}; "
-                           "expected x,y,w,h or polygon corners)")
-    if problems[0]:                   # a header, or a broken first line: frame 1 gets no box
-        warnings.warn(f"{path.name} line 1 is {problems[0]} ({lines[0].strip()[:40]!r}): frame 1 "
-                      "has no box (line i is frame i; a header line shifts every box)",
+    first = _line_problem(lines[0]) if np.isnan(boxes[0]).any() else None
+    if first and np.isnan(boxes).all() and all(_line_problem(ln) for ln in lines):
+        raise DatasetError(f"annotation file {path}: no line is a box (line 1: {first}; "
+                           "expected x,y,w,h or polygon corners)")   # numbers, in no box's shape
+    if first:                         # a header, or a broken first line: frame 1 gets no box
+        warnings.warn(f"{path.parent.name}/{path.name} line 1 is {first} ({lines[0].strip()[:40]!r}): "
+                      "frame 1 has no box (line i is frame i; a header line shifts every box)",
                       DatasetWarning, stacklevel=2)
     return boxes
 

@@ -736,7 +736,7 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
                 predict(state.params, b.templates, b.searches, b.refs)), b) for b in batches]
             for k in errs[0]:
                 rec[f"{key}_{k}"] = float(np.mean([e[k] for e in errs]))
-        if len(rec) > 3:    # held-out pairs measured (none with val_batches=0: nothing to log)
+        if any(k.startswith(("val_", "train_")) for k in rec):   # none with val_batches=0
             log.write(**rec)
         parts = []
         if "val_err_px" in rec:

@@ -235,13 +235,18 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     for flag in ("--output", "--save-video"):       # the video it reads is never replaced
         r = run_in("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc",
                    "--init", f"{x},{y},{w},{h}", flag, vid)
-        assert r.returncode == 2 and "is an input of this run" in r.stderr, r.stderr
+        assert r.returncode == 2 and "would replace the video this run reads" in r.stderr, r.stderr
     assert vid.read_bytes() == video
     r = run_in("track", vid, "--output", tmp_path / "v.txt", "--matcher", "ncc", "--variant", "ml",
             "--init", f"{x},{y},{w},{h}", "--save-video", tmp_path / "o.mp4")
     assert r.returncode == 0, r.stderr
     assert np.loadtxt(tmp_path / "v.txt", delimiter=",").shape == (10, 4)
     assert (tmp_path / "o.mp4").stat().st_size > 1000
+    video = (tmp_path / "o.mp4").read_bytes()   # demo's video would be written over the one it reads
+    r = run_in("demo", "--seq", tmp_path / "o.mp4", "--init", f"{x},{y},{w},{h}", "--output-dir", tmp_path,
+               "--matcher", "ncc")
+    assert r.returncode == 2 and "o.mp4 would replace the video this run reads" in r.stderr, r.stderr
+    assert (tmp_path / "o.mp4").read_bytes() == video
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -290,9 +295,18 @@ def test_track_video_file_needs_init_and_saves_video(seqdir, tmp_path):
     # oracle steering by the ground truth of another object than --init's
     (["track", "{seq}", "--output", "x.txt", "--matcher", "ncc", "--variant", "oracle", "--init", "5,5,20,20"],
      "--init is not the ground truth's target (IoU 0.00"),
+    (["demo", "--seq", "{seq}", "--output-dir", "d", "--matcher", "ncc", "--variant", "oracle", "--init", "5,5,20,20"],
+     "--init is not the ground truth's target (IoU 0.00"),
     # an output that would replace what the run reads
-    (["track", "{seq}", "--output", "{seq}/groundtruth_rect.txt", "--matcher", "ncc"], "is an input of this run"),
-    (["track", "{seq}", "--output", "{seq}/img/0003.jpg", "--matcher", "ncc"], "is an input of this run"),
+    (["track", "{seq}", "--output", "{seq}/groundtruth_rect.txt", "--matcher", "ncc"],
+     "would replace an annotation or label file this run reads"),
+    (["track", "{seq}", "--output", "{seq}/groundtruth_rect.3.txt", "--matcher", "ncc"],   # a new target's name
+     "would replace an annotation or label file"),
+    (["track", "{seq}", "--output", "{seq}/img/../img/0003.jpg", "--matcher", "ncc"], "would replace a frame"),
+    (["track", "{seq}/groundtruth_rect.txt", "--output", "{seq}/img/0001.jpg", "--matcher", "ncc"],
+     "would replace a frame"),
+    (["track", "{seq}", "--output", "{seq}/../foreign.npz", "--weights", "{seq}/../foreign.npz"],
+     "would replace the weights"),
     (["track", "{seq}", "--output", "v.mp4", "--save-video", "v.mp4", "--matcher", "ncc"], "are the same file"),
 ])
 def test_errors_are_one_line_exit_2(seqdir, tmp_path, args, needle):
@@ -480,19 +494,29 @@ def test_eval_of_sequences_with_nothing_to_score(seqdir, tmp_path):
         return json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in {path}"))
     r = run_in("eval", root, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o")
     assert r.returncode == 0, r.stderr
-    assert "nan" not in r.stdout.lower() and any(
+    assert "nan" not in r.stdout.split("-> ")[0].lower() and any(      # the table, not the paths
         ln.split()[:4] == ["one", "1", "n/a", "n/a"] for ln in r.stdout.splitlines()), r.stdout
     assert "rdt: warning: not scored (no ground truth after the first frame), not in the mean: one" \
         in r.stderr.splitlines() and "aggregate:" not in r.stderr, r.stderr
     s = strict(tmp_path / "o" / "ml" / "summary.json")
     assert s["sequences"]["one"]["auc"] is None and s["sequences"]["one"]["fps"] is None
     assert s["auc"] == s["sequences"]["syn1"]["auc"] > 0.0
-    r = run_in("eval", one, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o1")
+    # GOT-10k's test split: frames, a one-line groundtruth.txt, meta_info.ini
+    got = tmp_path / "got" / "GOT-10k_Test_000001"
+    got.mkdir(parents=True)
+    for i in range(3):
+        shutil.copy(seqdir / "syn1" / "img" / f"{i + 1:04d}.jpg", got / f"{i + 1:08d}.jpg")
+    (got / "groundtruth.txt").write_text((one / "groundtruth_rect.txt").read_text())
+    (got / "meta_info.ini").write_text("[METAINFO]\n")
+    r = run_in("eval", got.parent, "--matcher", "ncc", "--variant", "ml", "--output-dir", tmp_path / "o1")
     assert r.returncode == 0 and r.stderr.strip().splitlines()[-1].startswith(
-        "rdt: warning: no sequence has ground truth after its first frame, so nothing is scored (one)"), r.stderr
-    assert (tmp_path / "o1" / "ml" / "one.txt").is_file()
+        "rdt: warning: no sequence has ground truth after its first frame, so nothing is scored "
+        "(GOT-10k_Test_000001)"), r.stderr
+    table = r.stdout.split("-> ")[0]
+    assert "nan" not in table.lower() and "GOT-10k AO n/a  SR0.5 n/a  SR0.75 n/a" in table, r.stdout
+    assert np.loadtxt(tmp_path / "o1" / "ml" / "GOT-10k_Test_000001.txt", delimiter=",").shape == (3, 4)
     s = strict(tmp_path / "o1" / "ml" / "summary.json")
-    assert s["auc"] is None and s["success_curve"] == [] and "n/a" in r.stdout
+    assert s["auc"] is None and s["ao"] is None and s["success_curve"] == []
 
 
 def test_oracle_without_ground_truth_and_one_line_warnings(seqdir, tmp_path, capsys):
@@ -708,3 +732,16 @@ def test_track_scores_only_the_ground_truths_own_target(seqdir, tmp_path):
     assert "AUC" not in other.stdout
     near = run_in(*base, "--init", box(gt0 + np.array([1.0, 1.0, 0.0, 0.0])))
     assert "AUC" in near.stdout and "not scored" not in near.stdout, near.stdout
+
+
+def test_demo_runs_the_oracle_on_the_ground_truth(seqdir, tmp_path):
+    """``rdt demo --variant oracle`` picks templates by the sequence's ground truth (as
+    ``rdt track`` does), instead of failing inside the tracker."""
+    r = run_in("demo", "--seq", seqdir / "syn1", "--output-dir", tmp_path, "--matcher", "ncc",
+               "--variant", "oracle", "--interval", "5")
+    assert r.returncode == 0, r.stderr
+    t = run_in("track", seqdir / "syn1", "--output", tmp_path / "t.txt", "--matcher", "ncc",
+               "--variant", "oracle", "--interval", "5")
+    assert t.returncode == 0, t.stderr
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "syn1_boxes.txt", delimiter=","),
+                               np.loadtxt(tmp_path / "t.txt", delimiter=","), atol=1e-3)

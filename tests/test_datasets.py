@@ -688,3 +688,20 @@ def test_quiet_opencv_restores_the_level_after_nested_and_concurrent_blocks():
     for t in threads:
         t.join()
     assert log.getLogLevel() == before
+
+
+def test_quiet_fd2_nests_and_restores_the_descriptor(capfd):
+    """What C code writes to fd 2 inside the block is dropped; nested blocks share one
+    redirection and the descriptor is the same file again after the outermost."""
+    import os
+    before = os.fstat(2)
+    with D._quiet_fd2():
+        os.write(2, b"dropped 1\n")
+        with D._quiet_fd2():
+            os.write(2, b"dropped 2\n")
+        os.write(2, b"dropped 3\n")
+    os.write(2, b"kept\n")
+    after = os.fstat(2)
+    assert (before.st_dev, before.st_ino) == (after.st_dev, after.st_ino)
+    err = capfd.readouterr().err
+    assert "kept" in err and "dropped" not in err
