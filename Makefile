@@ -115,7 +115,8 @@ ablation-interval: $(STAMP)
 ## on), the seeds' policies stacked into one ensemble (runs/policy-M[-T]-ensemble.npz), then
 ## `rdt` on validation for every seed and for the ensemble (reports/internal_M_[T_]seedS, _ensemble);
 ## SEED_TAG names a variant of the recipe (its own runs and reports); SEED_EVAL: options of
-## the evaluations (internal_comparison.py's, e.g. "--interval 20" for a recipe trained at K = 20)
+## the evaluations (internal_comparison.py's, e.g. "--interval 20" for a recipe trained at K = 20;
+## give it with a SEED_TAG, or its reports replace the recipe's)
 SEEDS     ?= 0 1 2 3 4
 EPISODES  ?= 80
 SEED_ARGS ?= lr=0.003 policy_extra=3 reward=iou policy_softmax=True iou_steps=8
