@@ -20,7 +20,7 @@ import numpy as np
 
 from rdt_jax import datasets, matchers, policy, tracker, weights
 from rdt_jax.config import TrackerConfig
-from rdt_jax.errors import InputError, RandomWeightsWarning  # noqa: F401 (re-exported)
+from rdt_jax.errors import InputError, NotInitializedError, RandomWeightsWarning  # noqa: F401 (re-exported)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -284,10 +284,11 @@ class _Frames:
 
     def _check_size(self, img: np.ndarray) -> None:
         if img.shape[:2] != self._size:
-            warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} at init to "
+            since = "at init" if not getattr(self, "_size_changed", False) else "(the previous frames)"
+            warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} {since} to "
                           f"{img.shape[1]}x{img.shape[0]}; {self._SIZE_NOTE} "
                           "(resize frames before tracking, or init again)")
-            self._size = img.shape[:2]
+            self._size, self._size_changed = img.shape[:2], True
 
     def _track(self, frames: Iterable, first, gt) -> np.ndarray:
         """``track``'s loop: ``init`` on the first frame, ``update`` on the others (with
@@ -488,7 +489,7 @@ class Tracker(_Frames):
         if min(b[2], b[3]) < lo:
             warnings.warn(f"box {b[2]:g}x{b[3]:g} is smaller than min_size ({lo:g} px): the boxes "
                           f"from the first update on are at least {lo:g} px a side", stacklevel=2)
-        self._size = img.shape[:2]
+        self._size, self._size_changed = img.shape[:2], False
         k = jax.random.split(self._rng)[1]   # the same key at every init: order-independent
         self.state = tracker.init_state(self.params, self._on_device(img), jnp.asarray(b), k,
                                         self.matcher, self.config)
@@ -498,7 +499,7 @@ class Tracker(_Frames):
     def update(self, image, gt_box: Optional[Sequence[float]] = None) -> Tuple[float, float, float, float]:
         """Track one frame; returns ``(x, y, w, h)`` floats. ``gt_box`` only for ``oracle``."""
         if self.state is None:
-            raise RuntimeError("call init(image, box) before update(image)")
+            raise NotInitializedError("call init(image, box) before update(image)")
         img = as_rgb_uint8(image, self.color)
         self._check_size(img)
         gt = None
@@ -522,7 +523,7 @@ class Tracker(_Frames):
         first ``update`` at each frame size otherwise pays the compilation (seconds), which
         a caller timing each update (a benchmark toolkit) would count as tracking."""
         if self.state is None:
-            raise RuntimeError("call init(image, box) before warm_up(image)")
+            raise NotInitializedError("call init(image, box) before warm_up(image)")
         img = as_rgb_uint8(image, self.color)
         gt = jnp.zeros(4, jnp.float32) if self.config.variant == "oracle" else None
         out = tracker.step(self.params, self.state, self._on_device(img), self.matcher,
@@ -689,7 +690,7 @@ class MultiTracker(_Frames):
             except InputError as e:
                 raise InputError(f"target {i}: {e}") from None
         b = np.stack(checked)
-        self._size = img.shape[:2]
+        self._size, self._size_changed = img.shape[:2], False
         self.state = self._start(img, b, range(len(b)))
         self._ids, self._next_id = list(range(len(b))), len(b)
 
@@ -701,7 +702,7 @@ class MultiTracker(_Frames):
         img = as_rgb_uint8(image, self.tracker.color)
         b = check_box(box, img.shape[:2])
         if self.state is None:
-            self._size = img.shape[:2]
+            self._size, self._size_changed = img.shape[:2], False
             self.state = self._start(img, b[None], [self._next_id])
         else:
             self._check_size(img)
@@ -745,7 +746,7 @@ class MultiTracker(_Frames):
         removed it returns ``(0, 4)``."""
         t = self.tracker
         if self._size is None:
-            raise RuntimeError("call init(image, boxes) before update(image)")
+            raise NotInitializedError("call init(image, boxes) before update(image)")
         img = as_rgb_uint8(image, t.color)
         self._check_size(img)
         if self.state is None:          # every target removed
@@ -763,7 +764,7 @@ class MultiTracker(_Frames):
         the tracker as it was (``Tracker.warm_up``)."""
         t = self.tracker
         if self._size is None:
-            raise RuntimeError("call init(image, boxes) or add(image, box) before warm_up(image)")
+            raise NotInitializedError("call init(image, boxes) or add(image, box) before warm_up(image)")
         if self.state is None:          # every target removed: nothing to compile
             return
         img = as_rgb_uint8(image, t.color)

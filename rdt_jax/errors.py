@@ -5,6 +5,11 @@ class InputError(ValueError):
     """Bad user input: an image, a box, a weights file, a path."""
 
 
+class NotInitializedError(InputError, RuntimeError):
+    """``update`` before ``init`` (or after an ``init`` that failed): no target is tracked.
+    An ``InputError`` as every other misuse is, and a ``RuntimeError`` as it always was."""
+
+
 class RandomWeightsWarning(UserWarning):
     """A tracker was built with randomly initialised weights (none shipped or given for a
     learned matcher, or no policy for ``rdt``): its boxes mean nothing. ``rdt`` prints the

@@ -123,9 +123,9 @@ class TrackerRDT:
 
     def init(self, frame, box) -> None:
         """Start tracking ``box`` = ``(x, y, w, h)`` (pixels, top-left) in ``frame``."""
+        self.box, self.last_peak, self.last_score = None, float("nan"), float("nan")  # until it succeeds
         self.tracker.init(frame, box)
         self.box = tuple(float(v) for v in np.asarray(box, np.float64).reshape(-1))
-        self.last_peak = self.last_score = float("nan")
 
     def update(self, frame) -> Tuple[bool, Tuple[int, int, int, int]]:
         """Track one frame: ``(ok, (x, y, w, h))`` with integer pixels (w, h >= 1).

@@ -104,8 +104,11 @@ def test_bad_seeds(seed):
 
 
 def test_update_before_init():
-    with pytest.raises(RuntimeError, match="init"):
-        Tracker(matcher="ncc").update(np.zeros((10, 10, 3), np.uint8))
+    from rdt_jax.errors import NotInitializedError
+    for call in ("update", "warm_up"):      # a RuntimeError as before, and an InputError
+        for kind in (RuntimeError, InputError, NotInitializedError):
+            with pytest.raises(kind, match=f"call init\\(image, box\\) before {call}"):
+                getattr(Tracker(matcher="ncc"), call)(np.zeros((10, 10, 3), np.uint8))
 
 
 @pytest.mark.parametrize("box,msg", [

@@ -392,9 +392,12 @@ def test_frame_size_changes_mid_sequence():
     with pytest.warns(UserWarning, match=f"frame size changed from {W}x{H} at init to 32x32"):
         out.append(t.update(frame_img(1, (32, 32))))
     assert_valid_boxes(out[-1:], (32, 32))
-    with pytest.warns(UserWarning, match=f"frame size changed from 32x32 at init to {W}x{H}"):
-        out.append(t.update(frame_img(1)))
+    with pytest.warns(UserWarning, match=rf"frame size changed from 32x32 \(the previous frames\) to {W}x{H}"):
+        out.append(t.update(frame_img(1)))      # not "at init": init's frames were WxH
     assert_valid_boxes(out, (H, W))
+    t.init(frame_img(1), BOX)                   # a new init: its size is init's again
+    with pytest.warns(UserWarning, match=f"frame size changed from {W}x{H} at init to 32x32"):
+        t.update(frame_img(1, (32, 32)))
 
 
 @pytest.mark.parametrize("img,msg", [

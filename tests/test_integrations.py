@@ -141,8 +141,15 @@ def test_opencv_style_bad_input_is_input_error(video):
         trk.init(read_all(path)[0], (500, 500, 10, 10))
     with pytest.raises(InputError):
         TrackerRDT.create(matcher="ncc", variant="oracle")
-    with pytest.raises(RuntimeError, match="init"):
+    with pytest.raises(InputError, match="init"):            # (a RuntimeError too)
         trk.update(np.zeros((120, 160, 3), np.uint8))
+    trk.init(read_all(path)[0], tuple(seq.gt[0]))
+    trk.update(read_all(path)[1])
+    with pytest.raises(InputError, match="outside"):
+        trk.init(read_all(path)[0], (500, 500, 10, 10))
+    assert trk.box is None and np.isnan(trk.last_peak)     # the failed init left no target
+    with pytest.raises(InputError, match="init"):
+        trk.update(read_all(path)[1])
 
 
 WEIGHTS = REPO / "rdt_jax" / "weights"
@@ -342,6 +349,8 @@ def test_got10k_images_of_every_mode_paths_and_warm_up():
     from rdt_jax.integrations.got10k import RDTTracker, _to_array
     from rdt_jax.api import as_rgb_uint8
     path = DEMO / "img" / "0001.jpg"
+    with pytest.raises(InputError, match="cannot read frame.*nope.jpg"):    # a bad path: bad input
+        _to_array(DEMO / "img" / "nope.jpg")
     rgb = Image.open(path).convert("RGB")
     grey = np.asarray(rgb.convert("L"), np.float64)
     g16 = (grey * 257).astype(np.uint16)

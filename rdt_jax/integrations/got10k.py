@@ -44,7 +44,10 @@ def _to_array(image) -> np.ndarray:
         return image
     if isinstance(image, (str, Path)):
         from rdt_jax import datasets
-        return datasets.read_frame(image)
+        try:
+            return datasets.read_frame(image)
+        except datasets.FrameError as e:      # a path the caller gave: bad input, one line
+            raise InputError(str(e)) from None
     mode = getattr(image, "mode", None)
     if mode is None:            # not a PIL image: None, bytes, a list ...
         raise InputError(f"image must be a PIL image, a numpy array or an image file's path, "
