@@ -287,7 +287,7 @@ class _Frames:
             since = "at init" if not getattr(self, "_size_changed", False) else "(the previous frames)"
             warnings.warn(f"frame size changed from {self._size[1]}x{self._size[0]} {since} to "
                           f"{img.shape[1]}x{img.shape[0]}; {self._SIZE_NOTE} "
-                          "(resize frames before tracking, or init again)")
+                          "(resize frames before tracking, or init again)", stacklevel=_caller_level())
             self._size, self._size_changed = img.shape[:2], True
 
     def _track(self, frames: Iterable, first, gt) -> np.ndarray:
@@ -488,7 +488,7 @@ class Tracker(_Frames):
         lo = self.config.min_size
         if min(b[2], b[3]) < lo:
             warnings.warn(f"box {b[2]:g}x{b[3]:g} is smaller than min_size ({lo:g} px): the boxes "
-                          f"from the first update on are at least {lo:g} px a side", stacklevel=2)
+                          f"from the first update on are at least {lo:g} px a side", stacklevel=_caller_level())
         self._size, self._size_changed = img.shape[:2], False
         k = jax.random.split(self._rng)[1]   # the same key at every init: order-independent
         self.state = tracker.init_state(self.params, self._on_device(img), jnp.asarray(b), k,
@@ -660,7 +660,7 @@ class MultiTracker(_Frames):
         if small:
             warnings.warn(f"target(s) {', '.join(map(str, small))} smaller than min_size ({lo:g} px): "
                           f"their boxes from the first update on are at least {lo:g} px a side",
-                          stacklevel=3)
+                          stacklevel=_caller_level())
         k = jax.random.split(t._rng)[1]       # Tracker.init's key, for every target
         state = tracker.init_states(t.params, self._on_device(img), jnp.asarray(boxes), k,
                                     t.matcher, t.config)

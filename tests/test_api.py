@@ -407,3 +407,23 @@ def test_a_failed_init_leaves_no_target_and_gt_rows_are_checked(seq, ncc):
         o.track(frames, seq.gt[0], gt=seq.gt[:3])
     assert o.track(frames, seq.gt[0], gt=seq.gt[:5]).shape == (5, 4)
     assert t.track(frames, seq.gt[0], gt=seq.gt[:3]).shape == (5, 4)   # ml reads no gt
+
+
+def test_warnings_name_the_callers_line_through_every_wrapper():
+    """The min_size and frame-size warnings point at the user's call, whether it goes
+    through Tracker, MultiTracker or the OpenCV-style TrackerRDT (not at rdt_jax's code)."""
+    import warnings
+    from rdt_jax import MultiTracker, TrackerRDT
+    img = np.random.default_rng(0).integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    calls = [lambda: Tracker(matcher="ncc", variant="ml").init(img, (10, 10, 1, 1)),
+             lambda: MultiTracker(matcher="ncc", variant="ml").init(img, [(10, 10, 1, 1)]),
+             lambda: TrackerRDT.create(matcher="ncc", variant="ml").init(img[:, :, ::-1], (10, 10, 1, 1))]
+    cv = TrackerRDT.create(matcher="ncc", variant="ml")
+    cv.init(img, (10, 10, 20, 20))
+    calls.append(lambda: cv.update(img[:40]))
+    for call in calls:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            call()
+        mine = [w for w in caught if "min_size" in str(w.message) or "frame size changed" in str(w.message)]
+        assert mine and all(w.filename == __file__ for w in mine), [(w.filename, str(w.message)) for w in caught]
