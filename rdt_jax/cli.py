@@ -307,7 +307,7 @@ def _check_oracle(args, seq, src: Path, given) -> None:
         return
     if getattr(seq, "gt", None) is None or not np.any(getattr(seq, "valid", False)):
         raise CLIError(f"variant oracle picks templates by ground truth, and {src} has none")
-    other = _scored_against(seq, given)[1] if given is not None else None
+    other = _scored_against(seq, given)[1]     # (None for given None)
     if other:
         raise CLIError(f"variant oracle picks templates by {src}'s ground truth, and {other}")
 
@@ -353,8 +353,8 @@ def cmd_track(args) -> int:
         path = Path(path)
         if path.is_dir():
             raise CLIError(f"{flag} {path} is a folder; give a file name")
-        if reads(path):
-            raise CLIError(f"{flag} {path} would replace {reads(path)} this run reads; "
+        if (what := reads(path)):
+            raise CLIError(f"{flag} {path} would replace {what} this run reads; "
                            "give another file name")
         _check_writable_folder(path.parent, f"{flag} {path}")
     if args.save_video and _real(args.save_video) == _real(out):
@@ -771,8 +771,8 @@ def cmd_demo(args) -> int:
     _check_writable_folder(out, f"--output-dir {out}")
     reads = _reads(src, seq, args)
     for f in (out / f"{seq.name}_boxes.txt", out / f"{seq.name}_strip.png", out / f"{seq.name}.mp4"):
-        if reads(f):
-            raise CLIError(f"--output-dir {out}: {f.name} would replace {reads(f)} this run reads; "
+        if (what := reads(f)):
+            raise CLIError(f"--output-dir {out}: {f.name} would replace {what} this run reads; "
                            "give another --output-dir")
     _check_oracle(args, seq, src, given)
     trk = _make_tracker(args)

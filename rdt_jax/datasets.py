@@ -152,65 +152,75 @@ def _to_rgb8(img: np.ndarray) -> np.ndarray:
     return swap_red_blue(img)
 
 
-_QUIET = {"lock": threading.Lock(), "depth": 0, "level": None}
+class _Shared:
+    """A process-wide setting that nested and concurrent blocks share: ``on()`` at the
+    first block's entry (it returns what ``off`` needs to undo it), ``off(saved)`` at the
+    last one's exit."""
+
+    def __init__(self, on, off):
+        self.on, self.off = on, off
+        self.lock, self.depth, self.saved = threading.Lock(), 0, None
+
+    @contextlib.contextmanager
+    def __call__(self):
+        with self.lock:
+            if self.depth == 0:
+                self.saved = self.on()
+            self.depth += 1
+        try:
+            yield
+        finally:
+            with self.lock:
+                self.depth -= 1
+                if self.depth == 0:
+                    self.off(self.saved)
+                    self.saved = None
 
 
-@contextlib.contextmanager
+def _opencv_silent():
+    log = cv2.utils.logging
+    level = log.getLogLevel()
+    log.setLogLevel(log.LOG_LEVEL_SILENT)
+    return level
+
+
+_OPENCV_QUIET = _Shared(_opencv_silent, lambda level: cv2.utils.logging.setLogLevel(level))
+
+
 def quiet_opencv():
     """OpenCV's own log lines off (its ``[ERROR:...]`` lines for a file it cannot decode):
     the caller reports the failure itself, in one line. The level is process-wide: nested
     and concurrent blocks (frames decoded in threads) share one silence, and the level
     before the first is restored after the last."""
-    log = cv2.utils.logging
-    with _QUIET["lock"]:
-        if _QUIET["depth"] == 0:
-            _QUIET["level"] = log.getLogLevel()
-            log.setLogLevel(log.LOG_LEVEL_SILENT)
-        _QUIET["depth"] += 1
-    try:
-        yield
-    finally:
-        with _QUIET["lock"]:
-            _QUIET["depth"] -= 1
-            if _QUIET["depth"] == 0:
-                log.setLogLevel(_QUIET["level"])
+    return _OPENCV_QUIET()
 
 
-_FD2 = {"lock": threading.Lock(), "depth": 0, "saved": None}
-
-
-@contextlib.contextmanager
-def _quiet_fd2():
-    """File descriptor 2 sent to the null device for the block: what C code prints there
-    (FFmpeg's and OpenCV's AVI reader's complaints about a file that is not a video, which
-    no log level silences), since the caller reports the failure itself, in one line.
-    Nested and concurrent blocks share one redirection: the first saves fd 2, the last
-    restores it."""
+def _fd2_to_null():
     import sys
-    with _FD2["lock"]:
-        if _FD2["depth"] == 0:
-            try:
-                sys.stderr.flush()
-                saved = os.dup(2)
-            except (OSError, ValueError, AttributeError):   # no fd 2 (an embedding host)
-                saved = None
-            if saved is not None:
-                null = os.open(os.devnull, os.O_WRONLY)
-                try:
-                    os.dup2(null, 2)
-                finally:
-                    os.close(null)
-            _FD2["saved"] = saved
-        _FD2["depth"] += 1
     try:
-        yield
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):   # no fd 2 (an embedding host): as it is
+        return None
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
     finally:
-        with _FD2["lock"]:
-            _FD2["depth"] -= 1
-            if _FD2["depth"] == 0 and _FD2["saved"] is not None:
-                os.dup2(_FD2["saved"], 2)
-                os.close(_FD2["saved"])
-                _FD2["saved"] = None
+        os.close(null)
+    return saved
+
+
+def _fd2_back(saved):
+    if saved is not None:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+# File descriptor 2 sent to the null device for the block: what C code prints there
+# (FFmpeg's and OpenCV's AVI reader's complaints about a file that is not a video, which no
+# log level silences), since the caller reports the failure itself, in one line. Nested and
+# concurrent blocks share one redirection.
+_quiet_fd2 = _Shared(_fd2_to_null, _fd2_back)
 
 
 def read_frame(path: PathLike) -> np.ndarray:
