@@ -53,11 +53,13 @@ def one_line_errors(fn):
 
 
 def write_json(path, obj, indent: int = 2) -> Path:
-    """Write ``obj`` as JSON to ``path``, creating its folder; returns the path."""
+    """Write ``obj`` as strict JSON to ``path`` (a non-finite float, a score with nothing
+    to score, as ``null``: ``evaluation.strict_json``), creating its folder; returns the path."""
     import json
+    from rdt_jax.evaluation import strict_json
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(obj, indent=indent))
+    path.write_text(json.dumps(strict_json(obj), indent=indent, allow_nan=False))
     return path
 
 

@@ -10,13 +10,13 @@ read) before any is run. Writes ``OUT/internal_<matcher>.json``
 and a markdown table; ``oracle`` reads the ground truth (the headroom of selection).
 """
 import argparse
-import json
+import math
 import sys
 import time
 import warnings
 from pathlib import Path
 
-from common import DEFAULT_DATA, ROOT, one_line_errors, sequence_paths  # noqa: F401
+from common import DEFAULT_DATA, ROOT, one_line_errors, sequence_paths, write_json  # noqa: F401
 
 import numpy as np
 
@@ -25,6 +25,11 @@ from rdt_jax import benchmark, datasets, metrics
 from rdt_jax.api import Tracker
 from rdt_jax.cli import add_config_args, config_overrides
 from rdt_jax.errors import InputError
+
+
+def _fmt(v, digits: int) -> str:
+    """A table cell: ``n/a`` for a score with nothing to score (NaN)."""
+    return f"{v:.{digits}f}" if math.isfinite(v) else "n/a"
 
 
 def build(matcher, variant, policy_weights=None, weights=None, **over) -> Tracker:
@@ -88,17 +93,17 @@ def main():
     for v, t in trackers.items():
         t0 = time.time()
         res[v] = run_variant(a.matcher, v, paths, cache, a.force, tracker=t)
-        print(f"{a.matcher:>10} {v:>7}: AUC {res[v]['auc']:.3f}  P@20 {res[v]['precision20']:.3f}  "
+        print(f"{a.matcher:>10} {v:>7}: AUC {_fmt(res[v]['auc'], 3)}  P@20 {_fmt(res[v]['precision20'], 3)}  "
               f"fps {res[v]['fps']:.1f}  ({time.time() - t0:.0f} s)", flush=True)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     name = f"internal_{a.matcher}{('_' + a.tag) if a.tag else ''}"
     interval = next(iter(trackers.values())).config.interval      # the trackers' own K
-    (out / f"{name}.json").write_text(json.dumps({"matcher": a.matcher, "sequences": a.sequences,
-                                                   "interval": interval, "protocol": "ope",
-                                                   "results": res}, indent=2))
+    write_json(out / f"{name}.json", {"matcher": a.matcher, "sequences": a.sequences,
+                                      "interval": interval, "protocol": "ope", "results": res})
     lines = ["| variant | AUC | P@20 | fps |", "|---|---|---|---|"]
-    lines += [f"| {v} | {r['auc']:.3f} | {r['precision20']:.3f} | {r['fps']:.1f} |" for v, r in res.items()]
+    lines += [f"| {v} | {_fmt(r['auc'], 3)} | {_fmt(r['precision20'], 3)} | {_fmt(r['fps'], 1)} |"
+              for v, r in res.items()]
     (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

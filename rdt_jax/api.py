@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rdt_jax import datasets, matchers, policy, tracker, weights
+from rdt_jax.boxes import MIN_BOX_SIDE, _fmt_box, check_box, flat_target  # noqa: F401 (re-exported)
 from rdt_jax.config import TrackerConfig
 from rdt_jax.errors import InputError, NotInitializedError, RandomWeightsWarning  # noqa: F401 (re-exported)
 
@@ -107,47 +108,6 @@ def as_rgb_uint8(image, color: str = "rgb") -> np.ndarray:
     if a.shape[2] == 4:
         return cv2.cvtColor(a, cv2.COLOR_BGRA2RGB if color == "bgr" else cv2.COLOR_RGBA2RGB)
     return datasets.swap_red_blue(a) if color == "bgr" else a
-
-
-def _fmt_box(b) -> str:
-    return "(" + ", ".join(f"{float(v):g}" for v in b) + ")"
-
-
-MIN_BOX_SIDE = 1e-3     # a given box's smallest side: 0.001 px, the boxes file's last decimal
-
-
-def check_box(box, image_hw) -> np.ndarray:
-    """Validate an ``(x, y, w, h)`` box: 4 finite numbers, positive size, overlapping the image."""
-    if box is None:
-        raise InputError("box must be 4 numbers (x, y, w, h), got None")
-    if isinstance(box, np.ma.MaskedArray) and np.ma.is_masked(box):
-        raise InputError(f"box has masked (missing) values: {np.ma.getdata(box).tolist()} "
-                         f"with mask {np.ma.getmaskarray(box).tolist()}")
-    if getattr(box, "dtype", None) == np.bool_ or (
-            isinstance(box, (list, tuple)) and any(isinstance(v, (bool, np.bool_)) for v in box)):
-        raise InputError(f"box must be 4 numbers (x, y, w, h), got booleans: {box!r}")
-    try:
-        b = np.asarray(box, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise InputError(f"box must be 4 numbers (x, y, w, h), got {box!r}") from None
-    if b.shape != (4,):
-        raise InputError(f"box must be 4 numbers (x, y, w, h), got {len(b)} values")
-    if not np.all(np.isfinite(b)):
-        raise InputError(f"box has NaN or infinite values: {_fmt_box(b)}")
-    x, y, w, h = b
-    if w <= 0 or h <= 0:
-        raise InputError(f"box must have positive width and height, got w={w:g}, h={h:g}")
-    if w < MIN_BOX_SIDE or h < MIN_BOX_SIDE:    # boxes files keep 3 decimals
-        raise InputError(f"box width and height must be at least {MIN_BOX_SIDE:g} px, got "
-                         f"w={w:g}, h={h:g}")
-    hh, ww = image_hw
-    if x >= ww or y >= hh or x + w <= 0 or y + h <= 0:
-        raise InputError(f"box {_fmt_box(b)} lies outside the {ww}x{hh} image")
-    with np.errstate(over="ignore"):
-        b32 = b.astype(np.float32)
-    if not np.all(np.isfinite(b32)):
-        raise InputError(f"box values are too large: {_fmt_box(b)}")
-    return b32
 
 
 def default_weights(matcher: str) -> Optional[Path]:
@@ -489,6 +449,10 @@ class Tracker(_Frames):
         if min(b[2], b[3]) < lo:
             warnings.warn(f"box {b[2]:g}x{b[3]:g} is smaller than min_size ({lo:g} px): the boxes "
                           f"from the first update on are at least {lo:g} px a side", stacklevel=_caller_level())
+        if flat_target(img, b):
+            warnings.warn(f"box {_fmt_box(b)} covers a flat, one-colour region: there is nothing "
+                          "to match, so ok will read False and the box stay put; start on a frame "
+                          "where the target shows", stacklevel=_caller_level())
         self._size, self._size_changed = img.shape[:2], False
         k = jax.random.split(self._rng)[1]   # the same key at every init: order-independent
         self.state = tracker.init_state(self.params, self._on_device(img), jnp.asarray(b), k,
@@ -660,6 +624,11 @@ class MultiTracker(_Frames):
         if small:
             warnings.warn(f"target(s) {', '.join(map(str, small))} smaller than min_size ({lo:g} px): "
                           f"their boxes from the first update on are at least {lo:g} px a side",
+                          stacklevel=_caller_level())
+        flat = [i for i, r in zip(ids, boxes) if flat_target(img, r)]
+        if flat:
+            warnings.warn(f"target(s) {', '.join(map(str, flat))} cover a flat, one-colour region: "
+                          "there is nothing to match, so they will read not ok and stay put",
                           stacklevel=_caller_level())
         k = jax.random.split(t._rng)[1]       # Tracker.init's key, for every target
         state = tracker.init_states(t.params, self._on_device(img), jnp.asarray(boxes), k,

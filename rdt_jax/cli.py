@@ -116,6 +116,7 @@ def _add_tracker_args(p: argparse.ArgumentParser) -> None:
 
 
 def _make_tracker(args, worker: bool = False):
+    _check_backend()     # here, not at start: a bad input is reported without importing JAX
     from rdt_jax.api import Tracker
     over = config_overrides(args)
     pw = getattr(args, "policy_weights", None)
@@ -330,7 +331,7 @@ def cmd_track(args) -> int:
     given = list(inits)
     if not inits:
         inits, starts, ends = [evaluation.first_valid_box(seq)], [0], [None]
-    from rdt_jax.api import check_box
+    from rdt_jax.boxes import check_box
     from rdt_jax.errors import InputError
     for k, (b, f) in enumerate(zip(inits, starts)):  # before any work: a bad box is the only line
         name = f"--init {k + 1}: " if len(inits) > 1 else ""
@@ -765,7 +766,7 @@ def cmd_demo(args) -> int:
     given = init
     if init is None:
         init = evaluation.first_valid_box(seq)
-    from rdt_jax.api import check_box
+    from rdt_jax.boxes import check_box
     check_box(init, seq.size[::-1])
     out = Path(args.output_dir)
     _check_writable_folder(out, f"--output-dir {out}")
@@ -889,7 +890,6 @@ def main(argv: Optional[List[str]] = None) -> int:
         try:
             with interrupts.deferred(), warnings.catch_warnings():   # Ctrl-C acted on between frames
                 _quiet_random_weights()
-                _check_backend()
                 code = args.func(args)
             if code == 130 and as_program:   # interrupted, what finished written
                 _exit_interrupted()

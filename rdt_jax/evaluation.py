@@ -188,8 +188,24 @@ def read_boxes(path: Path) -> np.ndarray:
     return datasets.parse_boxes(path)
 
 
+def strict_json(obj):
+    """``obj`` with every non-finite float (a score with nothing to score) as ``None``, so
+    that it dumps as strict JSON (``null``; ``json.dumps`` writes ``NaN``, which strict
+    readers refuse). Dicts, lists and tuples are walked; numpy scalars become Python's."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
 def write_json(path: Path, obj) -> None:
+    """Write ``obj`` (``strict_json``) to ``path`` atomically, creating its folder."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
+    tmp.write_text(json.dumps(strict_json(obj), indent=2, allow_nan=False))
     tmp.replace(path)

@@ -1,4 +1,5 @@
 """The Python API end to end on synthetic sequences, and its input checks."""
+import warnings
 import numpy as np
 import pytest
 
@@ -147,7 +148,12 @@ def test_bad_images(ncc, img, msg):
 ])
 def test_odd_images_give_valid_boxes(img):
     t = Tracker(matcher="ncc", variant="ml")
-    t.init(img, (5, 5, 10, 10))
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        t.init(img, (5, 5, 10, 10))
+    flat = np.ptp(img) == 0          # one value everywhere (a NaN diagonal is not): nothing to match
+    assert [str(w.message).split(":")[0] for w in rec] == (
+        ["box (5, 5, 10, 10) covers a flat, one-colour region"] if flat else [])
     for _ in range(2):
         b = np.asarray(t.update(img))
         assert np.all(np.isfinite(b)) and b[2] > 0 and b[3] > 0
@@ -427,3 +433,38 @@ def test_warnings_name_the_callers_line_through_every_wrapper():
             call()
         mine = [w for w in caught if "min_size" in str(w.message) or "frame size changed" in str(w.message)]
         assert mine and all(w.filename == __file__ for w in mine), [(w.filename, str(w.message)) for w in caught]
+
+
+def test_a_flat_target_warns_once_at_init_and_a_textured_one_does_not():
+    """A box on one flat colour gives the template nothing to match: ``init`` says so (the
+    box is still tracked, and its boxes stay finite); texture anywhere under it does not
+    warn, and a 1 px box is judged on the 4 px square about it."""
+    from rdt_jax.api import MultiTracker, flat_target
+    img = (np.random.RandomState(1).rand(60, 80, 3) * 255).astype(np.uint8)
+    img[10:40, 20:60] = (90, 120, 30)
+    img[45, 70] = (0, 0, 0)                       # one dark pixel in the textured part
+    assert flat_target(img, np.array([22., 12., 30., 20.]))
+    assert flat_target(img, np.array([25., 15., 1., 1.]))       # 1 px inside the patch
+    assert not flat_target(img, np.array([15., 12., 30., 20.]))    # 5 px of texture
+    assert not flat_target(img, np.array([5., 45., 1., 1.]))       # 1 px on noise
+    assert not flat_target(img, np.array([69., 44., 2., 2.]))
+    img2 = img.copy()
+    img2[25, 30] = (91, 120, 30)                  # one grey level is still flat ...
+    assert flat_target(img2, np.array([22., 12., 30., 20.]))
+    img2[25, 30] = (92, 120, 30)                  # ... two are not
+    assert not flat_target(img2, np.array([22., 12., 30., 20.]))
+    img3 = np.full_like(img, 50)
+    img3[50:, 70:] = img[50:, 70:]
+    assert flat_target(img3, np.array([-100., -100., 130., 125.]))  # judged inside the frame
+    assert not flat_target(img3, np.array([60., 40., 100., 100.]))
+    t = Tracker(matcher="ncc", variant="single")
+    with pytest.warns(UserWarning, match=r"box \(22, 12, 30, 20\) covers a flat, one-colour region") as rec:
+        t.init(img, (22, 12, 30, 20))
+    assert len(rec) == 1 and rec[0].filename == __file__          # the caller's line
+    assert np.all(np.isfinite(t.update(img)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t.init(img, (15, 12, 30, 20))
+        MultiTracker(tracker=t).init(img, [(15, 12, 30, 20)])
+    with pytest.warns(UserWarning, match=r"target\(s\) 1 cover a flat"):
+        MultiTracker(tracker=t).init(img, [(15, 12, 30, 20), (22, 12, 30, 20)])

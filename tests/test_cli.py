@@ -326,6 +326,22 @@ def test_errors_are_one_line_exit_2_in_a_real_process(seqdir, tmp_path, args, ne
     _check_one_line_error(run, seqdir, tmp_path, args, needle)
 
 
+@pytest.mark.parametrize("args,needle", [
+    (["{seq}", "--output", "{seq}/groundtruth_rect.txt"], "would replace an annotation"),
+    (["{seq}", "--output", "x.txt", "--init", "900,900,5,5"], "lies outside the 160x120 image"),
+    (["{seq}/img", "--output", "x.txt"], "has no ground truth"),
+])
+def test_track_reports_a_bad_input_before_importing_jax(seqdir, tmp_path, args, needle):
+    """The error line comes before JAX's import (2.5 s here), in a fraction of a second."""
+    args = [a.replace("{seq}", str(seqdir / "syn1")) for a in args]
+    code = ("import sys; from rdt_jax import cli; c = cli.main(['track', *sys.argv[1:]]); "
+            "print(c, 'jax' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=120)
+    assert r.stdout.split() == ["2", "False"], (r.stdout, r.stderr)
+    assert r.stderr.startswith("rdt: error: ") and needle in r.stderr, r.stderr
+
+
 def _check_one_line_error(runner, seqdir, tmp_path, args, needle):
     args = [a.replace("{seq}", str(seqdir / "syn1")) for a in args]
     r = runner(*args, cwd=tmp_path)
@@ -582,8 +598,10 @@ def test_eval_workers_stop_at_once_on_an_interrupt():
     t0 = time.time()
     cli._stop_workers(pool)
     pool.shutdown(wait=True)
-    for p in procs:
-        p.join(10)
+    # poll rather than join: the pool's manager thread reaps the workers too, and the
+    # loser of that race reads "alive" until the winner has stored the exit code
+    while any(p.is_alive() for p in procs) and time.time() - t0 < 10:
+        time.sleep(0.05)
     assert time.time() - t0 < 10 and not any(p.is_alive() for p in procs)
     assert not busy.done() or busy.exception() is not None     # the task never finished
 

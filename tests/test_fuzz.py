@@ -363,7 +363,12 @@ def test_odd_images_throughout(kind):
     """The odd image as every frame, and as frames mid-sequence between normal ones."""
     img = _img(kind)
     t = Tracker(matcher="ncc", variant="ml")
-    t.init(img, BOX)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        t.init(img, BOX)
+    # one colour under the box (uint16_dark: every value rounds to 8-bit 0): one warning
+    flat = kind in ("black", "white", "constant_grey", "uint16_dark", "float_all_nan")
+    assert ["covers a flat" in str(w.message) for w in rec] == ([True] if flat else []), kind
     out = [t.update(img) for _ in range(3)]
     t.init(frame_img(1), BOX)
     for f in (img, frame_img(1), img, img, frame_img(1)):
@@ -380,7 +385,11 @@ def test_tiny_and_4k_frames(hw, box):
     else:  # upscaled, not rendered: a synthetic 4K frame costs seconds
         img = cv2.resize(frame_img(2), (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
     t = Tracker(matcher="ncc", variant="ml")
-    t.init(img, box)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        t.init(img, box)
+    # the 1x1 frame: one flat pixel, under min_size
+    assert len(rec) == (2 if min(hw) < 8 else 0), [str(w.message) for w in rec]
     out = [t.update(img) for _ in range(2)]
     assert_valid_boxes(out, hw)
 

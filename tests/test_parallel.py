@@ -28,12 +28,13 @@ def test_more_devices_than_the_machine_has_is_a_clear_error(n):
         parallel.mesh(n)
 
 
-@pytest.mark.exact
 def test_split_over_simulated_devices_matches_one_device():
     """Four CPU devices in a fresh process: policy training with its episodes split over
     them tracks the same rollout as one device, bit for bit, and ends with its parameters
     (to float round-off, far below the step); matching training with its pairs split ends
-    with one device's parameters to round-off; a batch that does not split is refused."""
+    with one device's parameters to round-off; a batch that does not split is refused.
+    The process inherits the compile mode (``make test``: optimisations off, which builds in
+    half the time); both modes give a bit-identical rollout."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("XLA_FLAGS", None)
     r = subprocess.run([sys.executable, str(ROOT / "tests" / "parallel_check.py")],

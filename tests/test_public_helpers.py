@@ -628,3 +628,22 @@ def test_restore_refuses_other_shapes_before_reading_anything(tmp_path):
     assert why is None and calls == [1]
     np.testing.assert_array_equal(got["a"], [0.0, 1.0, 2.0])
     mngr.close()
+
+
+def test_reports_write_strict_json_with_null_for_nothing_scored(tmp_path):
+    """``evaluation.write_json`` and the experiments' ``write_json`` (peers.py and
+    internal_comparison.py reports) write a NaN score as ``null``: strict JSON."""
+    import sys
+    sys.path.insert(0, str(REPO / "experiments"))
+    from common import write_json
+    obj = {"auc": float("nan"), "fps": np.float32(np.inf), "n": np.int64(3),
+           "per_sequence": [{"auc": np.float64(0.5)}, (float("-inf"), 1.0)], "name": "a"}
+    want = {"auc": None, "fps": None, "n": 3, "per_sequence": [{"auc": 0.5}, [None, 1.0]], "name": "a"}
+    assert evaluation.strict_json(obj) == want
+    assert obj["auc"] != obj["auc"]                       # the input is left as it was
+    for write in (evaluation.write_json, write_json):
+        p = tmp_path / write.__module__ / "r.json"
+        write(p, obj)
+        text = p.read_text()
+        assert "NaN" not in text and "Infinity" not in text
+        assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == want

@@ -573,7 +573,8 @@ def test_a_map_that_says_nothing_moves_nothing():
     f = np.full((120, 160, 3), 128, np.uint8)
     for v in ("ml", "single"):
         t = Tracker(matcher="ncc", variant=v)
-        t.init(f, (60, 40, 20, 20))
+        with pytest.warns(UserWarning, match="covers a flat, one-colour region"):
+            t.init(f, (60, 40, 20, 20))
         for _ in range(4):
             b = t.update(f)
         np.testing.assert_allclose(b, (60, 40, 20, 20), atol=1e-3)
