@@ -47,7 +47,8 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(RDT) demo $(if $(SEQ),--seq "$(SEQ)") --output-dir $(OUT)/demo
 
-## make eval [VARIANT=ml MATCHER=ncc JOBS=2 NAME=n]: one-pass evaluation on ../shared/data
+## make eval [VARIANT=ml MATCHER=ncc JOBS=2 NAME=n DATA=dir]: one-pass evaluation on DATA
+## (default ../shared/data/sequences)
 ## -> outputs/eval/NAME (default: the variant; JOBS: worker processes)
 VARIANT ?=
 MATCHER ?=
@@ -168,8 +169,9 @@ export-matching: $(STAMP)
 	$(PY) experiments/train_matching.py --config=$(MATCHING_CONFIG) --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --export_only
 	$(PY) experiments/train_matching.py --config=$(MATCHING_CONFIG) --config.matcher=$(TRAIN_MATCHER) --workdir=runs/matching-$(TRAIN_MATCHER) --ship $(if $(FORCE),--force)
 
-## make peers: OpenCV's trackers (CSRT, KCF, MIL, MOSSE, MedianFlow, TLD, TrackerNano) through
-## our evaluator on the validation sequences, in their own venv (.venv-peers: no JAX needed)
+## make peers [PEERS="csrt nanotrack" PEERS_SEQ=ALL]: OpenCV's trackers (CSRT, KCF, MIL, MOSSE,
+## MedianFlow, TLD, TrackerNano) through our evaluator on the validation sequences (PEERS_SEQ:
+## VALIDATION, ALL or names), in their own venv (.venv-peers: no JAX needed)
 PEERS_VENV  := .venv-peers
 PEERS_STAMP := $(PEERS_VENV)/.installed
 PEERS       ?= csrt kcf mil mosse medianflow tld nanotrack

@@ -328,11 +328,15 @@ class Tracker(_Frames):
     @classmethod
     def from_pretrained(cls, matcher: Optional[str] = None, variant: Optional[str] = None,
                         **kw) -> "Tracker":
-        """The shipped weights; the default matcher is the best validated one."""
+        """The shipped weights; the default matcher is the best validated one. With
+        ``weights=`` a file, ``from_weights``'s rule: the file's matcher (unless ``matcher``
+        names one), and variant ``rdt`` for a file holding a policy."""
+        if kw.get("weights"):
+            return cls.from_weights(kw.pop("weights"), matcher=matcher, variant=variant, **kw)
+        kw.pop("weights", None)
         name = matcher or _default_matcher()
         if variant is None:     # a policy file asks for the variant that reads it
-            mine = kw.get("weights") and not is_shipped_file(kw["weights"])
-            variant = default_variant(name, policy=bool(kw.get("policy_weights")), shipped=not mine)
+            variant = default_variant(name, policy=bool(kw.get("policy_weights")))
         return cls(matcher=name, variant=variant, **kw)
 
     @classmethod

@@ -19,7 +19,7 @@ def flat_target(img: np.ndarray, box: np.ndarray) -> bool:
     """Whether the part of RGB ``img`` under ``box`` (x, y, w, h) is one colour (every
     channel within 1 grey level): a template with nothing to match, which no matcher finds
     again (``ok`` then reads False and the box stays put). A box under 4 px a side is
-    judged on the 4 px square about its centre, as one pixel is always one colour."""
+    judged over 4 px about its centre on that side, as one pixel is always one colour."""
     hh, ww = img.shape[:2]
     w, h = max(float(box[2]), 4.0), max(float(box[3]), 4.0)
     cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2

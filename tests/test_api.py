@@ -344,6 +344,12 @@ def test_from_weights_takes_the_files_matcher_and_rdt_for_a_policy(tmp_path):
     assert Tracker.from_weights(str(tmp_path / "mine.npz")).config.variant == "ml"
     assert Tracker.from_pretrained(matcher="xcorr_nano", weights=str(tmp_path / "mine.npz")).config.variant == "ml"
     assert Tracker.from_pretrained(matcher="xcorr_nano").config.variant == "rdt"
+    # from_pretrained(weights=) is from_weights: the file's matcher, rdt for its policy
+    t = Tracker.from_pretrained(weights=str(w / "policy_ncc.npz"))
+    assert (t.matcher.name, t.config.variant) == ("ncc", "rdt")
+    assert Tracker.from_pretrained(weights=str(w / "policy_ncc.npz"), variant="ml").config.variant == "ml"
+    with pytest.raises(InputError, match="weights file not found"):
+        Tracker.from_pretrained(weights=str(tmp_path / "missing.npz"))
     with pytest.raises(InputError, match="weights file not found"):
         Tracker.from_weights(str(tmp_path / "missing.npz"))
     junk = tmp_path / "junk.npz"
