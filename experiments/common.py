@@ -25,14 +25,14 @@ DEFAULT_DATA = _default_data()
 
 def one_line_errors(fn):
     """Decorate a script's ``main``: an ``InputError`` (a bad file or option), a
-    ``DatasetError`` (missing or unreadable data) or an ``OSError`` (a folder that cannot be
+    ``DatasetError`` or ``FrameError`` (missing or unreadable data) or an ``OSError`` (a folder that cannot be
     written) prints one ``error:`` line and returns exit status 2 instead of a traceback; a
     Ctrl-C the script does not handle itself (during the imports, say) prints
     ``interrupted`` and returns 130."""
     @functools.wraps(fn)
     def run(*args, **kwargs):
         try:
-            from rdt_jax.datasets import DatasetError
+            from rdt_jax.datasets import DatasetError, FrameError
             from rdt_jax.errors import InputError
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
@@ -42,7 +42,7 @@ def one_line_errors(fn):
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
             return 130
-        except (InputError, DatasetError) as e:
+        except (InputError, DatasetError, FrameError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
         except OSError as e:
@@ -112,18 +112,29 @@ def load_quietly(path):
         return datasets.load_sequence(path)
 
 
-def load_config(path: str, overrides):
+def load_config(path: str, overrides, want=None, kind: str = "policy"):
     """The ``get_config()`` of config file ``path`` with ``key=value`` overrides (values
     read as Python literals, else as strings). An unknown key, a value of another type than
-    the key's default (``episodes=abc``, ``episodes=4.5``, ``policy_softmax=yes``) or a
-    missing file is an ``InputError``."""
+    the key's default (``episodes=abc``, ``episodes=4.5``, ``policy_softmax=yes``), a
+    missing file, a file that does not run or has no ``get_config``, or (``want``: keys a
+    ``kind`` config has) a config of another kind is an ``InputError``."""
     from rdt_jax.errors import InputError
     if not Path(path).is_file():
         raise InputError(f"no config file {path}")
     spec = importlib.util.spec_from_file_location("exp_config", path)
+    if spec is None or spec.loader is None:
+        raise InputError(f"config file {path} is not a Python file (.py with get_config())")
     mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    cfg = mod.get_config()
+    try:
+        spec.loader.exec_module(mod)
+        cfg = mod.get_config()
+    except Exception as e:      # noqa: BLE001 - any failure of the user's file: one line
+        what = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}".rstrip(": ")
+        raise InputError(f"config file {path} does not give a config through get_config() ({what})") from None
+    if want is not None:
+        missing = [k for k in want if k not in cfg]
+        if missing:
+            raise InputError(f"config file {path} lacks {', '.join(missing[:4])}: is it a {kind} config?")
     for item in overrides:
         if "=" not in item:
             raise InputError(f"override must be key=value, got {item!r}")

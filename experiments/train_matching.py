@@ -62,6 +62,11 @@ def main(argv):
     logging.set_verbosity(logging.WARNING)     # orbax's per-checkpoint INFO lines
     cfg = FLAGS.config
     from rdt_jax import train_matching
+    from rdt_jax.errors import InputError
+    missing = [k for k in ("matcher", "learning_rate", "batch_size", "num_steps") if k not in cfg]
+    if missing:
+        raise InputError(f"--config lacks {', '.join(missing)}: is it a matching config "
+                         "(experiments/configs/matching.py)?")
     work = Path(FLAGS.workdir or cfg.workdir or ROOT / "runs" / f"matching-{cfg.matcher}")
     if FLAGS.ship:
         return ship(cfg, work, FLAGS.force)
@@ -104,6 +109,9 @@ def _run() -> None:
             print(f"error: bad flag: {_override_error(e)}", file=sys.stderr)
         except (AttributeError, KeyError, TypeError, ValueError) as e:
             print(f"error: bad --config override: {_override_error(e)}", file=sys.stderr)
+        except Exception as e:     # noqa: BLE001 - a config file that does not run (SyntaxError ...)
+            first = str(e).splitlines()[0] if str(e) else ""
+            print(f"error: bad --config file: {type(e).__name__}: {first}".rstrip(": "), file=sys.stderr)
         sys.exit(2)
     try:
         app.run(go, flags_parser=parse)

@@ -19,7 +19,7 @@ def main():
     ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args()
-    cfg = load_config(a.config, a.overrides)
+    cfg = load_config(a.config, a.overrides, want=("lr", "episodes", "batch", "pool_size"))
     from rdt_jax import train_policy
     work = a.workdir or str(ROOT / "runs" / f"policy-{cfg.matcher}")
     show = sys.stderr.isatty() or os.environ.get("RDT_PROGRESS") == "1"   # a log gets no bar frames

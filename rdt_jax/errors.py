@@ -14,3 +14,9 @@ class RandomWeightsWarning(UserWarning):
     """A tracker was built with randomly initialised weights (none shipped or given for a
     learned matcher, or no policy for ``rdt``): its boxes mean nothing. ``rdt`` prints the
     same in its "rdt: matcher=..." line and does not repeat it."""
+
+
+class TrainingDiverged(InputError):
+    """A training run's loss or weights stopped being finite (a learning rate too large for
+    the data, say). The run stops before saving that step: its last checkpoint and weights
+    files stay as they were, and the command exits 2 with one line."""

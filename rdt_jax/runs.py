@@ -8,7 +8,7 @@ from typing import Any, Iterable, Mapping, Optional
 
 from rdt_jax.errors import InputError
 
-__all__ = ["has_checkpoint", "check_resume", "truncate_log"]
+__all__ = ["has_checkpoint", "check_resume", "truncate_log", "check_finite_settings", "all_finite", "restore_latest", "kept"]
 
 
 def truncate_log(path: Path, step: int, key: str = "step") -> None:
@@ -27,6 +27,32 @@ def truncate_log(path: Path, step: int, key: str = "step") -> None:
             pass
         keep.append(ln)
     path.write_text("".join(k + "\n" for k in keep))
+
+
+def check_finite_settings(cfg, prefix: str = "") -> None:
+    """An ``InputError`` naming the first float setting of ``cfg`` (a ConfigDict or dict,
+    nested ones included) that is NaN or infinite (``lr=1e999`` reads as inf)."""
+    import math
+    for k, v in cfg.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            raise InputError(f"{prefix}{k} must be a finite number, got {v}")
+        if hasattr(v, "items"):
+            check_finite_settings(v, f"{prefix}{k}.")
+
+
+def all_finite(tree) -> bool:
+    """Every float in the pytree ``tree`` (parameters, metrics) is finite."""
+    import jax
+    import numpy as np
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree)
+               if np.issubdtype(np.asarray(x).dtype, np.inexact))
+
+
+def kept(latest: Optional[int], unit: str) -> str:
+    """What a run that stops without saving leaves: its checkpoint of ``unit`` ``latest``."""
+    if latest is None:
+        return "no checkpoint was saved yet, and the weights files are as they were"
+    return f"the checkpoint of {unit} {latest} and the weights files are as they were"
 
 
 def has_checkpoint(folder: Path) -> bool:
@@ -51,7 +77,11 @@ def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str,
     try:
         old = json.loads(f.read_text())
     except ValueError:
-        return
+        old = None
+    if not isinstance(old, dict):
+        raise InputError(f"{f} is not the JSON object of the run's settings (a truncated write?), so "
+                         "a resume cannot be checked against them; restore or delete it (a run "
+                         "without it resumes with the settings given), or give another --workdir")
     new = json.loads(cfg.to_json())
     keep = set(resumable)
     for k, v in (added or {}).items():
@@ -82,20 +112,66 @@ def restore(manager, step: int, args):
         return None, why
     try:
         return manager.restore(step, args=args), None
-    except ValueError as e:
+    except Exception as e:     # noqa: BLE001 - orbax and TensorStore raise several kinds
+        while e.__cause__ is not None:      # the root: "OUT_OF_RANGE: Error reading ..."
+            e = e.__cause__
         why = str(e).splitlines()[0] if str(e) else type(e).__name__
     import gc
+    import logging
     import sys
+    import time
     import warnings
-    hook = sys.unraisablehook
-    sys.unraisablehook = lambda unraisable: None
+    hooks = sys.unraisablehook, sys.excepthook
+    sys.unraisablehook = sys.excepthook = lambda *a: None
+    quiet = logging.getLogger("asyncio")          # "Task exception was never retrieved"
+    was = quiet.disabled
+    quiet.disabled = True
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)      # "coroutine ... was never awaited"
+            time.sleep(0.5)       # the abandoned reads of the other arrays end (and report) now
             gc.collect()
     finally:
-        sys.unraisablehook = hook
+        sys.unraisablehook, sys.excepthook = hooks
+        quiet.disabled = was
     return None, why
+
+
+def restore_latest(manager, args, what: str):
+    """The newest checkpoint of ``manager`` that can be read, as ``(restored, step)``;
+    ``(None, None)`` when there is none. A checkpoint whose stored shapes do not fit
+    ``args`` (another network or memory size: ``what`` names it in the message) is an
+    ``InputError`` at once; one that cannot be read (a truncated file: a run killed while
+    it was written, a full disk) is passed over, with a warning, for the one before it,
+    and when none can be read that is an ``InputError`` too."""
+    import warnings
+    steps = sorted(manager.all_steps(), reverse=True)
+    folder = Path(manager.directory)
+    skipped = []
+    for step in steps:
+        why = _mismatch(manager, step, args)
+        if why is not None:
+            raise InputError(f"the checkpoint in {folder} does not fit this config's {what} "
+                             f"({why[:120]}); resume with the run's own settings")
+        restored, why = restore(manager, step, args)
+        if why is None:
+            if skipped:         # set aside, so that the resumed run can save those steps again
+                for k in skipped:
+                    aside, n = folder / f"{k}.unreadable", 1
+                    while aside.exists():
+                        aside, n = folder / f"{k}.unreadable{n}", n + 1
+                    (folder / k).rename(aside)
+                manager.reload()
+                warnings.warn(f"checkpoint {', '.join(skipped)} in {folder} cannot be read "
+                              f"({last[:100]}; kept as {skipped[0]}.unreadable): resuming from "
+                              f"step {step}", stacklevel=2)
+            return restored, step
+        skipped.append(str(step))
+        last = why
+    if steps:
+        raise InputError(f"no checkpoint in {folder} can be read (step {steps[0]}: {last[:100]}); "
+                         "delete the folder to start the run afresh")
+    return None, None
 
 
 def _mismatch(manager, step: int, args) -> Optional[str]:

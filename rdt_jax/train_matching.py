@@ -45,7 +45,7 @@ import optax
 from flax.training import train_state
 
 from rdt_jax import datasets, matchers, pairs, parallel, runs, weights
-from rdt_jax.errors import InputError
+from rdt_jax.errors import InputError, TrainingDiverged
 
 Array = jax.Array
 
@@ -557,6 +557,8 @@ def check_config(cfg) -> None:
         if not ok:
             raise InputError(msg)
 
+    runs.check_finite_settings(cfg)          # learning_rate=inf, pairs.sigma=nan
+
     def count(k, lo):
         v = cfg.get(k, lo)
         need(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
@@ -655,14 +657,13 @@ def _train(cfg, workdir, hooks, max_steps, progress, stopper) -> dict:
         workdir / "checkpoints",
         options=ocp.CheckpointManagerOptions(max_to_keep=cfg.keep_checkpoints, create=True))
     start = 0
-    latest = mngr.latest_step()
-    if latest is not None:
-        restored, why = runs.restore(mngr, latest, ocp.args.StandardRestore(_ckpt_tree(state)))
-        if why is not None:
-            mngr.close()
-            raise InputError(f"the checkpoint in {workdir / 'checkpoints'} does not fit this "
-                             f"config's network ({why[:120]}); resume with "
-                             f"the run's own settings")
+    try:
+        restored, latest = runs.restore_latest(mngr, ocp.args.StandardRestore(_ckpt_tree(state)),
+                                               "network")
+    except InputError:
+        mngr.close()
+        raise
+    if restored is not None:
         state = state.replace(step=restored["step"], params=restored["params"],
                               opt_state=restored["opt_state"])
         start = int(restored["step"])
@@ -773,12 +774,20 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
         plot_curves(log.path, workdir / "curve.png")
 
     step = start
+
+    def diverged():          # read at the step it stops at
+        return TrainingDiverged(
+            f"the loss or weights are not finite at step {step} (learning_rate="
+            f"{cfg.learning_rate:g}: too large?); stopped without saving it: "
+            f"{runs.kept(mngr.latest_step(), 'step')}")
     try:
         try:
             while step < end:
                 _, batch = pf.get()
                 state, m = step_fn(state, parallel.shard(batch.arrays(), mesh))
                 step += 1
+                if not np.isfinite(float(m["loss"])):
+                    raise diverged()
                 loss_acc += float(m["loss"])
                 n_acc += 1
                 bar.update(1)
@@ -796,11 +805,15 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
                     bar.set_postfix(loss=f"{loss_acc / n_acc:.4f}", wait=f"{wfrac:.0%}")
                     loss_acc, n_acc, wait0, t_loop0 = 0.0, 0, pf.wait, now
                 timed_out = cfg.max_minutes and (time.time() - t_start) > 60 * cfg.max_minutes
-                if step % cfg.ckpt_every == 0 or stopper.flag or timed_out or step == end:
+                flag = stopper.flag           # one reading: a step that stops is saved
+                saving = step % cfg.ckpt_every == 0 or flag or timed_out or step == end
+                if saving and not runs.all_finite(state.params):
+                    raise diverged()
+                if saving:
                     mngr.save(step, args=ocp.args.StandardSave(_ckpt_tree(state)), force=True)
-                if stopper.flag or timed_out:
+                if flag or timed_out:
                     result["stopped"] = (signal.Signals(stopper.signum).name
-                                         if stopper.flag else "time limit")
+                                         if flag else "time limit")
                     break
                 if cfg.val_every and step % cfg.val_every == 0 and step != end:
                     t_eval = time.perf_counter()
@@ -808,7 +821,7 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
                     t_loop0 += time.perf_counter() - t_eval   # evaluation is not step time
         except KeyboardInterrupt:        # a second signal: checkpoint the last step now
             step = int(np.asarray(jax.device_get(state.step)).reshape(-1)[0])
-            if step not in mngr.all_steps():
+            if step not in mngr.all_steps() and runs.all_finite(state.params):
                 mngr.save(step, args=ocp.args.StandardSave(_ckpt_tree(state)), force=True)
             result["stopped"] = signal.Signals(stopper.signum or signal.SIGINT).name
     finally:
@@ -839,13 +852,12 @@ def export_latest(cfg, workdir, out: Optional[Path] = None) -> Path:
     matcher = make_matcher(cfg)
     state = create_state(matcher, cfg, jax.random.PRNGKey(cfg.seed))
     mngr = ocp.CheckpointManager(workdir / "checkpoints")
-    latest = mngr.latest_step()
-    if latest is None:
+    if mngr.latest_step() is None:
         raise InputError(f"no checkpoint in {workdir / 'checkpoints'}")
-    restored, why = runs.restore(mngr, latest, ocp.args.StandardRestore(_ckpt_tree(state)))
-    mngr.close()
-    if why is not None:
-        raise InputError(f"{workdir}: the checkpoint's layout differs from this config's (pass "
-                         f"the run's own --config.trainable and matcher options)")
+    try:
+        restored, _ = runs.restore_latest(mngr, ocp.args.StandardRestore(_ckpt_tree(state)),
+                                          "network (pass the run's own --config.trainable and matcher options)")
+    finally:
+        mngr.close()
     out = Path(out) if out else workdir / f"{matcher.name}_last.npz"
     return export(cfg, workdir, matcher, restored["params"], out, step=int(restored["step"]))

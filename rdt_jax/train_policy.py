@@ -26,7 +26,7 @@ import numpy as np
 from rdt_jax import datasets, parallel, policy, reinforce, runs, tracker, weights
 from rdt_jax.api import matcher_for   # the matcher as its weights file was trained
 from rdt_jax.config import TrackerConfig
-from rdt_jax.errors import InputError
+from rdt_jax.errors import InputError, TrainingDiverged
 
 
 @dataclass
@@ -348,6 +348,8 @@ def check_config(cfg) -> None:
         if not ok:
             raise InputError(msg)
 
+    runs.check_finite_settings(cfg)          # lr=1e999 reads as inf
+
     def count(k, lo=1):
         v = cfg.get(k, lo)
         need(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
@@ -366,6 +368,8 @@ def check_config(cfg) -> None:
     need(0 <= cfg.seed < 2 ** 32, f"seed must be in [0, 2**32), got {cfg.seed}")
     need(0 <= int(setting(cfg, "policy_extra")) <= policy.N_EXTRA_RICH,
          f"policy_extra must be in [0, {policy.N_EXTRA_RICH}], got {cfg.get('policy_extra')}")
+    need(not float(setting(cfg, "policy_init_gain")) or int(setting(cfg, "policy_extra")) >= 1,
+         "policy_init_gain reads the is-initial input: it needs policy_extra >= 1")
     need(float(cfg.lr) > 0, f"lr must be positive, got {cfg.lr}")
     need(isinstance(setting(cfg, "policy_dropout"), bool),
          f"policy_dropout must be True or False, got {cfg.get('policy_dropout')!r}")
@@ -465,13 +469,9 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
     ts = reinforce.init_train_state(jax.random.PRNGKey(cfg.seed), opt, cfg.pool_size,
                                     cfg.replay_success, cfg.replay_failure, net, params=init)
     episodes = 0
-    if mgr.latest_step() is not None:
-        restored, why = runs.restore(mgr, mgr.latest_step(), ocp.args.StandardRestore(
-            {"ts": ts, "episodes": 0}))
-        if why is not None:
-            raise InputError(f"the checkpoint in {work / 'ckpt'} does not fit this config's "
-                             f"policy and replay memories ({why[:120]}); "
-                             f"resume with the run's own settings")
+    restored, resumed = runs.restore_latest(mgr, ocp.args.StandardRestore({"ts": ts, "episodes": 0}),
+                                            "policy and replay memories")
+    if restored is not None:
         ts, episodes = restored["ts"], int(restored["episodes"])
         print(f"resumed from update {int(ts.step)} ({episodes} episodes)")
     (work / "config.json").write_text(cfg.to_json(indent=2))
@@ -482,8 +482,8 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
     # the host stream (sequences, starts, lengths, drift) is checkpointed beside the state,
     # so a resumed run draws what the uninterrupted one would have
     rs = host_rng(cfg.seed, int(ts.step))
-    if mgr.latest_step() is not None:
-        if not _restore_host_rng(work, int(mgr.latest_step()), rs):
+    if resumed is not None:
+        if not _restore_host_rng(work, int(resumed), rs):
             print("warning: no host random state saved with this checkpoint; the resumed run "
                   "draws other episodes than an uninterrupted one would")
         runs.truncate_log(work / "log.jsonl", int(ts.step), "update")
@@ -518,6 +518,7 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
     old = ({s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
            if threading.current_thread() is threading.main_thread() else {})
     stop["flag"] = stop["flag"] or early["flag"]        # a signal during the setup
+    diverged = False
     try:
         while episodes < cfg.episodes and not stop["flag"]:
             drawn = rs.get_state()          # restored if the rollout is abandoned
@@ -560,6 +561,12 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
             else:
                 ts, met = reinforce.update(ts, ro, opt, cfg.beta, cfg.replay_samples, net, dropout)
             met = {k: float(v) for k, v in met.items()}
+            if not (np.isfinite(met["loss"]) and runs.all_finite(ts.params)):
+                diverged = True
+                raise TrainingDiverged(
+                    f"the policy's loss or weights are not finite after update {int(ts.step)} "
+                    f"(lr={cfg.lr:g}: too large?); stopped without saving it: "
+                    f"{runs.kept(mgr.latest_step(), 'update')}")
             episodes += cfg.batch
             recent = (recent + [met["success_rate"]])[-20:]
             rec = {"update": int(ts.step), "episodes": episodes, "seq": c.name,
@@ -576,7 +583,7 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
                        episodes, cfg)
     finally:
         bar.close()
-        if int(ts.step) not in mgr.all_steps():
+        if not diverged and int(ts.step) not in mgr.all_steps():
             save(force=True)
         mgr.wait_until_finished()
         log.close()

@@ -647,3 +647,47 @@ def test_reports_write_strict_json_with_null_for_nothing_scored(tmp_path):
         text = p.read_text()
         assert "NaN" not in text and "Infinity" not in text
         assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == want
+
+
+def test_run_folder_checks_name_the_bad_setting_file_or_frame(tmp_path):
+    """``runs``' checks and the experiments' ``load_config`` / ``one_line_errors``: a
+    non-finite setting (nested too), a run's ``config.json`` that is not JSON, a config file
+    that does not run or is of the other kind, and a corrupt frame are each one line."""
+    import sys
+    import ml_collections as mlc
+    from rdt_jax import runs
+    sys.path.insert(0, str(REPO / "experiments"))
+    from common import load_config, one_line_errors
+    runs.check_finite_settings(mlc.ConfigDict({"lr": 1e-4, "n": 3, "pairs": {"sigma": 1.5}}))
+    with pytest.raises(InputError, match="pairs.sigma must be a finite number, got nan"):
+        runs.check_finite_settings(mlc.ConfigDict({"lr": 1e-4, "pairs": {"sigma": float("nan")}}))
+    with pytest.raises(InputError, match="^lr must be a finite number, got -inf$"):
+        runs.check_finite_settings({"lr": float("-inf")})
+    assert runs.all_finite({"a": np.ones(3), "b": np.arange(2), "c": 1.0})
+    assert not runs.all_finite({"a": np.array([1.0, np.nan])}) and not runs.all_finite([np.inf])
+    assert runs.kept(None, "step").startswith("no checkpoint was saved yet")
+    assert runs.kept(7, "update").startswith("the checkpoint of update 7 ")
+    # a run folder with a checkpoint whose config.json was cut short: refused, not skipped
+    (tmp_path / "run" / "ckpt" / "3").mkdir(parents=True)
+    (tmp_path / "run" / "config.json").write_text('{"lr": 0.0')
+    cfg = mlc.ConfigDict({"lr": 0.01})
+    with pytest.raises(InputError, match="config.json is not the JSON object of the run's settings"):
+        runs.check_resume(tmp_path / "run", cfg, (), "ckpt")
+    (tmp_path / "run" / "config.json").write_text('{"lr": 0.01}')
+    runs.check_resume(tmp_path / "run", cfg, (), "ckpt")          # the same settings: fine
+    # config files
+    (tmp_path / "noget.py").write_text("x = 1\n")
+    (tmp_path / "broken.py").write_text("def get_config(:\n")
+    (tmp_path / "notes.txt").write_text("x\n")
+    for path, msg in ((tmp_path / "noget.py", r"does not give a config through get_config\(\) \(AttributeError"),
+                      (tmp_path / "broken.py", r"does not give a config through get_config\(\) \(SyntaxError"),
+                      (tmp_path / "notes.txt", "is not a Python file"),
+                      (REPO / "experiments/configs/matching_smoke.py", "lacks lr, episodes: is it a policy config")):
+        with pytest.raises(InputError, match=msg):
+            load_config(str(path), [], want=("lr", "episodes"))
+    assert load_config(str(REPO / "experiments/configs/policy_smoke.py"), [], want=("lr", "episodes")).lr > 0
+
+    @one_line_errors
+    def main():
+        raise datasets.FrameError("truncated or corrupt JPEG: x/0005.jpg")
+    assert main() == 2

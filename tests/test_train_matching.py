@@ -791,3 +791,31 @@ def test_peak_calibration_scale_choice_scores_the_argmax_against_the_nearest_siz
     assert set(near) == {0, 1, 2}          # ±10 % off: each of 1/1.05, 1 and 1.05 is sometimes nearest
     _, near0 = peak_calibration.scale_choice(smp, flat, None, 1, size_error=0.0)
     assert np.all(near0 == 1)              # the previous size is right: 1.0 is nearest
+
+
+def test_a_diverging_run_stops_with_one_error_and_keeps_no_nan_weights(tmp_path):
+    """learning_rate=1e30: the loss or weights stop being finite within the first steps; the
+    run stops with ``TrainingDiverged`` before saving that step (no weights file, no
+    checkpoint holding it). A non-finite setting is refused before anything is written."""
+    from conftest import load_module
+    from rdt_jax.errors import TrainingDiverged
+
+    def _smoke_config():
+        return load_module(REPO / "experiments/configs/matching_smoke.py").get_config()
+    cfg = _smoke_config()
+    cfg.learning_rate, cfg.val_every, cfg.val_batches = 1e30, 0, 0
+    with pytest.raises(TrainingDiverged, match=r"not finite at step \d+ \(learning_rate=1e\+30: too large\?\)"):
+        train_matching.train(cfg, tmp_path / "nan", progress=False)
+    assert not list((tmp_path / "nan").glob("*.npz"))
+    cfg = _smoke_config()
+    for key, value, name in (("learning_rate", float("inf"), "learning_rate"),
+                             ("max_minutes", float("nan"), "max_minutes")):
+        cfg = _smoke_config()
+        cfg[key] = value
+        with pytest.raises(InputError, match=f"{name} must be a finite number"):
+            train_matching.train(cfg, tmp_path / "bad", progress=False)
+    cfg = _smoke_config()
+    cfg.pairs.sigma = float("nan")
+    with pytest.raises(InputError, match="pairs.sigma must be a finite number"):
+        train_matching.train(cfg, tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad").exists()

@@ -211,7 +211,11 @@ def test_bad_settings_are_refused_before_anything_is_written(tmp_path):
                           ("seed=-1", "seed must be in"),
                           ("policy_extra=8", r"policy_extra must be in \[0, 7\]"),
                           ("flip_prob=1.5", r"flip_prob must be in \[0, 1\]"),
-                          ("reverse_prob=-0.1", "reverse_prob must be in")]:
+                          ("reverse_prob=-0.1", "reverse_prob must be in"),
+                          ("lr=1e999", "lr must be a finite number, got inf"),   # Python reads inf
+                          ("appearance_drift=1e999", "appearance_drift must be a finite number"),
+                          ("policy_init_gain=1.0", "policy_init_gain reads the is-initial input: "
+                                                   "it needs policy_extra >= 1")]:
         cfg = load_config(smoke, [override])
         with pytest.raises(InputError, match=msg):
             train_policy.train(cfg, str(tmp_path / "run"), str(tmp_path), progress=False)
@@ -347,3 +351,40 @@ def test_a_signal_during_the_setup_stops_before_the_first_rollout(tmp_path, monk
     assert r["interrupted"] and r["episodes"] == 0 and r["updates"] == 0
     assert not (tmp_path / "run" / "log.jsonl").read_text().strip()        # no rollout
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_diverging_run_stops_before_saving_and_a_truncated_checkpoint_is_passed_over(tmp_path):
+    """lr=1e30: the second update's weights are not finite (the first moves the zero-started
+    output layer only so far), so the run stops with one ``TrainingDiverged`` (an
+    InputError) before saving that update: the first update's checkpoint is the last, and
+    finite; no policy file is written. A finished run whose newest checkpoint lost bytes (a run killed
+    while writing it) resumes from the one before, with a warning, and goes on."""
+    import warnings
+    import jax
+    from rdt_jax.errors import InputError, TrainingDiverged
+    data = _synthetic_data(tmp_path)
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=4", "lr=1e30"])
+    with pytest.raises(TrainingDiverged, match=r"not finite after update 2 \(lr=1e\+30: too large\?\); "
+                                               "stopped without saving it: the checkpoint of update 1"):
+        train_policy.train(cfg, str(tmp_path / "nan"), str(data), progress=False)
+    assert issubclass(TrainingDiverged, InputError)
+    assert not list((tmp_path / "nan").glob("*.npz"))
+    assert sorted(p.name for p in (tmp_path / "nan" / "ckpt").iterdir()) == ["1"]
+    snaps = sorted((tmp_path / "nan" / "snapshots").glob("*.npz"))
+    assert [p.name for p in snaps] == ["policy_ncc_ep00002.npz"]
+    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(weights.load(snaps[0])[2]))
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["episodes=4"])
+    train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
+    ck = tmp_path / "run" / "ckpt"
+    assert sorted(p.name for p in ck.iterdir()) == ["1", "2"]
+    f = max((p for p in (ck / "2").rglob("*") if p.is_file() and p.parent.name == "d"),
+            key=lambda p: p.stat().st_size)
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    cfg.episodes = 6
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        r = train_policy.train(cfg, str(tmp_path / "run"), str(data), progress=False)
+    said = [str(w.message) for w in rec if "cannot be read" in str(w.message)]
+    assert len(said) == 1 and "checkpoint 2 in" in said[0] and "resuming from step 1" in said[0], said
+    assert r["episodes"] == 6 and r["updates"] == 3                 # 1 restored + 2 new updates
+    assert sorted(p.name for p in ck.iterdir()) == ["2", "2.unreadable", "3"]   # step 2 saved anew
