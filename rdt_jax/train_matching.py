@@ -580,6 +580,20 @@ def check_config(cfg) -> None:
              f"pairs.{k} must be {'a weight >= 0' if weight else 'a probability in [0, 1]'}, got {v!r}")
     if all(k in opts for k in sources):
         need(sum(opts[k] for k in sources) > 0, "pairs.p_sequence + pairs.p_still must be > 0")
+    num = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+    if "sigma" in opts:
+        need(num(opts["sigma"]) and opts["sigma"] > 0, f"pairs.sigma must be > 0, got {opts['sigma']!r}")
+    for k in ("max_gap", "misalign_gap"):
+        if k in opts:
+            need(isinstance(opts[k], int) and not isinstance(opts[k], bool) and opts[k] >= 0,
+                 f"pairs.{k} must be an integer >= 0 (frames), got {opts[k]!r}")
+    for k in ("shift_jitter", "misalign_shift"):
+        if k in opts:
+            need(num(opts[k]) and opts[k] >= 0, f"pairs.{k} must be >= 0, got {opts[k]!r}")
+    count("synthetic_sequences", 0)
+    seqs = bool(cfg.train_sequences) or cfg.get("synthetic_sequences", 0) > 0
+    need(seqs or cfg.get("extra_stills", False),
+         "no training data: give train_sequences, synthetic_sequences >= 1 or extra_stills=True")
     unknown = [n for n in _settings_names(cfg) if n not in cfg.track_settings]
     need(not unknown, f"track_use names {', '.join(unknown)}, not in track_settings "
          f"({', '.join(cfg.track_settings.keys())})")
@@ -850,10 +864,10 @@ def export_latest(cfg, workdir, out: Optional[Path] = None) -> Path:
     import orbax.checkpoint as ocp
     workdir = Path(workdir).absolute()
     matcher = make_matcher(cfg)
+    if not runs.has_checkpoint(workdir / "checkpoints"):     # before the manager makes the folder
+        raise InputError(f"no checkpoint in {workdir / 'checkpoints'}")
     state = create_state(matcher, cfg, jax.random.PRNGKey(cfg.seed))
     mngr = ocp.CheckpointManager(workdir / "checkpoints")
-    if mngr.latest_step() is None:
-        raise InputError(f"no checkpoint in {workdir / 'checkpoints'}")
     try:
         restored, _ = runs.restore_latest(mngr, ocp.args.StandardRestore(_ckpt_tree(state)),
                                           "network (pass the run's own --config.trainable and matcher options)")

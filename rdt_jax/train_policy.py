@@ -14,6 +14,7 @@ import json
 import signal
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional
@@ -47,15 +48,21 @@ def letterbox(seq, canvas=(480, 360), max_frames: Optional[int] = None) -> Canva
     s = min(W / f0.shape[1], H / f0.shape[0])
     nw, nh = max(1, int(round(f0.shape[1] * s))), max(1, int(round(f0.shape[0] * s)))
     ox, oy = (W - nw) // 2, (H - nh) // 2
+    bad = []
     for i in range(n):
         try:
             f = seq.frame(i)
-        except datasets.FrameError:
+        except datasets.FrameError as e:
+            bad.append((i, e))
             f = out[i - 1] if i else np.zeros_like(f0)
             out[i] = f
             continue
         out[i] = f.reshape(-1, 3).mean(0).astype(np.uint8)
         out[i, oy:oy + nh, ox:ox + nw] = cv2.resize(f, (nw, nh), interpolation=cv2.INTER_AREA)
+    if bad:
+        warnings.warn(f"{seq.name}: {len(bad)} frame{'s' if len(bad) > 1 else ''} could not be "
+                      f"decoded (frame {bad[0][0] + 1}: {bad[0][1]}); each repeats the frame before it",
+                      stacklevel=2)
     gt = np.asarray(seq.gt[:n], np.float64).copy()
     gt[:, :2] = gt[:, :2] * s + np.array([ox, oy])
     gt[:, 2:] *= s

@@ -391,11 +391,19 @@ def test_bad_matching_settings_are_one_line_before_anything_is_written(tmp_path)
     assert not (tmp_path / "run").exists()
     for key, value, msg in [("p_flip", 2.0, r"pairs.p_flip must be a probability in \[0, 1\], got 2.0"),
                             ("p_negative", -0.1, "pairs.p_negative must be a probability"),
-                            ("p_still", -1.0, "pairs.p_still must be a weight >= 0")]:
+                            ("p_still", -1.0, "pairs.p_still must be a weight >= 0"),
+                            ("sigma", 0.0, r"pairs.sigma must be > 0, got 0.0"),
+                            ("max_gap", -5, r"pairs.max_gap must be an integer >= 0 \(frames\), got -5"),
+                            ("misalign_gap", -2, "pairs.misalign_gap must be an integer >= 0"),
+                            ("shift_jitter", -1.0, "pairs.shift_jitter must be >= 0")]:
         cfg = _config("matching_smoke")
         cfg.pairs[key] = value
         with pytest.raises(InputError, match=msg):
             train_matching.check_config(cfg)
+    cfg = _config("matching_smoke")
+    cfg.synthetic_sequences, cfg.extra_stills = 0, False        # and no train_sequences
+    with pytest.raises(InputError, match="no training data: give train_sequences, synthetic_sequences >= 1"):
+        train_matching.check_config(cfg)
     cfg = _config("matching_smoke")
     cfg.pairs.p_sequence, cfg.pairs.p_still = 0.0, 0.0
     with pytest.raises(InputError, match="p_sequence \\+ pairs.p_still must be > 0"):
@@ -606,6 +614,7 @@ def test_export_latest_without_a_checkpoint_is_an_input_error(tmp_path):
     from rdt_jax.errors import InputError
     with pytest.raises(InputError, match="no checkpoint"):
         train_matching.export_latest(_config("matching_smoke"), tmp_path / "empty")
+    assert not (tmp_path / "empty").exists()          # nothing made on the way
 
 
 def test_reference_pairs_keep_the_stream_and_crop_the_true_box():

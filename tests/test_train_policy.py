@@ -388,3 +388,19 @@ def test_a_diverging_run_stops_before_saving_and_a_truncated_checkpoint_is_passe
     assert len(said) == 1 and "checkpoint 2 in" in said[0] and "resuming from step 1" in said[0], said
     assert r["episodes"] == 6 and r["updates"] == 3                 # 1 restored + 2 new updates
     assert sorted(p.name for p in ck.iterdir()) == ["2", "2.unreadable", "3"]   # step 2 saved anew
+
+
+def test_letterbox_repeats_an_undecodable_frame_and_says_so(tmp_path):
+    """A corrupt frame in a training sequence: the frame before it stands in, with one
+    warning naming the sequence and the frame (it was silent)."""
+    from rdt_jax import datasets
+    s = synthetic.make_sequence(4, n_frames=4, size=(80, 60), target_size=(16, 16), name="cut")
+    synthetic.write_sequence(s, tmp_path / "cut")
+    frames = sorted((tmp_path / "cut" / "img").iterdir())
+    frames[2].write_bytes(frames[2].read_bytes()[:200])
+    seq = datasets.load_sequence(tmp_path / "cut")
+    with pytest.warns(UserWarning, match=r"cut: 1 frame could not be decoded \(frame 3: .*\); "
+                                         "each repeats the frame before it"):
+        c = train_policy.letterbox(seq, (80, 60))
+    np.testing.assert_array_equal(c.frames[2], c.frames[1])
+    assert not np.array_equal(c.frames[3], c.frames[1])
