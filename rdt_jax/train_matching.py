@@ -874,4 +874,8 @@ def export_latest(cfg, workdir, out: Optional[Path] = None) -> Path:
     finally:
         mngr.close()
     out = Path(out) if out else workdir / f"{matcher.name}_last.npz"
+    if out.is_dir() or str(out).endswith(("/", "\\")):
+        raise InputError(f"--export_to {out} is a folder; give a file name (.npz)")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise InputError(f"--export_to {out}: {out.parent} is a file, not a folder")
     return export(cfg, workdir, matcher, restored["params"], out, step=int(restored["step"]))

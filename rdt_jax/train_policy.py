@@ -466,13 +466,14 @@ def _train(cfg, workdir: str, data_root: str, progress: bool, early: Dict) -> Di
     m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
     tcfg = tracker_config(cfg)
     mparams = matcher_params(m, cfg.get("matcher_weights") or None)    # before anything is written
+    net = policy_net(cfg)
+    # a checkpoint (resume) takes precedence over the file to fine-tune from (read before
+    # anything is written too)
+    init = None if runs.has_checkpoint(work / "ckpt") else init_policy_params(cfg.get("init_policy") or None, net)
     work.mkdir(parents=True, exist_ok=True)
     mparams = parallel.replicate(jax.tree_util.tree_map(jnp.asarray, mparams), mesh)
-    net = policy_net(cfg)
     opt = reinforce.make_optimizer(cfg.lr)
     mgr = ocp.CheckpointManager(work / "ckpt", options=ocp.CheckpointManagerOptions(max_to_keep=2))
-    # a checkpoint (resume) takes precedence over the file to fine-tune from
-    init = None if mgr.latest_step() is not None else init_policy_params(cfg.get("init_policy") or None, net)
     ts = reinforce.init_train_state(jax.random.PRNGKey(cfg.seed), opt, cfg.pool_size,
                                     cfg.replay_success, cfg.replay_failure, net, params=init)
     episodes = 0

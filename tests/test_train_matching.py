@@ -354,6 +354,11 @@ def test_interrupted_run_resumes_to_identical_params(tmp_path):
     # a resume with other settings is refused, naming them; a longer run is a resume
     import pytest
     from rdt_jax.errors import InputError
+    with pytest.raises(InputError, match="exp_dir is a folder; give a file name"):
+        (tmp_path / "exp_dir").mkdir()
+        train_matching.export_latest(cfg, run, tmp_path / "exp_dir")
+    with pytest.raises(InputError, match=r"exp.npz is a file, not a folder"):
+        train_matching.export_latest(cfg, run, tmp_path / "exp.npz" / "x.npz")
     other = _config("matching_smoke")
     other.val_every, other.learning_rate = 0, 0.5
     with pytest.raises(InputError, match=r"started with learning_rate=0.0001 \(now 0.5\)"):

@@ -180,6 +180,7 @@ def test_cli_bad_init_policy_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2, r.stderr[-2000:]
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "not found" in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "run").exists()              # read before anything is written
 
 
 def test_tracker_config_takes_the_pool_rules_from_the_policy_config():
