@@ -61,7 +61,10 @@ def main(argv):
     from absl import logging
     logging.set_verbosity(logging.WARNING)     # orbax's per-checkpoint INFO lines
     cfg = FLAGS.config
-    from rdt_jax import train_matching
+    from rdt_jax import interrupts
+    with interrupts.deferred():     # a Ctrl-C during JAX's import is not lost in its gc hook
+        from rdt_jax import train_matching
+        interrupts.check()          # ... but acted on here: "interrupted", exit 130
     from rdt_jax.errors import InputError
     missing = [k for k in ("matcher", "learning_rate", "batch_size", "num_steps") if k not in cfg]
     if missing:

@@ -83,3 +83,37 @@ def test_run_sequence_stops_at_the_frame_after_a_deferred_sigint():
         with pytest.raises(KeyboardInterrupt):
             evaluation.run_sequence(trk, seq)
     assert trk.updates == 3                      # stopped before the fourth update
+
+
+@pytest.mark.parametrize("script", ["train_policy.py", "train_matching.py"])
+def test_a_ctrl_c_during_jax_import_is_not_lost_in_its_gc_hook(tmp_path, script):
+    """The trainers import JAX under ``deferred``: a SIGINT whose handler runs inside a
+    garbage-collection callback (JAX installs one) used to raise there, be printed as
+    "Exception ignored" and lost, and the run went on to its end (5 of 10 tries of
+    ``timeout -s INT 1..3.5 train_policy.py`` on this machine). Here the signal is sent from
+    a gc callback once JAX is being imported: "interrupted", exit 130, nothing trained."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    code = f"""
+import gc, os, signal, sys, runpy
+signal.signal(signal.SIGINT, signal.default_int_handler)   # as from a terminal
+fired = []
+def hook(phase, info):
+    if phase == "start" and "jax" in sys.modules and not fired:
+        fired.append(1)
+        os.kill(os.getpid(), signal.SIGINT)
+        sum(range(1000))                                     # the handler runs here, in the hook
+gc.callbacks.append(hook)
+sys.argv = [{script!r}] + sys.argv[1:]
+sys.path.insert(0, {str(root / 'experiments')!r})
+runpy.run_path({str(root / 'experiments' / script)!r}, run_name="__main__")
+"""
+    args = (["--config", str(root / "experiments/configs/policy_smoke.py"), "--workdir", str(tmp_path / "w")]
+            if script == "train_policy.py" else
+            [f"--config={root / 'experiments/configs/matching_smoke.py'}", f"--workdir={tmp_path / 'w'}"])
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path)
+    assert r.returncode == 130 and r.stderr.strip().splitlines()[-1] == "interrupted", r.stderr[-2000:]
+    assert "Exception ignored" not in r.stderr and not (tmp_path / "w").exists()
