@@ -661,6 +661,7 @@ def _train(cfg, workdir, hooks, max_steps, progress, stopper) -> dict:
         raise InputError(f"workdir {workdir} is a file")
     check_resume(workdir, cfg)
     matcher = make_matcher(cfg)             # a matcher that cannot train: before anything is written
+    fresh = not workdir.exists()            # a data error before the first step removes it again
     workdir.mkdir(parents=True, exist_ok=True)
     log = _Log(workdir / "metrics.jsonl")
     state_path = workdir / "state.json"
@@ -702,7 +703,7 @@ def _train(cfg, workdir, hooks, max_steps, progress, stopper) -> dict:
         return result
     try:
         return _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path,
-                           start, end, result, stopper, hooks, max_steps, progress)
+                           start, end, result, stopper, hooks, max_steps, progress, fresh)
     except KeyboardInterrupt:      # a second signal, outside the steps
         mngr.wait_until_finished()
         step = mngr.latest_step() or start
@@ -715,17 +716,25 @@ def _train(cfg, workdir, hooks, max_steps, progress, stopper) -> dict:
 
 
 def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path, start, end,
-                result, stopper, hooks, max_steps, progress):
-    """``train`` from the data loading on, under ``stopper``."""
+                result, stopper, hooks, max_steps, progress, fresh=False):
+    """``train`` from the data loading on, under ``stopper``. ``fresh``: the run folder is
+    this call's, and a failure to load the data (before any step) removes it again."""
     import orbax.checkpoint as ocp
     from tqdm import tqdm
-    train_s, val_s, tclean_s, info = build_samplers(cfg, matcher)
+    try:
+        train_s, val_s, tclean_s, info = build_samplers(cfg, matcher)
+        val_batches = [val_s.batch(i, cfg.batch_size) for i in range(cfg.val_batches)] \
+            if val_s is not None else []
+        tr_batches = [tclean_s.batch(i, cfg.batch_size) for i in range(cfg.val_batches)] \
+            if tclean_s is not None and cfg.val_batches else []
+        track_seqs = _load_val_sequences(cfg) if cfg.track_every and cfg.val_sequences else []
+    except Exception:            # not a Ctrl-C: the outer handler still logs to the folder
+        if fresh and start == 0:
+            import shutil
+            mngr.close()
+            shutil.rmtree(workdir, ignore_errors=True)
+        raise
     log.write(kind="info", step=start, time=time.time(), event="data", **info)
-    val_batches = [val_s.batch(i, cfg.batch_size) for i in range(cfg.val_batches)] \
-        if val_s is not None else []
-    tr_batches = [tclean_s.batch(i, cfg.batch_size) for i in range(cfg.val_batches)] \
-        if tclean_s is not None and cfg.val_batches else []
-    track_seqs = _load_val_sequences(cfg) if cfg.track_every and cfg.val_sequences else []
     settings = _settings(cfg)
 
     step_fn = make_train_step(matcher, cfg.seed)

@@ -833,3 +833,23 @@ def test_a_diverging_run_stops_with_one_error_and_keeps_no_nan_weights(tmp_path)
     with pytest.raises(InputError, match="pairs.sigma must be a finite number"):
         train_matching.train(cfg, tmp_path / "bad", progress=False)
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_data_error_leaves_no_new_run_folder(tmp_path):
+    """A corrupt training frame fails the run before its first step: a run folder this call
+    made is removed again (nothing written), one that was there before is kept."""
+    from rdt_jax import datasets
+    s = synthetic.make_sequence(5, n_frames=6, size=(96, 72), target_size=(20, 20), name="cut")
+    synthetic.write_sequence(s, tmp_path / "data" / "cut")
+    f = sorted((tmp_path / "data" / "cut" / "img").iterdir())[3]
+    f.write_bytes(f.read_bytes()[:200])
+    cfg = _config("matching_smoke")
+    cfg.data_root, cfg.train_sequences = str(tmp_path / "data"), ("cut",)
+    with pytest.raises(datasets.FrameError, match="0004.jpg"):
+        train_matching.train(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("kept")
+    with pytest.raises(datasets.FrameError):
+        train_matching.train(cfg, tmp_path / "mine", progress=False)
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "kept"
