@@ -44,8 +44,8 @@ def all_finite(tree) -> bool:
     """Every float in the pytree ``tree`` (parameters, metrics) is finite."""
     import jax
     import numpy as np
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree)
-               if np.issubdtype(np.asarray(x).dtype, np.inexact))
+    leaves = (np.asarray(x) for x in jax.tree_util.tree_leaves(tree))
+    return all(bool(np.isfinite(a).all()) for a in leaves if np.issubdtype(a.dtype, np.inexact))
 
 
 def kept(latest: Optional[int], unit: str) -> str:
@@ -101,19 +101,26 @@ def check_resume(work: Path, cfg, resumable: Iterable[str], checkpoints: str,
 def restore(manager, step: int, args):
     """``manager.restore(step, args=args)`` (an orbax ``CheckpointManager``) as
     ``(restored, None)``, or ``(None, the error's first line)`` when the checkpoint does not
-    fit ``args`` (another network, pool or memory size). A failed orbax restore leaves its
-    reads of the other arrays behind, and they print tracebacks after the caller's one-line
-    error, so shapes are compared first from the checkpoint's metadata (``_mismatch``) and
-    no read starts. A restore that fails all the same (a ``ValueError`` the shapes do not
-    show) has its abandoned read coroutines collected here with their reports silenced;
-    TensorStore's own threads may still print ``Event loop is closed``."""
+    fit ``args`` (another network, pool or memory size) or cannot be read. A failed orbax
+    restore leaves its reads of the other arrays behind, and they print tracebacks after the
+    caller's one-line error, so shapes are compared first from the checkpoint's metadata
+    (``_mismatch``) and no read starts; a read that fails all the same (``_read``) drains
+    them quietly."""
     why = _mismatch(manager, step, args)
     if why is not None:             # told by the stored shapes, before any read starts
         return None, why
+    return _read(manager, step, args)
+
+
+def _read(manager, step: int, args):
+    """``restore`` without the shape check: ``(restored, None)`` or ``(None, why)`` for any
+    failure (the root cause's first line: ``OUT_OF_RANGE: Error reading ...``), after which
+    the abandoned reads are given half a second to end and collected, with their reports
+    (excepthooks, asyncio's log, "never awaited" warnings) silenced."""
     try:
         return manager.restore(step, args=args), None
     except Exception as e:     # noqa: BLE001 - orbax and TensorStore raise several kinds
-        while e.__cause__ is not None:      # the root: "OUT_OF_RANGE: Error reading ..."
+        while e.__cause__ is not None:
             e = e.__cause__
         why = str(e).splitlines()[0] if str(e) else type(e).__name__
     import gc
@@ -153,7 +160,7 @@ def restore_latest(manager, args, what: str):
         if why is not None:
             raise InputError(f"the checkpoint in {folder} does not fit this config's {what} "
                              f"({why[:120]}); resume with the run's own settings")
-        restored, why = restore(manager, step, args)
+        restored, why = _read(manager, step, args)      # the shapes fit (above)
         if why is None:
             if skipped:         # set aside, so that the resumed run can save those steps again
                 for k in skipped:

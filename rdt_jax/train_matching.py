@@ -809,9 +809,10 @@ def _train_loop(cfg, workdir, matcher, mesh, state, mngr, log, saved, state_path
                 _, batch = pf.get()
                 state, m = step_fn(state, parallel.shard(batch.arrays(), mesh))
                 step += 1
-                if not np.isfinite(float(m["loss"])):
+                loss = float(m["loss"])       # one transfer from the device per step
+                if not np.isfinite(loss):
                     raise diverged()
-                loss_acc += float(m["loss"])
+                loss_acc += loss
                 n_acc += 1
                 bar.update(1)
                 for h in hooks:
