@@ -13,7 +13,7 @@ where ``ml`` picked it. Prints the summary the README quotes.
 import sys
 from pathlib import Path
 
-from common import ROOT, load_quietly, split_args, write_json
+from common import ROOT, load_quietly, one_line_errors, split_args, write_json
 
 import numpy as np
 
@@ -83,6 +83,7 @@ def summary(rows) -> list:
     return out
 
 
+@one_line_errors
 def main():
     a, paths = split_args(__doc__)
     t = Tracker.from_pretrained(matcher=a.matcher, variant="ml")

@@ -15,12 +15,13 @@ the same network.
 import argparse
 import sys
 
-from common import ROOT  # noqa: F401
+from common import ROOT, one_line_errors  # noqa: F401
 
 from rdt_jax import weights
 from rdt_jax.errors import InputError
 
 
+@one_line_errors
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("snapshots", nargs="+")

@@ -27,6 +27,7 @@ if str(ROOT) not in sys.path:
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from experiments.common import DEFAULT_DATA, heavy_imports, one_line_errors  # noqa: E402
 from experiments.configs import splits  # noqa: E402
 from rdt_jax import benchmark, datasets, metrics  # noqa: E402
 from rdt_jax.errors import InputError  # noqa: E402
@@ -156,6 +157,7 @@ def summary_lines(out, protocols) -> list[str]:
     return lines
 
 
+@one_line_errors
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ours", nargs="*", default=[], help="<matcher>-<variant> entries")
@@ -165,7 +167,6 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", nargs="+", default=["VALIDATION"],
                     help="VALIDATION | TRAIN | ALL | ATTRIBUTED | names")
     ap.add_argument("--attributes", default=str(ATTRIBUTES_CSV), help="for ATTRIBUTED")
-    from experiments.common import DEFAULT_DATA
     ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--cache", default=str(ROOT / "results" / "bench"))
     ap.add_argument("--policy", action="append", default=[], help="MATCHER=policy.npz")
@@ -184,6 +185,9 @@ def main(argv=None) -> int:
             if not f or not Path(f).is_file():
                 raise ValueError(f"--policy {kv!r}: expected MATCHER=FILE of an existing file")
             policies[m] = f
+        if a.ours:
+            with heavy_imports():           # a Ctrl-C while JAX is imported: exit 130
+                from rdt_jax import api  # noqa: F401
         entries = [ours_entry(s, policies) for s in a.ours] + [peer_entry(k) for k in a.peers]
         if not entries:
             raise ValueError("nothing to run: give --ours and/or --peers")

@@ -15,7 +15,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from common import DEFAULT_DATA, ROOT, sequence_paths, write_json  # noqa: F401
+from common import DEFAULT_DATA, ROOT, one_line_errors, sequence_paths, write_json  # noqa: F401
 
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -66,6 +66,7 @@ def judge(matcher, policy_weights, paths, margin):
             **{f"{k}_regret": float(np.mean(regret[k])) if frames else float("nan") for k in rules}}
 
 
+@one_line_errors
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--matcher", required=True)

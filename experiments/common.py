@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import contextlib
 import functools
 import importlib.util
 import sys
@@ -10,6 +11,32 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+
+def _hold_imports() -> None:
+    """Imported by a script of this folder run as a program, hold Ctrl-C until its ``main``
+    starts (``one_line_errors`` releases it). A SIGINT whose handler runs inside JAX's
+    garbage-collection hook, which is busiest while JAX is imported, is otherwise printed
+    as "Exception ignored" and lost, and the script carries on."""
+    main = sys.modules.get("__main__")
+    f = getattr(main, "__file__", None)
+    # not once main() runs (common imported there): nothing would release the hold
+    if f and Path(f).resolve().parent == ROOT / "experiments" and not hasattr(main, "main"):
+        from rdt_jax import interrupts
+        interrupts.hold()
+
+
+_hold_imports()
+
+
+@contextlib.contextmanager
+def heavy_imports():
+    """A block that imports JAX inside ``main``: a Ctrl-C during it is acted on at its end
+    (``KeyboardInterrupt``), not lost in JAX's gc hook (see ``_hold_imports``)."""
+    from rdt_jax import interrupts
+    with interrupts.deferred():
+        yield
+        interrupts.check()
 
 
 def _default_data() -> str:
@@ -27,11 +54,13 @@ def one_line_errors(fn):
     """Decorate a script's ``main``: an ``InputError`` (a bad file or option), a
     ``DatasetError`` or ``FrameError`` (missing or unreadable data) or an ``OSError`` (a folder that cannot be
     written) prints one ``error:`` line and returns exit status 2 instead of a traceback; a
-    Ctrl-C the script does not handle itself (during the imports, say) prints
-    ``interrupted`` and returns 130."""
+    Ctrl-C the script does not handle itself (during the imports, which ``_hold_imports``
+    holds until here, say) prints ``interrupted`` and returns 130."""
     @functools.wraps(fn)
     def run(*args, **kwargs):
         try:
+            from rdt_jax import interrupts
+            interrupts.release()
             from rdt_jax.datasets import DatasetError, FrameError
             from rdt_jax.errors import InputError
         except KeyboardInterrupt:

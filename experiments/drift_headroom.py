@@ -24,7 +24,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from common import DEFAULT_DATA, ROOT, load_quietly, sequence_paths, write_json
+from common import DEFAULT_DATA, ROOT, load_quietly, one_line_errors, sequence_paths, write_json
 
 import numpy as np
 
@@ -47,6 +47,7 @@ def mean_ious(matcher: str, frames: np.ndarray, gt: np.ndarray) -> dict:
     return out
 
 
+@one_line_errors
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--matcher", default="nanotrack")

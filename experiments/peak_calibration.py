@@ -31,7 +31,7 @@ import argparse
 import dataclasses
 import sys
 
-from common import ROOT, load_config  # noqa: F401
+from common import ROOT, load_config, one_line_errors  # noqa: F401
 
 import numpy as np
 
@@ -106,6 +106,7 @@ def scale_choice(smp, predict, params, batches: int, size_error: float = 0.1,
     return np.concatenate(right), np.concatenate(near)
 
 
+@one_line_errors
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--weights", nargs="+", required=True)

@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from experiments.common import DEFAULT_DATA, one_line_errors  # noqa: E402
 from experiments.configs import splits  # noqa: E402
 from rdt_jax import benchmark, datasets, evaluation, metrics  # noqa: E402
 
@@ -202,12 +203,12 @@ def run_peer(kind: str, seqs, cache: benchmark.ResultCache, force: bool = False,
             "precision_curve": [float(v) for v in agg["precision_curve"]]}
 
 
+@one_line_errors
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--peers", nargs="+", default=list(KINDS), help=" | ".join(KINDS))
     ap.add_argument("--sequences", nargs="+", default=["VALIDATION"],
                     help="VALIDATION | ALL | TRAIN | sequence names")
-    from experiments.common import DEFAULT_DATA
     ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--out", default=str(ROOT / "results" / "peers"), help="summaries")
     ap.add_argument("--cache", default=str(ROOT / "results" / "bench"),

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from common import DEFAULT_DATA, ROOT  # noqa: F401
+from common import DEFAULT_DATA, ROOT, one_line_errors  # noqa: F401
 
 import matplotlib
 matplotlib.use("Agg")
@@ -17,6 +17,7 @@ from rdt_jax import datasets, metrics  # noqa: E402
 from rdt_jax.api import Tracker  # noqa: E402
 
 
+@one_line_errors
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--matcher", default="ncc")

@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from experiments.common import DEFAULT_DATA, one_line_errors  # noqa: E402
 from experiments.configs import splits  # noqa: E402
 from rdt_jax import benchmark, datasets, report  # noqa: E402
 
@@ -119,6 +120,7 @@ def build(a) -> Path:
                                list(a.commands or []) + [me.strip()], a.note or [])
 
 
+@one_line_errors
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = _Parser(prog="report", description=__doc__,
@@ -135,7 +137,6 @@ def main(argv=None) -> int:
                     help="default: every sequence of the attribute file under --data")
     ap.add_argument("--attr-trackers", nargs="+", default=None, help="default: all trackers; published (--external) results are always added")
     ap.add_argument("--external", default=None, help="OTB-format results folder (OPE)")
-    from experiments.common import DEFAULT_DATA
     ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--commands", action="append", default=None,

@@ -33,6 +33,8 @@ for p in (ROOT, ROOT / "experiments"):
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from experiments.common import DEFAULT_DATA, heavy_imports, one_line_errors  # noqa: E402
+
 from rdt_jax import datasets, evaluation, metrics  # noqa: E402
 
 
@@ -50,10 +52,10 @@ class InMemory:
         return self._frames[i]
 
 
+@one_line_errors
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seq", default="Crossing")
-    from experiments.common import DEFAULT_DATA
     ap.add_argument("--data", default=DEFAULT_DATA)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "reports" / "speed.json"))
@@ -67,9 +69,10 @@ def main(argv=None) -> int:
             ap.error(f"--also takes MATCHER:VARIANT, not {spec!r}")
         also.append((name, variant))
 
-    import jax  # noqa: F401  (after argparse, so --help stays fast)
-    from peers import OpenCVTracker
-    from rdt_jax.api import Tracker
+    with heavy_imports():       # after argparse, so --help stays fast; a Ctrl-C here: exit 130
+        import jax  # noqa: F401
+        from peers import OpenCVTracker
+        from rdt_jax.api import Tracker
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

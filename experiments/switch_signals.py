@@ -34,7 +34,7 @@ for the training sequences, so that no rule is chosen on validation.
 import sys
 from pathlib import Path
 
-from common import ROOT, load_quietly, split_args, write_json
+from common import ROOT, load_quietly, one_line_errors, split_args, write_json
 
 import numpy as np
 from tqdm import tqdm
@@ -209,6 +209,7 @@ def score(logs: dict) -> dict:
     return res
 
 
+@one_line_errors
 def main():
     a, paths = split_args(__doc__)
     t = Tracker.from_pretrained(matcher=a.matcher, variant="ml")

@@ -116,8 +116,14 @@ def _run() -> None:
             first = str(e).splitlines()[0] if str(e) else ""
             print(f"error: bad --config file: {type(e).__name__}: {first}".rstrip(": "), file=sys.stderr)
         sys.exit(2)
+    sys.argv[1:] = ["--help" if a == "-h" else a for a in sys.argv[1:]]   # as every other script
     try:
         app.run(go, flags_parser=parse)
+    except SystemExit as e:     # absl exits 1 after the help it was asked for
+        asked = {"-h", "-?", "--help", "--helpshort", "--helpfull", "--helpxml"}
+        if not started and e.code == 1 and any(a.split("=")[0] in asked for a in sys.argv[1:]):
+            sys.exit(0)
+        raise
     except (AttributeError, KeyError, TypeError, ValueError) as e:
         if started:
             raise

@@ -15,6 +15,7 @@ import signal
 import threading
 
 _requested = threading.Event()
+_held = []      # the SIGINT handler ``hold`` replaced, while it holds
 
 
 def requested() -> bool:
@@ -46,9 +47,36 @@ def deferred():
         yield
         return
     old = signal.signal(signal.SIGINT, _on_sigint)
-    _requested.clear()
+    if not _held:               # a Ctrl-C pending from a hold is kept for its release
+        _requested.clear()
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, old)
-        _requested.clear()
+        if not _held:
+            _requested.clear()
+
+
+def _inert() -> bool:
+    return (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN)
+
+
+def hold() -> None:
+    """Defer SIGINT as ``deferred`` does, over a span that is not one block (a script's
+    module-level imports, up to its ``main``), until ``release``. A second call while it
+    holds, a thread other than the main one and an ignored SIGINT change nothing."""
+    if _held or _inert():
+        return
+    _held.append(signal.signal(signal.SIGINT, _on_sigint))
+    _requested.clear()
+
+
+def release() -> None:
+    """End a ``hold``: restore the handler it replaced, then raise ``KeyboardInterrupt``
+    if a Ctrl-C came while it held (a Ctrl-C after the restore goes to that handler).
+    Without a hold it does nothing."""
+    if not _held:
+        return
+    signal.signal(signal.SIGINT, _held.pop())
+    check()

@@ -85,18 +85,57 @@ def test_run_sequence_stops_at_the_frame_after_a_deferred_sigint():
     assert trk.updates == 3                      # stopped before the fourth update
 
 
-@pytest.mark.parametrize("script", ["train_policy.py", "train_matching.py"])
-def test_a_ctrl_c_during_jax_import_is_not_lost_in_its_gc_hook(tmp_path, script):
-    """The trainers import JAX under ``deferred``: a SIGINT whose handler runs inside a
-    garbage-collection callback (JAX installs one) used to raise there, be printed as
-    "Exception ignored" and lost, and the run went on to its end (5 of 10 tries of
-    ``timeout -s INT 1..3.5 train_policy.py`` on this machine). Here the signal is sent from
-    a gc callback once JAX is being imported: "interrupted", exit 130, nothing trained."""
-    import subprocess
-    import sys
+def test_hold_defers_until_release_which_raises_and_restores():
+    before = signal.getsignal(signal.SIGINT)
+    interrupts.hold()
+    try:
+        held = signal.getsignal(signal.SIGINT)
+        assert held is not before
+        interrupts.hold()                            # a second hold changes nothing
+        assert signal.getsignal(signal.SIGINT) is held
+        os.kill(os.getpid(), signal.SIGINT)          # only sets the flag
+        with interrupts.deferred():                  # a block inside keeps it pending
+            pass
+        assert interrupts.requested()
+    except KeyboardInterrupt:                        # pragma: no cover - the hold failed
+        interrupts.release()
+        raise
+    with pytest.raises(KeyboardInterrupt):
+        interrupts.release()
+    assert signal.getsignal(signal.SIGINT) is before and not interrupts.requested()
+    interrupts.release()                             # no hold: nothing happens
+    interrupts.hold()
+    interrupts.release()                             # nothing pending: no raise
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_hold_leaves_an_ignored_sigint_alone():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    interrupts.hold()
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    interrupts.release()
+
+
+def _experiments():
     from pathlib import Path
-    root = Path(__file__).resolve().parents[1]
-    code = f"""
+    return Path(__file__).resolve().parents[1] / "experiments"
+
+
+def test_every_script_that_imports_common_releases_its_hold_in_main():
+    """``experiments/common`` holds Ctrl-C from its import until ``one_line_errors`` starts
+    ``main``: a script importing it without that decorator would defer every first Ctrl-C."""
+    import re
+    scripts = [p for p in sorted(_experiments().glob("*.py"))
+               if re.search(r"^\s*(from (experiments\.)?common import|from experiments import common)",
+                            p.read_text(), re.M)]
+    assert len(scripts) >= 20
+    for p in scripts:
+        text = p.read_text()
+        if '__name__ == "__main__"' in text:
+            assert re.search(r"^@one_line_errors\ndef main\(", text, re.M), p.name
+
+
+_GC_HOOK = """
 import gc, os, signal, sys, runpy
 signal.signal(signal.SIGINT, signal.default_int_handler)   # as from a terminal
 fired = []
@@ -107,13 +146,48 @@ def hook(phase, info):
         sum(range(1000))                                     # the handler runs here, in the hook
 gc.callbacks.append(hook)
 sys.argv = [{script!r}] + sys.argv[1:]
-sys.path.insert(0, {str(root / 'experiments')!r})
-runpy.run_path({str(root / 'experiments' / script)!r}, run_name="__main__")
+sys.path.insert(0, {experiments!r})
+runpy.run_path({path!r}, run_name="__main__")
 """
+
+
+def _ctrl_c_in_gc_hook(script, args, cwd):
+    import subprocess
+    import sys
+    code = _GC_HOOK.format(script=script, experiments=str(_experiments()),
+                           path=str(_experiments() / script))
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          timeout=300, cwd=cwd)
+
+
+@pytest.mark.parametrize("script", ["train_policy.py", "train_matching.py"])
+def test_a_ctrl_c_during_jax_import_is_not_lost_in_its_gc_hook(tmp_path, script):
+    """The trainers import JAX under ``deferred``: a SIGINT whose handler runs inside a
+    garbage-collection callback (JAX installs one) used to raise there, be printed as
+    "Exception ignored" and lost, and the run went on to its end (5 of 10 tries of
+    ``timeout -s INT 1..3.5 train_policy.py`` on this machine). Here the signal is sent from
+    a gc callback once JAX is being imported: "interrupted", exit 130, nothing trained."""
+    root = _experiments().parent
     args = (["--config", str(root / "experiments/configs/policy_smoke.py"), "--workdir", str(tmp_path / "w")]
             if script == "train_policy.py" else
             [f"--config={root / 'experiments/configs/matching_smoke.py'}", f"--workdir={tmp_path / 'w'}"])
-    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
-                       timeout=300, cwd=tmp_path)
+    r = _ctrl_c_in_gc_hook(script, args, tmp_path)
     assert r.returncode == 130 and r.stderr.strip().splitlines()[-1] == "interrupted", r.stderr[-2000:]
     assert "Exception ignored" not in r.stderr and not (tmp_path / "w").exists()
+
+
+@pytest.mark.parametrize("script", ["internal_comparison.py", "bench.py"])
+def test_a_ctrl_c_while_a_script_imports_jax_is_not_lost(tmp_path, script):
+    """The other scripts: JAX imported at module level (held from ``common``'s import until
+    ``main``: internal_comparison.py) or inside ``main`` (``common.heavy_imports``: bench.py;
+    speed.py alike; the decorator on every script's ``main`` is checked above). Without that, the lost Ctrl-C
+    lets each go on to an error about its (empty) data: exit 2, not 130."""
+    data = tmp_path / "data"
+    (data / "S").mkdir(parents=True)
+    args = {"internal_comparison.py": ["--matcher", "ncc", "--data", str(data), "--sequences", "S",
+                                       "--out", str(tmp_path / "out")],
+            "bench.py": ["--ours", "ncc-single", "--data", str(data), "--sequences", "S",
+                         "--cache", str(tmp_path / "cache")]}[script]
+    r = _ctrl_c_in_gc_hook(script, args, tmp_path)
+    assert r.returncode == 130 and r.stderr.strip().splitlines()[-1] == "interrupted", r.stderr[-2000:]
+    assert "Exception ignored" not in r.stderr

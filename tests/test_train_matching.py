@@ -710,6 +710,17 @@ def test_script_reports_a_bad_override_on_one_line(tmp_path):
             assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
+def test_script_help_exits_0(tmp_path):
+    """absl exits 1 after the help it was asked for; ``-h`` was an unknown flag."""
+    import subprocess
+    import sys
+    for flag in ("--help", "-h"):
+        r = subprocess.run([sys.executable, str(REPO / "experiments/train_matching.py"), flag],
+                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        assert r.returncode == 0 and "--workdir" in r.stdout and not r.stderr, (flag, r.stderr[-500:])
+    assert not list(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize("matcher, kwargs, msg", [
     ("ycnn", {"channels": (8, 8, 8, 8)}, r"'ycnn' does not take matcher_kwargs \['channels'\].*"
                                          r"--config=CONFIG.py:ycnn"),
