@@ -78,6 +78,9 @@ def _load_sequences(data: Path, names) -> dict:
 
 
 def build(a) -> Path:
+    out = Path(a.out)
+    if out.exists() and not out.is_dir() or any(p.is_file() for p in out.parents):
+        raise ReportError(f"--out {a.out} is not a folder (a file is in the way)")
     cache = benchmark.ResultCache(a.cache)
     if not cache.root.is_dir():
         raise ReportError(f"cache folder not found: {cache.root}")

@@ -137,16 +137,24 @@ def _make_tracker(args, worker: bool = False):
     return trk
 
 
-def _warn_other_tracker(summary: Path, trk, key: str, default_name: bool) -> None:
+def _warn_other_tracker(outdir: Path, protocol: str, trk, key: str, default_name: bool) -> None:
     """Warn before ``rdt eval`` replaces the results of another tracker (another matcher,
     variant, setting, seed, weights or revision: another fingerprint) kept under the same
-    ``--output-dir/--name``, naming what differs."""
-    try:
-        old = json.loads(summary.read_text())
-    except (OSError, ValueError):
+    ``--output-dir/--name``, naming what differs. Every protocol's summary of the other
+    tracker goes (``summary_tre.json`` beside a new ``summary.json`` would describe another
+    tracker), and so do its boxes files."""
+    def read(f):
+        try:
+            old = json.loads(f.read_text())
+        except (OSError, ValueError):
+            return None
+        return old if isinstance(old, dict) and old.get("fingerprint") not in (None, key) else None
+    this = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
+    files = [this] + [f for f in sorted(outdir.glob("summary*.json")) if f != this]
+    stale = {f: old for f in files if (old := read(f)) is not None}
+    if not stale:
         return
-    if not isinstance(old, dict) or old.get("fingerprint") in (None, key):
-        return
+    old = next(iter(stale.values()))          # this protocol's, where it is one of them
     now = {"matcher": trk.matcher.name, "variant": trk.config.variant, "seed": trk.seed,
            "weights": trk.weights_note}
     diff = [f"{k} {old[k]} -> {v}" for k, v in now.items() if k in old and old[k] != v]
@@ -156,14 +164,19 @@ def _warn_other_tracker(summary: Path, trk, key: str, default_name: bool) -> Non
     what = "; ".join(diff) if diff else "the same settings, another revision of the code or weights"
     hint = ("--name N keeps both (the default name is the variant)" if default_name
             else "another --name keeps both")
-    warnings.warn(f"{summary.parent} holds the results of another tracker ({what}); "
-                  f"they are replaced: {hint}")
-    # its boxes files go too: a run over fewer sequences (--limit) would leave them beside a
-    # summary of this tracker
-    for name in old.get("sequences") or {}:
-        f = summary.parent / f"{name}.txt"
-        if isinstance(name, str) and Path(name).name == name and f.is_file():
-            f.unlink()
+    gone = [f.name for f in stale if f != this]
+    also = f" ({', '.join(gone)} too)" if gone else ""
+    warnings.warn(f"{outdir} holds the results of another tracker ({what}); "
+                  f"they are replaced{also}: {hint}")
+    for f, o in stale.items():
+        if f != this:
+            f.unlink(missing_ok=True)
+        # its boxes files go too: a run over fewer sequences (--limit) would leave them
+        # beside a summary of this tracker
+        for name in (o.get("sequences") or {}) if o.get("protocol", "ope") == "ope" else {}:
+            b = outdir / f"{name}.txt"
+            if isinstance(name, str) and Path(name).name == name and b.is_file():
+                b.unlink()
 
 
 def _bars_off() -> bool:
@@ -541,10 +554,13 @@ def cmd_eval(args) -> int:
     variant = trk.config.variant
     name = args.name or variant
     outdir = Path(args.output_dir) / name
+    _check_writable_folder(outdir / protocol, f"--output-dir {args.output_dir} (its {name}/{protocol}/)")
+    summary_file = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
+    if summary_file.is_dir():       # found now, not after tracking every sequence
+        raise CLIError(f"cannot write the summary {summary_file}: it is a folder")
     cache = benchmark.ResultCache(args.output_dir)     # OUTPUT_DIR/NAME/PROTOCOL/SEQ.npz
     key = trk.fingerprint()
-    _warn_other_tracker(outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json"),
-                        trk, key, args.name is None)
+    _warn_other_tracker(outdir, protocol, trk, key, args.name is None)
     seqs, results, n_cached = [], [], 0
     failed, where = {}, {}
     from rdt_jax.datasets import DatasetError
@@ -715,8 +731,12 @@ def cmd_eval(args) -> int:
         "machine": machine_string(), "matcher": trk.matcher.name, "variant": variant,
         "config": trk.config.to_dict(), "seed": trk.seed, "weights": trk.weights_note, "fingerprint": key,
         "failed": failed,
+        # an interrupted run's summary covers what finished: the rest is named, to rerun
+        "interrupted": interrupted,
+        "not_run": [n for n in map(datasets.sequence_name, paths)
+                    if n not in {s.name for s in seqs} and n not in failed] if interrupted else [],
     }
-    out_json = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
+    out_json = summary_file
     evaluation.write_json(out_json, summary)
     wide = max([16, *map(len, summary["sequences"])])
     cell = lambda v, w, f: f"{'n/a':>{w}}" if v is None else f"{v:{w}.{f}f}"
@@ -740,6 +760,9 @@ def cmd_eval(args) -> int:
         print(f"rdt: error: {len(failed)} of {len(paths)} sequences failed and are not in the mean: "
               f"{', '.join(failed)}", file=sys.stderr)
     if interrupted:
+        print(f"rdt: the summary covers {len(results)} of {len(paths)} sequences (interrupted; "
+              f"not run: {', '.join(summary['not_run']) or 'none'}); the same command finishes "
+              "them, taking the rest from the cache", file=sys.stderr)
         return 130
     if summary["auc"] is None:      # tracked, nothing to score (GOT-10k's test split): boxes only
         print(f"rdt: warning: no sequence has ground truth after its first frame, so nothing is "

@@ -264,12 +264,50 @@ def _natural_key(p: Path):
     return [int(t) if t.isdigit() else t.lower() for t in _NUM_RE.split(p.name)]
 
 
-def _list_images(d: Path) -> list[Path]:
+_FRAME_NO_RE = re.compile(r"^(.*?)(\d+)$")
+
+
+def _list_images(d: Path, warn: bool = True) -> list[Path]:
+    """The images of folder ``d`` in natural order. Where most are named PREFIX + number
+    (``0001.jpg``, ``img000001.jpg``), an image outside that numbering (a thumbnail, a
+    ``0002_copy.jpg``) is no frame: it is left out, with one warning naming it."""
     if not d.is_dir():
         return []
-    files = [p for p in d.iterdir()
-             if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith(".") and p.is_file()]
-    return sorted(files, key=_natural_key)
+    files = sorted((p for p in d.iterdir()
+                    if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith(".") and p.is_file()),
+                   key=_natural_key)
+    found = [_FRAME_NO_RE.match(p.stem) for p in files]
+    prefixes = [m.group(1) for m in found if m]
+    if not prefixes:
+        return files
+    prefix = max(set(prefixes), key=prefixes.count)
+    frames = [p for p, m in zip(files, found) if m and m.group(1) == prefix]
+    if len(frames) == len(files) or 2 * len(frames) <= len(files):   # no numbering most follow
+        return files
+    if warn:
+        strays = [p.name for p in files if p not in set(frames)]
+        more = f" and {len(strays) - 3} more" if len(strays) > 3 else ""
+        warnings.warn(f"{d}: {len(strays)} image(s) outside the frames' numbering left out: "
+                      f"{', '.join(strays[:3])}{more}", DatasetWarning, stacklevel=3)
+    return frames
+
+
+def _frame_numbers(frames) -> Optional[np.ndarray]:
+    """Each frame's number counted from the first (0, 1, 2 ...), from names PREFIX + number;
+    None where they are not all so named, or not strictly increasing."""
+    found = [_FRAME_NO_RE.match(Path(p).stem) for p in frames]
+    if not frames or not all(found) or len({m.group(1) for m in found}) != 1:
+        return None
+    nums = np.array([int(m.group(2)) for m in found], dtype=np.int64)
+    if np.any(np.diff(nums) <= 0):
+        return None
+    return nums - nums[0]
+
+
+def _frame_span(frames) -> int:
+    """How many frames the numbering spans, missing ones included (``len`` without one)."""
+    rows = _frame_numbers(frames)
+    return int(rows[-1]) + 1 if rows is not None else len(frames)
 
 
 # --------------------------------------------------------------------------- annotations
@@ -353,6 +391,14 @@ def parse_boxes(path: PathLike) -> np.ndarray:
     if first:                         # a header, or a broken first line: frame 1 gets no box
         warnings.warn(f"{path.parent.name}/{path.name} line 1 is {first} ({lines[0].strip()[:40]!r}): "
                       "frame 1 has no box (line i is frame i; a header line shifts every box)",
+                      DatasetWarning, stacklevel=2)
+    odd = [(k + 1, why, ln) for k, ln in enumerate(lines[1:], 1)
+           if np.isnan(boxes[k]).any() and (why := _line_problem(ln)) not in (None, "blank")]
+    if odd:                           # blank and NaN lines are how datasets mark an absent target
+        k, why, ln = odd[0]
+        more = f" and {len(odd) - 1} more" if len(odd) > 1 else ""
+        warnings.warn(f"{path.parent.name}/{path.name}: {len(odd)} line(s) that are no box, read as "
+                      f"frames without a target: line {k} ({why}: {ln.strip()[:40]!r}){more}",
                       DatasetWarning, stacklevel=2)
     return boxes
 
@@ -485,15 +531,30 @@ def _assemble(name: str, frames: list[Path], gt: np.ndarray, layout: str, root: 
         raise DatasetError(f"no frames found for sequence {name!r} in {root}")
     if len(gt) == 0:
         raise DatasetError(f"empty annotation file for sequence {name!r} in {root}")
-    n = min(len(frames), len(gt))
-    if len(frames) != len(gt):
-        warnings.warn(f"{name}: {len(frames)} frames but {len(gt)} ground-truth lines; "
+    # line k of the boxes is frame number first + k: a frame missing from the numbering
+    # leaves its line out instead of pairing every later frame with the line before its own
+    rows = _frame_numbers(frames)
+    if rows is None:
+        rows = np.arange(len(frames))
+    span = int(rows[-1]) + 1
+    n = min(span, len(gt))
+    if span != len(gt):
+        warnings.warn(f"{name}: {span} frames but {len(gt)} ground-truth lines; "
                       f"using the first {n}", DatasetWarning, stacklevel=3)
-    gt = gt[:n]
+    if span != len(frames):
+        gaps = [(Path(frames[i]).name, Path(frames[i + 1]).name)
+                for i in np.flatnonzero(np.diff(rows) > 1)]
+        where = ", ".join(f"between {a} and {b}" for a, b in gaps[:3]) + (" ..." if len(gaps) > 3 else "")
+        warnings.warn(f"{name}: {span - len(frames)} frame(s) missing from the numbering ({where}); "
+                      "each frame keeps the ground-truth line of its number, and the missing "
+                      "frames' lines are left out", DatasetWarning, stacklevel=3)
+    keep = rows < n
+    frames, rows = [f for f, k in zip(frames, keep) if k], rows[keep]
+    gt = gt[rows]
     valid = _valid_mask(gt)
     if absent is not None:
-        valid &= ~absent[:n]
-    return Sequence(name=name, frames=list(frames[:n]), gt=gt, valid=valid,
+        valid &= ~absent[rows]
+    return Sequence(name=name, frames=frames, gt=gt, valid=valid,
                     layout=layout, root=root)
 
 
@@ -608,7 +669,7 @@ def load_vot(seq_dir: PathLike) -> Sequence:
     frames = _list_images(d) or _list_images(d / "color") or _vot_channel_frames(d)
     if not frames:
         raise DatasetError(f"no frames (*.jpg, color/*.jpg or a channel of its sequence file) in {d}")
-    gt = _init_only(d.name, parse_boxes(gt_file), len(frames))
+    gt = _init_only(d.name, parse_boxes(gt_file), _frame_span(frames))
     return _assemble(d.name, frames, gt, "vot", d)
 
 
@@ -650,7 +711,7 @@ def load_got10k(seq_dir: PathLike) -> Sequence:
     frames = _list_images(d)
     if not frames:
         raise DatasetError(f"no frames (*.jpg) in {d}")
-    gt = _init_only(d.name, parse_boxes(gt_file), len(frames))
+    gt = _init_only(d.name, parse_boxes(gt_file), _frame_span(frames))
     absent = _read_flags(d / "absence.label", len(gt))
     cover = _read_numbers(d / "cover.label", len(gt))
     absent |= cover == 0        # cover 0: not visible (got10k scores cover > 0 only)
@@ -778,7 +839,7 @@ def detect_layout(d: PathLike) -> Optional[str]:
         return "lasot"
     if any((d / f).exists() for f in ("absence.label", "cover.label", "meta_info.ini")):
         return "got10k"
-    if (d / "color").is_dir() or _list_images(d) or _vot_channel_frames(d):
+    if (d / "color").is_dir() or _list_images(d, warn=False) or _vot_channel_frames(d):
         return "vot"
     return None
 

@@ -5,6 +5,7 @@ I/O, timing and progress bars live here, at the edge; the numerical core is
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 import warnings
@@ -41,6 +42,20 @@ def first_valid_box(seq) -> np.ndarray:
     return np.asarray(seq.gt[0], np.float64)
 
 
+@contextlib.contextmanager
+def _named_warnings(prefix: str, on: bool):
+    """When ``on``, the warnings raised in the block are raised again with ``prefix`` (the
+    sequence and frame, which the tracker cannot name)."""
+    if not on:
+        yield
+        return
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield
+    for w in caught:
+        warnings.warn(f"{prefix}{w.message}", w.category)
+
+
 def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int = 0,
                  use_gt: bool = False, on_frame: Optional[Callable[[int], None]] = None) -> RunResult:
     """Track ``seq`` from frame ``start`` (default: its ground truth at ``start``).
@@ -50,7 +65,9 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
     ``Tracker`` only).
 
     A frame that cannot be decoded is skipped with a warning and the last box repeated.
-    ``use_gt`` passes the ground truth to ``update`` (the ``oracle`` diagnostic only).
+    A frame of another size than the one before is tracked; the tracker's warning about it
+    is raised again naming the sequence and frame, and its update's time (a compilation
+    for the new size) is left out of ``times``. ``use_gt`` passes the ground truth to ``update`` (the ``oracle`` diagnostic only).
     """
     box = np.asarray(init_box if init_box is not None else seq.gt[start], np.float64)
     n = len(seq)
@@ -59,7 +76,7 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
     times, bad = [], []
     first = seq.frame(start)
     tracker.init(first, box)
-    last = box
+    last, size = box, first.shape[:2]
     for i in range(start + 1, n):
         interrupts.check()      # a Ctrl-C under interrupts.deferred() stops here
         try:
@@ -73,10 +90,15 @@ def run_sequence(tracker, seq, init_box: Optional[np.ndarray] = None, start: int
             warnings.warn(f"{seq.name}: the stream ends after frame {i}, not {n}; stopping there")
             boxes = boxes[: i - start]
             break
+        resized = img.shape[:2] != size
         t0 = time.perf_counter()
         gt = seq.gt[i] if use_gt else None
-        last = np.asarray(tracker.update(img, gt) if use_gt else tracker.update(img))
-        times.append(time.perf_counter() - t0)
+        with _named_warnings(f"{seq.name}: frame {i + 1}: ", resized):
+            last = np.asarray(tracker.update(img, gt) if use_gt else tracker.update(img))
+        if resized:         # a step compiled for the new size: not a time fps should count
+            size = img.shape[:2]
+        else:
+            times.append(time.perf_counter() - t0)
         boxes[i - start] = last
         if on_frame:
             on_frame(i)

@@ -109,7 +109,9 @@ class Entry:
 def tracker_info(cache: benchmark.ResultCache, tracker: str) -> dict:
     """``ROOT/<tracker>/info.json`` with defaults (``name`` = ``label`` = tracker, ``kind``
     ``unknown``, empty ``description``). A file that is not a JSON object raises
-    ``benchmark.BenchmarkError``."""
+    ``benchmark.BenchmarkError``. Without a key there, the fingerprint of an ``rdt eval``
+    summary in the folder (``summary.json``, else TRE's, else SRE's) is the key, so that
+    results another tracker left there read as stale instead of joining its row."""
     info = {"name": tracker, "label": tracker, "kind": "unknown", "description": "", "key": ""}
     p = cache.path(tracker, "ope", "_").parents[1] / "info.json"   # ROOT/<tracker>/info.json
     if p.is_file():
@@ -120,6 +122,18 @@ def tracker_info(cache: benchmark.ResultCache, tracker: str) -> dict:
         if not isinstance(data, dict):
             raise benchmark.BenchmarkError(f"{p}: must hold a JSON object")
         info.update({k: str(v) for k, v in data.items() if k in info and v is not None})
+    if not info["key"]:         # an `rdt eval` folder: its summary names the tracker
+        for f in ("summary.json", "summary_tre.json", "summary_sre.json"):
+            try:
+                data = json.loads((p.parent / f).read_text())
+            except (OSError, ValueError):
+                continue
+            if isinstance(data, dict) and data.get("fingerprint"):
+                info["key"] = str(data["fingerprint"])
+                if not p.is_file():
+                    info.update(kind="ours", description=f"rdt eval: matcher {data.get('matcher')}, "
+                                f"variant {data.get('variant')} ({f})")
+                break
     return info
 
 

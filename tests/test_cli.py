@@ -441,6 +441,13 @@ def test_interrupt_after_a_failure_and_a_result_exits_130_and_writes_the_summary
     assert "interrupted after 1 sequence;" in err and "rdt: error: a_bad: broken (skipped)" in err
     s = json.loads((tmp_path / "o" / "ml" / "summary.json").read_text())
     assert list(s["sequences"]) == ["b_good"] and list(s["failed"]) == ["a_bad"]
+    assert s["interrupted"] is True and s["not_run"] == ["c_cut"]       # it says it is partial
+    assert "the summary covers 1 of 3 sequences (interrupted; not run: c_cut)" in err
+    monkeypatch.setattr(benchmark, "cached_run", real)
+    rc = cli.main(["eval", str(root / "b_good"), "--matcher", "ncc", "--variant", "ml",
+                   "--output-dir", str(tmp_path / "o")])
+    s = json.loads((tmp_path / "o" / "ml" / "summary.json").read_text())
+    assert rc == 0 and s["interrupted"] is False and s["not_run"] == []
 
 
 def test_eval_skips_a_second_sequence_of_the_same_name(seqdir, tmp_path, capsys):
@@ -718,6 +725,16 @@ def test_eval_warns_before_replacing_another_trackers_results(seqdir, tmp_path):
     r = run_in(*two, "--variant", "ml", "--limit", "1")
     assert r.returncode == 0 and r.stderr.count("variant single -> ml") == 1, r.stderr
     assert sorted(p.name for p in (out / "t").glob("*.txt")) == ["syn1.txt"]
+    # another protocol's summary of the other tracker goes too (it described another tracker)
+    one = ("eval", seqdir / "syn1", "--output-dir", out, "--matcher", "ncc", "--name", "p",
+           "--variant", "single")
+    assert run_in(*one, "--protocol", "sre").returncode == 0
+    r = run_in(*one, "--scale-lr", "0.5")
+    assert r.returncode == 0 and "(summary_sre.json too)" in r.stderr, r.stderr
+    assert sorted(p.name for p in (out / "p").glob("summary*.json")) == ["summary.json"]
+    r = run_in(*one, "--scale-lr", "0.5", "--protocol", "sre")         # the OPE run's boxes stay
+    assert r.returncode == 0 and "another tracker" not in r.stderr, r.stderr
+    assert (out / "p" / "syn1.txt").is_file()
 
 
 def test_a_backend_jax_cannot_start_is_one_line(seqdir, tmp_path, monkeypatch):

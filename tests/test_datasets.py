@@ -75,9 +75,10 @@ def test_otb_bad_lines_kept_invalid(tmp_path):
           "1,2,3\n"            # wrong count
           "4,2,5,6\n")
     d = otb(tmp_path, n=8, gt=gt)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
+    with pytest.warns(D.DatasetWarning, match=r"2 line\(s\) that are no box, read as frames without a "
+                                              r"target: line 3 \(not numbers: 'x,y,w,h'\) and 1 more$") as rec:
         s = D.load_otb(d)
+    assert len(rec) == 1                                   # NaN, blank and bad-size lines: silent
     assert len(s) == 8
     np.testing.assert_array_equal(s.valid, [1, 0, 0, 0, 0, 0, 0, 1])
     np.testing.assert_array_equal(s.gt[7], [4, 2, 5, 6])   # alignment preserved
@@ -109,14 +110,53 @@ def test_count_mismatch_warns_once_and_uses_shorter(tmp_path):
 def test_frame_order_sorted_names(tmp_path):
     d = tmp_path / "S"
     # numbering starts at 7 and is not zero padded: digit runs compare as numbers
-    names = [f"{i}.jpg" for i in (7, 10, 8, 9, 100)]
+    names = [f"{i}.jpg" for i in (7, 10, 8, 9, 11)]
     write_frames(d / "img", 5, names=names)
     (d / "groundtruth_rect.txt").write_text(boxes_text(5))
     s = D.load_otb(d)
-    assert [p.name for p in s.frames] == ["7.jpg", "8.jpg", "9.jpg", "10.jpg", "100.jpg"]
+    assert [p.name for p in s.frames] == ["7.jpg", "8.jpg", "9.jpg", "10.jpg", "11.jpg"]
     # zero-padded names: plain sorted order
     d2 = otb(tmp_path, n=12, name="P")
     assert [p.name for p in D.load_otb(d2).frames] == sorted(p.name for p in (d2 / "img").iterdir())
+
+
+def test_a_frame_missing_mid_sequence_keeps_every_other_frame_on_its_own_box(tmp_path):
+    """Line k of the boxes is frame number first + k. Before, with 0004.jpg gone, frame
+    0005 was scored against line 4 (frame 4's box), and so on to the end."""
+    d = otb(tmp_path, n=8)
+    (d / "img" / "0004.jpg").unlink()
+    with pytest.warns(D.DatasetWarning, match=r"Seq: 1 frame\(s\) missing from the numbering \(between "
+                                              r"0003\.jpg and 0005\.jpg\); each frame keeps"):
+        s = D.load_otb(d)
+    assert [p.name for p in s.frames] == [f"{i:04d}.jpg" for i in (1, 2, 3, 5, 6, 7, 8)]
+    assert s.gt[:, 0].tolist() == [1, 2, 3, 5, 6, 7, 8]        # boxes_text: x = line number
+    (d / "img" / "0008.jpg").unlink()                          # the last one too: its line unused
+    with pytest.warns(D.DatasetWarning) as rec:
+        s = D.load_otb(d)
+    assert [str(w.message).split(";")[0] for w in rec] == [
+        "Seq: 7 frames but 8 ground-truth lines", "Seq: 1 frame(s) missing from the numbering (between "
+        "0003.jpg and 0005.jpg)"]
+    assert s.gt[:, 0].tolist() == [1, 2, 3, 5, 6, 7]
+    with warnings.catch_warnings():                            # numbers that start later: no gap
+        warnings.simplefilter("error")
+        d2 = tmp_path / "Late"
+        write_frames(d2 / "img", 3, names=["img000041.jpg", "img000042.jpg", "img000043.jpg"])
+        (d2 / "groundtruth_rect.txt").write_text(boxes_text(3))
+        assert D.load_otb(d2).gt[:, 0].tolist() == [1, 2, 3]
+
+
+def test_images_outside_the_numbering_are_no_frames(tmp_path):
+    d = otb(tmp_path, n=6)
+    write_frames(d / "img", 2, names=["thumb.jpg", "0002_copy.jpg"])
+    with pytest.warns(D.DatasetWarning, match=r"img: 2 image\(s\) outside the frames' numbering left "
+                                              r"out: 0002_copy\.jpg, thumb\.jpg$"):
+        s = D.load_otb(d)
+    assert [p.name for p in s.frames] == [f"{i:04d}.jpg" for i in range(1, 7)]
+    with warnings.catch_warnings():            # names with no numbering most follow: all kept
+        warnings.simplefilter("error")
+        f = tmp_path / "F"
+        write_frames(f, 3, names=["a.jpg", "b.jpg", "c1.jpg"])
+        assert [p.name for p in D.load_frames_only(f).frames] == ["a.jpg", "b.jpg", "c1.jpg"]
 
 
 def test_parse_boxes_mixed_and_polygons(tmp_path):
@@ -657,10 +697,15 @@ def test_a_folder_whose_annotation_is_not_numbers_fails_alone(tmp_path):
     with pytest.warns(D.DatasetWarning, match="line 1 is 3 values"):
         assert D.load_sequence(tmp_path / "Bad").valid.tolist() == [False, True, False]
     import warnings
-    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("1,2,3,4\nnan,nan,nan,nan\n\n4,5,6\n")
-    with warnings.catch_warnings():               # later bad lines: invalid frames, no warning
+    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("1,2,3,4\nnan,nan,nan,nan\n\n1,2,3,4\n")
+    with warnings.catch_warnings():               # NaN and blank lines: an absent target, no warning
         warnings.simplefilter("error", D.DatasetWarning)
         assert D.parse_boxes(tmp_path / "Bad" / "groundtruth_rect.txt").shape == (4, 4)
+    (tmp_path / "Bad" / "groundtruth_rect.txt").write_text("1,2,3,4\nnan,nan,nan,nan\n\n4,5,6\n")
+    with pytest.warns(D.DatasetWarning, match=r"Bad/groundtruth_rect\.txt: 1 line\(s\) that are no box, "
+                                              r"read as frames without a target: line 4 \(3 values: '4,5,6'\)$"):
+        b = D.parse_boxes(tmp_path / "Bad" / "groundtruth_rect.txt")   # a broken line: invalid, said
+    assert b.shape == (4, 4) and np.isnan(b[1:]).all()
 
 
 def test_quiet_opencv_restores_the_level_after_nested_and_concurrent_blocks():

@@ -691,3 +691,39 @@ def test_run_folder_checks_name_the_bad_setting_file_or_frame(tmp_path):
     def main():
         raise datasets.FrameError("truncated or corrupt JPEG: x/0005.jpg")
     assert main() == 2
+
+
+def test_run_sequence_names_the_frame_of_a_size_change_and_leaves_its_time_out():
+    """A frame of another size: the tracker's warning is raised again with the sequence and
+    the frame, and that update (a compilation, for ours) does not count towards fps."""
+    import time
+    import warnings
+    from rdt_jax import evaluation
+
+    class Sized:
+        def __init__(self):
+            self.size = None
+
+        def init(self, image, box):
+            self.size, self.box = image.shape[:2], np.asarray(box, float)
+
+        def update(self, image):
+            if image.shape[:2] != self.size:
+                warnings.warn("frame size changed")
+                self.size = image.shape[:2]
+                time.sleep(0.05)                  # as a compile would
+            return self.box
+
+    class Seq:
+        name = "mixed"
+        gt = np.tile([[2.0, 2.0, 4.0, 4.0]], (6, 1))
+
+        def __len__(self):
+            return 6
+
+        def frame(self, i):
+            return np.zeros((20, 30, 3) if i < 3 else (10, 12, 3), np.uint8)
+    with pytest.warns(UserWarning, match=r"^mixed: frame 4: frame size changed$") as rec:
+        r = evaluation.run_sequence(Sized(), Seq())
+    assert len(rec) == 1
+    assert len(r.times) == 4 and r.times.max() < 0.04          # 5 updates, the resized one out

@@ -186,3 +186,36 @@ def test_cli_with_no_results_for_the_sequences_is_one_line(tmp_path):
              "--attributes", str(tmp_path / "attrs.csv"))
     assert r.returncode == 2 and r.stderr.startswith("report: error: no results"), r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_an_rdt_eval_folder_is_keyed_by_its_summary(bench, tmp_path):
+    """``rdt eval`` writes no info.json: its summary's fingerprint is the key, so a result
+    another tracker left in the folder reads stale instead of joining the row."""
+    cache, seqs = bench
+    first, second, third = list(seqs.values())
+    runs = benchmark.protocol_runs("ope", first)
+    cache.save(benchmark.SeqResult("ev", "ope", first.name, runs, [np.asarray(first.gt, float)],
+                                   [np.zeros(len(first))], "fp-a"), benchmark.sequence_digest(first))
+    cache.save(benchmark.SeqResult("ev", "ope", second.name, runs, [np.asarray(second.gt, float)],
+                                   [np.zeros(len(second))], "fp-b"), benchmark.sequence_digest(second))
+    e = _collect_one(cache, seqs)
+    assert e.missing == {third.name: "not computed"}               # no summary: any key
+    (cache.root / "ev" / "summary.json").write_text(json.dumps(
+        {"fingerprint": "fp-b", "matcher": "ncc", "variant": "single"}))
+    info = report.tracker_info(cache, "ev")
+    assert info["key"] == "fp-b" and info["kind"] == "ours" and "variant single" in info["description"]
+    e = _collect_one(cache, seqs)
+    assert e.missing == {first.name: report.STALE, third.name: "not computed"}
+    assert list(e.scores) == [second.name]
+
+
+def _collect_one(cache, seqs):
+    return report.collect(cache, ["ev"], ["ope"], seqs)["ev"]["ope"]
+
+
+def test_cli_out_that_is_a_file_is_one_line(tmp_path):
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "afile").write_text("x")
+    for out in (tmp_path / "afile", tmp_path / "afile" / "rep"):
+        r = _cli("--cache", str(tmp_path / "cache"), "--data", str(tmp_path), "--out", str(out))
+        assert r.returncode == 2 and r.stderr.startswith(f"report: error: --out {out} is not a folder"), r.stderr
