@@ -1,6 +1,8 @@
 """Other people's interfaces: OpenCV-style ``TrackerRDT``, got10k's ``ExperimentOTB``, VOT/TraX."""
+import contextlib
 import importlib
 import importlib.util
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +12,7 @@ import numpy as np
 import pytest
 
 import rdt_jax
-from rdt_jax import InputError, metrics, synthetic
+from rdt_jax import InputError, datasets, metrics, synthetic
 from rdt_jax.opencv import TrackerRDT
 
 REPO = Path(__file__).resolve().parents[1]
@@ -271,36 +273,80 @@ def test_vot_server_started_by_hand_or_misconfigured_is_one_line():
     assert "@@TRAX:hello" not in r.stdout and "Traceback" not in r.stderr
 
 
-def _trax_session(tmp_path):
-    """The VOT server in a process of its own, driven over pipes as the toolkit does."""
+@contextlib.contextmanager
+def _trax_session(tmp_path, **env_extra):
+    """The VOT server in a process of its own, driven over pipes as the toolkit does:
+    ``s.p`` the process, ``s.c`` the client. The client is freed before the pipes close:
+    libtrax's cleanup writes to the client's file descriptors, and once closed they may
+    belong to something else (pytest-xdist's channel)."""
+    import gc
     import os
+    import types
     from trax.client import Client
-    env = dict(os.environ, RDT_MATCHER="ncc", RDT_VARIANT="ml", TRAX="1")
-    err = open(tmp_path / "server.err", "w")
-    p = subprocess.Popen([sys.executable, "-m", "rdt_jax.integrations.vot"], cwd=tmp_path, env=env,
-                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
-    return p, Client(stream=(p.stdin.fileno(), p.stdout.fileno()), timeout=120, log=lambda text: None)
+    env = dict(os.environ, RDT_MATCHER="ncc", RDT_VARIANT="ml", TRAX="1", **env_extra)
+    with open(tmp_path / "server.err", "w") as err:
+        p = subprocess.Popen([sys.executable, "-m", "rdt_jax.integrations.vot"], cwd=tmp_path,
+                             env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
+    s = types.SimpleNamespace(p=p, c=None)
+    try:
+        s.c = Client(stream=(p.stdin.fileno(), p.stdout.fileno()), timeout=120, log=lambda text: None)
+        yield s
+    finally:
+        s.c = None
+        gc.collect()
+        for f in (p.stdin, p.stdout):
+            f.close()
+        if p.poll() is None:
+            p.kill()
+        p.wait(timeout=60)
 
 
 def test_vot_server_over_trax_new_objects_and_refusals(tmp_path):
     pytest.importorskip("trax", reason="vot-trax not installed (a test dependency: pip install vot-trax)")
-    from trax import TraxException
     from trax.image import FileImage
-    from trax.region import Polygon, Rectangle
+    from trax.region import Rectangle
 
     def img(i, folder=DEMO / "img"):
         return {"color": FileImage.create(str(folder / f"{i:04d}.jpg"))}
     gt = np.loadtxt(DEMO / "groundtruth_rect.txt")
     x, y, w, h = gt[0]
-    p, c = _trax_session(tmp_path)
+    with _trax_session(tmp_path) as s:
+        _session_checks(s, tmp_path, img, gt)
+    # and a client that quits ends it with 0; RDT_TRAX_LOG=1 logs the protocol to stderr, not
+    # into it (trax's own log=True writes to stdout, the channel: the client could not connect)
+    with _trax_session(tmp_path, RDT_TRAX_LOG="1") as s:
+        s.c.initialize(img(1), [(Rectangle.create(x, y, w, h), {})], {})
+        s.c.quit()
+        assert s.p.wait(timeout=120) == 0
+    assert "@@TRAX:hello" in (tmp_path / "server.err").read_text()
+
+
+def _session_checks(s, tmp_path, img, gt):
+    from trax import TraxException
+    from trax.region import Polygon, Rectangle
+    x, y, w, h = gt[0]
+    c, p = s.c, s.p
     assert c.tracker_name == "rdt"
-    poly = Polygon.create([(x, y), (x + w, y), (x + w, y + h), (x, y + h)])
+    bx, by = 20.0, 30.0                 # a second object elsewhere (a patch of background)
+    poly = Polygon.create([(bx, by), (bx + w, by), (bx + w, by + h), (bx, by + h)])
     objs, _ = c.initialize(img(1), [(Rectangle.create(x, y, w, h), {}), (poly, {})], {})
-    assert [r.bounds() for r, _ in objs] == [(x, y, w, h)] * 2
-    objs, _ = c.frame(img(2), {}, [])
-    assert len(objs) == 2 and float(objs[0][1]["confidence"]) > 0
-    b = objs[0][0].bounds()
-    assert metrics.iou(np.array([b]), gt[1:2])[0] > 0.5
+    assert [r.bounds() for r, _ in objs] == [(x, y, w, h), (bx, by, w, h)]
+    # the replies are the library's boxes and peaks for the same frames, object by object
+    from rdt_jax.api import Tracker
+    mine = [Tracker(matcher="ncc", variant="ml") for _ in range(2)]
+    frames = [datasets.read_frame(DEMO / "img" / f"{i:04d}.jpg") for i in range(1, 11)]
+    for t, b0 in zip(mine, [(x, y, w, h), (bx, by, w, h)]):
+        t.init(frames[0], b0)
+    for i in range(2, 11):
+        objs, _ = c.frame(img(i), {}, [])
+        assert len(objs) == 2
+        for (r, props), t in zip(objs, mine):
+            want = t.update(frames[i - 1])
+            np.testing.assert_allclose(r.bounds(), want, atol=1e-3)
+            assert float(props["confidence"]) == pytest.approx(float(t.info.peaks[int(t.info.chosen)]),
+                                                               abs=1e-4)
+    b = objs[0][0].bounds()             # it followed the target, which left the first box
+    assert metrics.iou(np.array([b]), gt[9:10])[0] > 0.6 > metrics.iou(gt[:1], gt[9:10])[0]
     # TraX 4: a frame message that adds an object; the reply holds all three
     objs, _ = c.frame(img(3), {}, [(Rectangle.create(50, 50, 20, 20), {})])
     assert len(objs) == 3 and objs[2][0].bounds() == (50, 50, 20, 20)
@@ -313,11 +359,78 @@ def test_vot_server_over_trax_new_objects_and_refusals(tmp_path):
     err = (tmp_path / "server.err").read_text().splitlines()
     assert [ln for ln in err if "keeping the last boxes" in ln], err
     assert [ln for ln in err if ln.startswith("rdt: error: object 2 not started")], err
-    # and a client that quits ends it with 0
-    p, c = _trax_session(tmp_path)
-    c.initialize(img(1), [(Rectangle.create(x, y, w, h), {})], {})
-    c.quit()
-    assert p.wait(timeout=120) == 0
+
+
+_TRAX_DRIVER = """
+import json, os, signal, subprocess, sys, time
+from trax import TraxException
+from trax.client import Client
+from trax.image import FileImage
+from trax.region import Rectangle
+case, demo, tmp = sys.argv[1:4]
+x, y, w, h = [float(v) for v in open(demo + "/groundtruth_rect.txt").readline().split()]
+env = dict(os.environ, RDT_MATCHER="ncc", RDT_VARIANT="ml", TRAX="1")
+with open(tmp + "/server.err", "w") as err:
+    p = subprocess.Popen([sys.executable, "-m", "rdt_jax.integrations.vot"], cwd=tmp, env=env,
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
+c = Client(stream=(p.stdin.fileno(), p.stdout.fileno()), timeout=120, log=lambda text: None)
+first = {"color": FileImage.create(demo + "/img/0001.jpg")}
+told = None
+try:
+    if case == "nan":
+        c.initialize(first, [(Rectangle.create(float("nan"), y, w, h), {})], {})
+    elif case == "unreadable":
+        c.initialize({"color": FileImage.create(tmp + "/gone.jpg")}, [(Rectangle.create(x, y, w, h), {})], {})
+    else:
+        c.initialize(first, [(Rectangle.create(x, y, w, h), {})], {})
+        if case == "sigint":
+            time.sleep(0.5)
+            p.send_signal(signal.SIGINT)
+        else:
+            os.close(p.stdin.fileno())
+            os.close(p.stdout.fileno())
+except TraxException as e:
+    told = str(e)
+print(json.dumps({"rc": p.wait(timeout=120), "told": told}), flush=True)
+os._exit(0)        # libtrax's cleanup of a client whose server is gone can crash: skipped
+"""
+
+
+@pytest.mark.parametrize("case", ["nan", "unreadable", "sigint", "disconnect"])
+def test_vot_server_refusals_interrupts_and_a_lost_client_are_one_line(tmp_path, case):
+    """Each in a client process of its own (libtrax's cleanup of a client whose server has
+    gone can crash the process it runs in)."""
+    pytest.importorskip("trax", reason="vot-trax not installed (a test dependency: pip install vot-trax)")
+    import json
+    r = subprocess.run([sys.executable, "-c", _TRAX_DRIVER, case, str(DEMO), str(tmp_path)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    why = {"nan": "object 1 not started: a special region (libtrax's name for a region with NaN values",
+           "unreadable": f"object 1 not started: the frame that starts an object cannot be read (cannot "
+                         f"read frame (No such file or directory): {tmp_path / 'gone.jpg'})"}.get(case)
+    code, want = {"sigint": (130, "rdt: interrupted"),
+                  "disconnect": (1, "rdt: error: the TraX connection broke after 1 messages, without "
+                                    "the client's quit")}.get(case, (1, f"rdt: error: {why}"))
+    assert out["rc"] == code, out
+    if why:                             # the client is told why, too
+        assert why in out["told"], out
+    err = (tmp_path / "server.err").read_text()
+    assert err.strip().splitlines()[-1].startswith(want) and "Traceback" not in err, err
+
+
+def test_vot_server_in_a_terminal_says_so_at_once():
+    """By hand, stdin a terminal: libtrax would wait for a client forever."""
+    pytest.importorskip("trax", reason="vot-trax not installed (a test dependency: pip install vot-trax)")
+    import os
+    master, slave = os.openpty()
+    try:
+        r = subprocess.run([sys.executable, "-m", "rdt_jax.integrations.vot"], stdin=slave,
+                           capture_output=True, text=True, timeout=60, cwd=REPO)
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert r.returncode == 2 and r.stdout == "" and "no TraX client" in r.stderr, r.stderr
 
 
 def test_vot_registry_lists_rdt():

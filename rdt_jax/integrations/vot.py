@@ -21,7 +21,10 @@ Protocol details:
   vot-toolkit 0.9 on (``make vot-test`` pins it); older toolkits import the command instead,
   which starts nothing: there, use ``command = from rdt_jax.integrations import vot; vot.main()``.
 - configuration by environment (``env_RDT_MATCHER = ncc`` in ``trackers.ini``):
-  ``RDT_MATCHER``, ``RDT_VARIANT`` (default: the best shipped ones), ``RDT_WEIGHTS``.
+  ``RDT_MATCHER``, ``RDT_VARIANT`` (default: the best shipped ones), ``RDT_WEIGHTS``;
+  ``RDT_TRAX_LOG=1`` logs the protocol to stderr (``RDT_TRAX_LOG=FILE``: to that file),
+  never to stdout, which is the TraX channel.
+- Ctrl-C: the client is told (``interrupted``), ``rdt: interrupted`` on stderr, exit 130.
 """
 from __future__ import annotations
 
@@ -44,7 +47,8 @@ def _import_trax():
 
 
 def region_to_box(region) -> Optional[Box]:
-    """A TraX region (rectangle, polygon or mask) -> ``(x, y, w, h)``; None if empty."""
+    """A TraX region (rectangle, polygon or mask) -> ``(x, y, w, h)``; None if empty or of
+    another type (libtrax makes a region with NaN values a ``special`` one)."""
     kind = region.type
     if kind == "rectangle":
         x, y, w, h = region.bounds()
@@ -82,8 +86,29 @@ def _image_path(image_dict) -> str:
     return img.path()
 
 
-def serve(log: bool = False) -> int:
-    """Run the TraX loop until the client quits. Returns the process exit code."""
+def _log_target(setting: Optional[str]):
+    """``RDT_TRAX_LOG`` -> the ``log`` argument of trax's ``Server``: ``1`` -> stderr (trax's
+    own ``log=True`` prints to stdout, into the protocol), a path -> that file, else off."""
+    if not setting or setting == "0":
+        return False
+    path = "/dev/stderr" if setting == "1" else setting
+    return os.path.abspath(path) if path != "/dev/stderr" else path
+
+
+def _refusal(region, box) -> str:
+    """Why an initial region gives no box to start from (``box`` from ``region_to_box``)."""
+    if region.type not in ("rectangle", "polygon", "mask"):
+        return (f"a {region.type} region (libtrax's name for a region with NaN values, or of "
+                "another type): expected a rectangle, polygon or mask")
+    if box is not None and not np.all(np.isfinite(box)):
+        return f"a {region.type} region with NaN or infinite values"
+    return f"an empty {region.type} region"
+
+
+def serve(log=False) -> int:
+    """Run the TraX loop until the client quits. Returns the process exit code.
+    ``log``: trax's ``Server`` argument (True: its stdout, which is the channel; see
+    ``_log_target``)."""
     _import_trax()
     from trax import Image, Region, Server, TraxStatus
     from trax.region import Rectangle
@@ -103,13 +128,13 @@ def serve(log: bool = False) -> int:
     class _Refused(Exception):
         pass
 
-    def start(frame, region, params):
+    def start(frame, region, params, why_no_frame=""):
         """A tracker started on ``region`` in ``frame``, or ``_Refused`` saying why."""
         b = region_to_box(region)
         if frame is None:
-            raise _Refused("the frame that starts an object cannot be read")
-        if b is None:
-            raise _Refused(f"an empty {region.type} region")
+            raise _Refused(f"the frame that starts an object cannot be read ({why_no_frame})")
+        if b is None or not np.all(np.isfinite(b)):
+            raise _Refused(_refusal(region, b))
         trk = _make_tracker(params)
         try:
             trk.init(frame, b)
@@ -140,10 +165,11 @@ def serve(log: bool = False) -> int:
             heard.append(req.type)
             if req.type in (TraxStatus.QUIT, TraxStatus.ERROR):
                 break
+            why_no_frame = ""
             try:
                 frame = datasets.read_frame(_image_path(req.image))
             except datasets.FrameError as e:
-                frame = None
+                frame, why_no_frame = None, str(e)
                 if req.type != TraxStatus.INITIALIZE and not req.objects:
                     print(f"rdt: warning: {e}; keeping the last boxes", file=sys.stderr)
             if req.type == TraxStatus.INITIALIZE:
@@ -156,7 +182,7 @@ def serve(log: bool = False) -> int:
                         conf[k] = float(trk.info.peaks[int(trk.info.chosen)])
             try:                        # the objects this message starts (all, or new ones)
                 for region, _props in req.objects or []:
-                    trk, b = start(frame, region, params)
+                    trk, b = start(frame, region, params, why_no_frame)
                     params = trk.params
                     trackers.append(trk)
                     boxes.append(b)
@@ -168,15 +194,21 @@ def serve(log: bool = False) -> int:
     reason = None
     try:
         reason = session()
-    except TraxException as e:      # the connection itself: nothing to tell a client
+    except TraxException:           # the connection itself: nothing to tell a client
         if not heard:
-            print("rdt: error: no TraX client on stdin/stdout: this server is started by a TraX "
-                  "client such as the VOT toolkit (integrations/vot/trackers.ini), not by hand",
-                  file=sys.stderr)
+            print(NO_CLIENT, file=sys.stderr)
             return 2
-        print(f"rdt: error: the TraX connection failed after {len(heard)} messages: {e}", file=sys.stderr)
+        # libtrax's text here is of no use (a garbled argument count from a closed pipe)
+        print(f"rdt: error: the TraX connection broke after {len(heard)} messages, without the "
+              "client's quit (it exited, or closed the pipes)", file=sys.stderr)
         return 1
-    except BaseException as e:      # a fault of ours, or an interrupt: the toolkit is told why
+    except KeyboardInterrupt:
+        try:
+            server.quit(reason="interrupted")
+        except Exception:           # noqa: BLE001 - the client may be gone too
+            pass
+        raise
+    except BaseException as e:      # a fault of ours: the toolkit is told why
         server.quit(reason=f"{type(e).__name__}: {e}")
         raise
     server.quit(reason=reason)
@@ -186,14 +218,34 @@ def serve(log: bool = False) -> int:
     return 0
 
 
+NO_CLIENT = ("rdt: error: no TraX client on stdin/stdout: this server is started by a TraX "
+             "client such as the VOT toolkit (integrations/vot/trackers.ini), not by hand")
+
+
 def main(argv=None) -> int:
+    import warnings
     from rdt_jax.errors import InputError
+    by_hand = sys.stdin is None or sys.stdin.isatty()   # a terminal: it would wait forever
+    if by_hand and not any(os.environ.get(k) for k in ("TRAX_SOCKET", "TRAX_IN", "TRAX_OUT")):
+        print(NO_CLIENT, file=sys.stderr)
+        return 2
+    saved = warnings.formatwarning                  # one line, not <frozen runpy>:88: ...
+    warnings.formatwarning = lambda message, *a, **k: f"rdt: warning: {message}\n"
     try:
-        return serve(log=os.environ.get("RDT_TRAX_LOG") == "1")
+        return serve(log=_log_target(os.environ.get("RDT_TRAX_LOG")))
     except (ImportError, InputError) as e:     # no trax; a bad RDT_MATCHER / RDT_VARIANT / RDT_WEIGHTS
         print(f"rdt: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("rdt: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        warnings.formatwarning = saved
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    if code == 130:             # XLA's threads can crash the teardown after an interrupt
+        from rdt_jax.cli import _exit_interrupted
+        _exit_interrupted()
+    sys.exit(code)
