@@ -279,7 +279,10 @@ def test_missing_frames_in_numbering(tmp_path):
     os.symlink(d / "img" / "gone.jpg", d / "img" / "0007.jpg")  # dangling link: not listed
     seq, res, warned = run_folder(d)
     assert len(seq) == 10 and res.boxes.shape == (10, 4)
-    assert any("10 frames but 12 ground-truth lines" in m for m in warned), warned
+    assert any("2 frame(s) missing from the numbering (between 0002.jpg and 0004.jpg, between "
+               "0006.jpg and 0008.jpg)" in m for m in warned), warned
+    gt = datasets.parse_boxes(d / "groundtruth_rect.txt")
+    np.testing.assert_array_equal(seq.gt, gt[[0, 1, 3, 4, 5, 7, 8, 9, 10, 11]])   # by number
     assert_valid_boxes(res.boxes, (H, W))
 
 

@@ -24,7 +24,7 @@ Protocol details:
   ``RDT_MATCHER``, ``RDT_VARIANT`` (default: the best shipped ones), ``RDT_WEIGHTS``;
   ``RDT_TRAX_LOG=1`` logs the protocol to stderr (``RDT_TRAX_LOG=FILE``: to that file),
   never to stdout, which is the TraX channel.
-- Ctrl-C: the client is told (``interrupted``), ``rdt: interrupted`` on stderr, exit 130.
+- Ctrl-C: ``rdt: interrupted`` on stderr, exit 130 at once (the client sees the connection end).
 """
 from __future__ import annotations
 
@@ -218,6 +218,22 @@ def serve(log=False) -> int:
     return 0
 
 
+def _exit_on_sigint() -> None:
+    """Ctrl-C ends the server at once: one line, exit 130. A ``KeyboardInterrupt`` would
+    not do: libtrax retries its read of the next message when a signal interrupts it, and
+    one raised inside JAX's garbage-collection hook is lost, so the server hung on."""
+    import signal
+    import threading
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
+        return
+
+    def stop(signum, frame):
+        os.write(2, b"rdt: interrupted\n")
+        os._exit(130)               # no teardown: XLA's threads can crash it
+    signal.signal(signal.SIGINT, stop)
+
+
 NO_CLIENT = ("rdt: error: no TraX client on stdin/stdout: this server is started by a TraX "
              "client such as the VOT toolkit (integrations/vot/trackers.ini), not by hand")
 
@@ -229,6 +245,7 @@ def main(argv=None) -> int:
     if by_hand and not any(os.environ.get(k) for k in ("TRAX_SOCKET", "TRAX_IN", "TRAX_OUT")):
         print(NO_CLIENT, file=sys.stderr)
         return 2
+    _exit_on_sigint()
     saved = warnings.formatwarning                  # one line, not <frozen runpy>:88: ...
     warnings.formatwarning = lambda message, *a, **k: f"rdt: warning: {message}\n"
     try:
