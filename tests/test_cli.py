@@ -725,16 +725,14 @@ def test_eval_warns_before_replacing_another_trackers_results(seqdir, tmp_path):
     r = run_in(*two, "--variant", "ml", "--limit", "1")
     assert r.returncode == 0 and r.stderr.count("variant single -> ml") == 1, r.stderr
     assert sorted(p.name for p in (out / "t").glob("*.txt")) == ["syn1.txt"]
-    # another protocol's summary of the other tracker goes too (it described another tracker)
-    one = ("eval", seqdir / "syn1", "--output-dir", out, "--matcher", "ncc", "--name", "p",
-           "--variant", "single")
-    assert run_in(*one, "--protocol", "sre").returncode == 0
-    r = run_in(*one, "--scale-lr", "0.5")
-    assert r.returncode == 0 and "(summary_sre.json too)" in r.stderr, r.stderr
-    assert sorted(p.name for p in (out / "p").glob("summary*.json")) == ["summary.json"]
-    r = run_in(*one, "--scale-lr", "0.5", "--protocol", "sre")         # the OPE run's boxes stay
-    assert r.returncode == 0 and "another tracker" not in r.stderr, r.stderr
-    assert (out / "p" / "syn1.txt").is_file()
+    # another protocol's summary of another tracker goes too (it described another tracker),
+    # but not this tracker's OPE boxes, which a TRE summary does not own
+    (out / "t" / "summary_tre.json").write_text(json.dumps(
+        {"protocol": "tre", "fingerprint": "other", "variant": "single", "sequences": {"syn1": {}}}))
+    r = run_in(*two, "--variant", "ml", "--limit", "1")                   # cached, this tracker's
+    assert r.returncode == 0 and "(summary_tre.json too)" in r.stderr, r.stderr
+    assert sorted(p.name for p in (out / "t").glob("summary*.json")) == ["summary.json"]
+    assert (out / "t" / "syn1.txt").is_file()
 
 
 def test_a_backend_jax_cannot_start_is_one_line(seqdir, tmp_path, monkeypatch):

@@ -370,6 +370,9 @@ from trax.region import Rectangle
 case, demo, tmp = sys.argv[1:4]
 x, y, w, h = [float(v) for v in open(demo + "/groundtruth_rect.txt").readline().split()]
 env = dict(os.environ, RDT_MATCHER="ncc", RDT_VARIANT="ml", TRAX="1")
+signal.signal(signal.SIGINT, signal.default_int_handler)   # as from a terminal: the server then
+# starts with SIGINT in place (an ignored one, as pytest-xdist's workers and `make test &` have,
+# would be inherited, and the server keeps an ignored SIGINT ignored)
 with open(tmp + "/server.err", "w") as err:
     p = subprocess.Popen([sys.executable, "-m", "rdt_jax.integrations.vot"], cwd=tmp, env=env,
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
@@ -391,12 +394,26 @@ try:
             os.close(p.stdout.fileno())
 except TraxException as e:
     told = str(e)
-print(json.dumps({"rc": p.wait(timeout=120), "told": told}), flush=True)
+print(json.dumps({"rc": p.wait(timeout=60), "told": told}), flush=True)
 os._exit(0)        # libtrax's cleanup of a client whose server is gone can crash: skipped
 """
 
 
-@pytest.mark.parametrize("case", ["nan", "unreadable", "sigint", "disconnect"])
+def test_vot_refusal_names_a_nan_or_special_region():
+    """libtrax makes a region with NaN values a ``special`` one."""
+    from types import SimpleNamespace
+    from rdt_jax.integrations import vot
+    special = SimpleNamespace(type="special")
+    assert vot.region_to_box(special) is None
+    assert vot._refusal(special, None).startswith("a special region (libtrax's name for a region with NaN")
+    assert vot._refusal(SimpleNamespace(type="rectangle"), (np.nan, 1.0, 2.0, 3.0)) == \
+        "a rectangle region with NaN or infinite values"
+    assert vot._refusal(SimpleNamespace(type="polygon"), None) == "an empty polygon region"
+    assert vot._log_target("1") == "/dev/stderr" and vot._log_target("0") is False
+    assert vot._log_target(None) is False and vot._log_target("t.log").endswith("/t.log")
+
+
+@pytest.mark.parametrize("case", ["unreadable", "sigint", "disconnect"])
 def test_vot_server_refusals_interrupts_and_a_lost_client_are_one_line(tmp_path, case):
     """Each in a client process of its own (libtrax's cleanup of a client whose server has
     gone can crash the process it runs in)."""
