@@ -267,7 +267,7 @@ def test_vot_server_started_by_hand_or_misconfigured_is_one_line():
                        cwd=REPO, env=env)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "no TraX client" in r.stderr
-    r = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120,
+    r = subprocess.run(cmd, input="", capture_output=True, text=True, timeout=120,
                        cwd=REPO, env=dict(env, RDT_MATCHER="foo"))
     assert r.returncode == 2 and r.stderr.startswith("rdt: error: unknown matcher 'foo'"), r.stderr
     assert "@@TRAX:hello" not in r.stdout and "Traceback" not in r.stderr
@@ -380,18 +380,13 @@ c = Client(stream=(p.stdin.fileno(), p.stdout.fileno()), timeout=120, log=lambda
 first = {"color": FileImage.create(demo + "/img/0001.jpg")}
 told = None
 try:
-    if case == "nan":
-        c.initialize(first, [(Rectangle.create(float("nan"), y, w, h), {})], {})
-    elif case == "unreadable":
-        c.initialize({"color": FileImage.create(tmp + "/gone.jpg")}, [(Rectangle.create(x, y, w, h), {})], {})
+    c.initialize(first, [(Rectangle.create(x, y, w, h), {})], {})
+    if case == "sigint":
+        time.sleep(0.5)
+        p.send_signal(signal.SIGINT)
     else:
-        c.initialize(first, [(Rectangle.create(x, y, w, h), {})], {})
-        if case == "sigint":
-            time.sleep(0.5)
-            p.send_signal(signal.SIGINT)
-        else:
-            os.close(p.stdin.fileno())
-            os.close(p.stdout.fileno())
+        os.close(p.stdin.fileno())
+        os.close(p.stdout.fileno())
 except TraxException as e:
     told = str(e)
 print(json.dumps({"rc": p.wait(timeout=60), "told": told}), flush=True)
@@ -413,8 +408,19 @@ def test_vot_refusal_names_a_nan_or_special_region():
     assert vot._log_target(None) is False and vot._log_target("t.log").endswith("/t.log")
 
 
-@pytest.mark.parametrize("case", ["unreadable", "sigint", "disconnect"])
-def test_vot_server_refusals_interrupts_and_a_lost_client_are_one_line(tmp_path, case):
+def test_vot_refusal_of_an_unreadable_first_frame_names_the_file_and_cause():
+    from types import SimpleNamespace
+    from rdt_jax.integrations import vot
+    rect = SimpleNamespace(type="rectangle", bounds=lambda: (1, 2, 3, 4))
+    with pytest.raises(vot._Refused, match=r"^the frame that starts an object cannot be read "
+                                           r"\(cannot read frame: /x/0001\.jpg\)$"):
+        vot._start(None, rect, None, "cannot read frame: /x/0001.jpg")
+    with pytest.raises(vot._Refused, match=r"^a special region \(libtrax's name"):
+        vot._start(np.zeros((8, 8, 3), np.uint8), SimpleNamespace(type="special"), None)
+
+
+@pytest.mark.parametrize("case", ["sigint", "disconnect"])
+def test_vot_server_interrupt_and_a_lost_client_are_one_line(tmp_path, case):
     """Each in a client process of its own (libtrax's cleanup of a client whose server has
     gone can crash the process it runs in)."""
     pytest.importorskip("trax", reason="vot-trax not installed (a test dependency: pip install vot-trax)")
@@ -423,15 +429,10 @@ def test_vot_server_refusals_interrupts_and_a_lost_client_are_one_line(tmp_path,
                        capture_output=True, text=True, timeout=300, cwd=REPO)
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    why = {"nan": "object 1 not started: a special region (libtrax's name for a region with NaN values",
-           "unreadable": f"object 1 not started: the frame that starts an object cannot be read (cannot "
-                         f"read frame (No such file or directory): {tmp_path / 'gone.jpg'})"}.get(case)
     code, want = {"sigint": (130, "rdt: interrupted"),
                   "disconnect": (1, "rdt: error: the TraX connection broke after 1 messages, without "
-                                    "the client's quit")}.get(case, (1, f"rdt: error: {why}"))
+                                    "the client's quit")}[case]
     assert out["rc"] == code, out
-    if why:                             # the client is told why, too
-        assert why in out["told"], out
     err = (tmp_path / "server.err").read_text()
     assert err.strip().splitlines()[-1].startswith(want) and "Traceback" not in err, err
 

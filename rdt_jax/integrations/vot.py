@@ -105,6 +105,27 @@ def _refusal(region, box) -> str:
     return f"an empty {region.type} region"
 
 
+class _Refused(Exception):
+    """An object that cannot be started; the message says why."""
+
+
+def _start(frame, region, params, why_no_frame: str = ""):
+    """A tracker started on ``region`` in ``frame`` (None: unreadable, ``why_no_frame``
+    saying why), or ``_Refused``."""
+    from rdt_jax.errors import InputError
+    b = region_to_box(region)
+    if frame is None:
+        raise _Refused(f"the frame that starts an object cannot be read ({why_no_frame})")
+    if b is None or not np.all(np.isfinite(b)):
+        raise _Refused(_refusal(region, b))
+    trk = _make_tracker(params)
+    try:
+        trk.init(frame, b)
+    except InputError as e:
+        raise _Refused(str(e)) from None
+    return trk, b
+
+
 def serve(log=False) -> int:
     """Run the TraX loop until the client quits. Returns the process exit code.
     ``log``: trax's ``Server`` argument (True: its stdout, which is the channel; see
@@ -114,7 +135,6 @@ def serve(log=False) -> int:
     from trax.region import Rectangle
 
     from rdt_jax import datasets
-    from rdt_jax.errors import InputError
 
     trackers: List = []
     boxes: List[Box] = []
@@ -124,23 +144,6 @@ def serve(log=False) -> int:
     # starts; every object starts from these parameters
     first_params = _make_tracker().params
     heard = []          # requests received: none means no client is on stdin/stdout
-
-    class _Refused(Exception):
-        pass
-
-    def start(frame, region, params, why_no_frame=""):
-        """A tracker started on ``region`` in ``frame``, or ``_Refused`` saying why."""
-        b = region_to_box(region)
-        if frame is None:
-            raise _Refused(f"the frame that starts an object cannot be read ({why_no_frame})")
-        if b is None or not np.all(np.isfinite(b)):
-            raise _Refused(_refusal(region, b))
-        trk = _make_tracker(params)
-        try:
-            trk.init(frame, b)
-        except InputError as e:
-            raise _Refused(str(e)) from None
-        return trk, b
 
     def reply(server):
         out = []
@@ -182,7 +185,7 @@ def serve(log=False) -> int:
                         conf[k] = float(trk.info.peaks[int(trk.info.chosen)])
             try:                        # the objects this message starts (all, or new ones)
                 for region, _props in req.objects or []:
-                    trk, b = start(frame, region, params, why_no_frame)
+                    trk, b = _start(frame, region, params, why_no_frame)
                     params = trk.params
                     trackers.append(trk)
                     boxes.append(b)
@@ -234,6 +237,13 @@ def _exit_on_sigint() -> None:
     signal.signal(signal.SIGINT, stop)
 
 
+def _is_devnull(f) -> bool:
+    try:
+        return os.path.samefile(f"/proc/self/fd/{f.fileno()}", os.devnull)
+    except (OSError, ValueError):
+        return False
+
+
 NO_CLIENT = ("rdt: error: no TraX client on stdin/stdout: this server is started by a TraX "
              "client such as the VOT toolkit (integrations/vot/trackers.ini), not by hand")
 
@@ -241,7 +251,14 @@ NO_CLIENT = ("rdt: error: no TraX client on stdin/stdout: this server is started
 def main(argv=None) -> int:
     import warnings
     from rdt_jax.errors import InputError
-    by_hand = sys.stdin is None or sys.stdin.isatty()   # a terminal: it would wait forever
+    try:
+        _import_trax()
+    except ImportError as e:
+        print(f"rdt: error: {e}", file=sys.stderr)
+        return 2
+    # no client: a terminal (libtrax would wait for one forever) or /dev/null (said at once,
+    # before JAX is imported to load the settings)
+    by_hand = sys.stdin is None or sys.stdin.isatty() or _is_devnull(sys.stdin)
     if by_hand and not any(os.environ.get(k) for k in ("TRAX_SOCKET", "TRAX_IN", "TRAX_OUT")):
         print(NO_CLIENT, file=sys.stderr)
         return 2
