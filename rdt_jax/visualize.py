@@ -68,8 +68,10 @@ def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, 
     strip = np.concatenate(tiles, axis=1)
     if label:
         bar = np.zeros((22, strip.shape[1], 3), np.uint8)
-        cv2.putText(bar, label + "  (red: tracker, green: ground truth)", (4, 15),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
+        drawn = gt is not None and np.isfinite(np.asarray(gt, np.float64)[idx]).any()
+        text = label + ("  (red: tracker, green: ground truth)" if drawn else "  (red: tracker)")
+        cv2.putText(bar, text, (4, 15), cv2.FONT_HERSHEY_SIMPLEX,
+                    fit_text(text, strip.shape[1] - 8, 0.45, 1), (255, 255, 255), 1)
         strip = np.concatenate([bar, strip], axis=0)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), strip):

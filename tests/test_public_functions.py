@@ -896,6 +896,25 @@ def test_write_strip(tmp_path):
     assert (inside == visualize.PRED).all(-1).mean() < 0.05           # a line, not a blob
 
 
+def test_write_strip_legend_names_green_only_where_ground_truth_is_drawn(tmp_path, monkeypatch):
+    said = []
+    real = cv2.putText
+    scales = []
+    monkeypatch.setattr(cv2, "putText", lambda img, text, *a, **k: (said.append(text), scales.append(a[2]),
+                                                                   real(img, text, *a, **k))[2])
+    boxes = np.tile([30.0, 20.0, 15.0, 15.0], (5, 1))
+    for gt, want in [(np.tile([55.0, 35.0, 15.0, 15.0], (5, 1)), "x  (red: tracker, green: ground truth)"),
+                     (np.full((5, 4), np.nan), "x  (red: tracker)"), (None, "x  (red: tracker)")]:
+        said.clear()
+        visualize.write_strip(_ColourSeq(5), boxes, tmp_path / "s.png", gt=gt, n=2, height=30, label="x")
+        assert said[-1] == want, said
+    long = "a label far wider than a strip of two small tiles " * 3     # shrunk to fit, not cut
+    visualize.write_strip(_ColourSeq(5), boxes, tmp_path / "s.png", n=2, height=30, label=long)
+    assert said[-1].startswith(long) and scales[-1] < 0.45
+    assert cv2.getTextSize(said[-1], cv2.FONT_HERSHEY_SIMPLEX, scales[-1], 1)[0][0] <= 2 * 40 - 8 or \
+        scales[-1] == 0.25                                               # the smallest it goes
+
+
 def test_fit_text_shrinks_a_caption_to_the_frame():
     text = "matcher=nanotrack variant=single (nanotrack pretrained weights)"
     width = lambda s: cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, s, 1)[0][0]
