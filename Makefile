@@ -47,8 +47,9 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(RDT) demo $(if $(SEQ),--seq "$(SEQ)") --output-dir $(OUT)/demo
 
-## make eval [VARIANT=ml MATCHER=ncc JOBS=2 NAME=n DATA=dir]: one-pass evaluation on DATA
-## (default ../shared/data/sequences)
+## make eval [VARIANT=v MATCHER=m JOBS=n NAME=n DATA=dir]: one-pass evaluation on DATA
+## (default ../shared/data/sequences) with rdt's defaults (the best shipped matcher and its
+## variant; 1 job), e.g. VARIANT=ml MATCHER=ncc JOBS=2
 ## -> outputs/eval/NAME (default: the variant; JOBS: worker processes)
 VARIANT ?=
 MATCHER ?=
@@ -57,12 +58,17 @@ NAME ?=
 eval: $(STAMP)
 	$(RDT) eval $(DATA) --output-dir $(OUT)/eval $(if $(VARIANT),--variant $(VARIANT)) $(if $(MATCHER),--matcher $(MATCHER)) $(if $(JOBS),--jobs $(JOBS)) $(if $(NAME),--name $(NAME))
 
+# --data for the scripts, where DATA is given (their own default is the same folder)
+DATA_ARG = $(if $(filter command line environment,$(origin DATA)),--data "$(DATA)")
+
 ## make convert-nanotrack: regenerate rdt_jax/weights/nanotrack_v2.npz from the ONNX files
 convert-nanotrack: $(STAMP)
 	$(PY) experiments/convert_nanotrack.py
 
 ## make clean: remove the outputs (OUT=outputs) and the test logs; runs/ and reports/ are kept
 clean:
+	@case "$(OUT)" in ""|.|./|/|..|../|docs*|rdt_jax*|experiments*|tests*|integrations*|.git*|runs|reports) \
+	  echo "make clean: OUT=$(OUT) holds the sources or results, not outputs: refused"; exit 2;; esac
 	rm -rf $(OUT) .pytest_cache .test-exact.log
 
 ## make train-policy [MATCHER=ncc POLICY_CONFIG=experiments/configs/policy.py POLICY_ARGS="key=value ..."
@@ -84,35 +90,41 @@ smoke: $(STAMP)
 	$(PY) experiments/train_matching.py --config=experiments/configs/matching_smoke.py --workdir=runs/smoke-matching
 	$(PY) experiments/train_policy.py --config experiments/configs/policy_smoke.py --workdir runs/smoke-policy --data "$(SMOKE_DATA)"
 
-## make policy-bank [MATCHER=xcorr_nano ROLLOUTS=20 BANK_ARGS="key=value ..." FIT_ARGS="--steps 3000 ..."]:
+## make policy-bank [MATCHER=xcorr_nano ROLLOUTS=20 BANK_ARGS="key=value ..." FIT_ARGS="--steps 3000 ..." DATA=root]:
 ## collect an offline state bank by rollouts on the training sequences (resumable: rerun to
-## add chunks), then fit a policy to it -> runs/bank-M/policy_M.npz (rdt_jax/policy_bank.py)
+## add chunks), then fit a policy to it -> runs/bank-M/policy_M.npz (rdt_jax/policy_bank.py);
+## BANK_ARGS go after the recipe's policy_extra=3 policy_softmax=True (a key given again wins)
 ROLLOUTS ?= 20
-BANK_ARGS ?= policy_extra=3 policy_softmax=True
+BANK_RECIPE := policy_extra=3 policy_softmax=True
+BANK_ARGS ?=
 FIT_ARGS ?=
 BMATCHER ?= $(or $(MATCHER),xcorr_nano)
 .PHONY: policy-bank train-policy internal-comparison ablation-interval
 policy-bank: $(STAMP)
-	$(PY) experiments/policy_bank.py collect --workdir runs/bank-$(BMATCHER) --rollouts $(ROLLOUTS) matcher=$(BMATCHER) $(BANK_ARGS)
-	$(PY) experiments/policy_bank.py fit --bank runs/bank-$(BMATCHER) --out runs/bank-$(BMATCHER)/policy_$(BMATCHER).npz matcher=$(BMATCHER) $(BANK_ARGS) $(FIT_ARGS)
+	$(PY) experiments/policy_bank.py collect --workdir runs/bank-$(BMATCHER) --rollouts $(ROLLOUTS) $(DATA_ARG) matcher=$(BMATCHER) $(BANK_RECIPE) $(BANK_ARGS)
+	$(PY) experiments/policy_bank.py fit --bank runs/bank-$(BMATCHER) --out runs/bank-$(BMATCHER)/policy_$(BMATCHER).npz matcher=$(BMATCHER) $(BANK_RECIPE) $(BANK_ARGS) $(FIT_ARGS)
 
-## make internal-comparison [MATCHER=ncc] [POLICY=file.npz] [SEQUENCES="Couple Girl"] [DATA=root]:
+## make internal-comparison [MATCHER=ncc] [POLICY=file.npz] [SEQUENCES="Couple Girl"] [DATA=root] [TAG=t]:
 ## rdt / ml / rand / single / oracle on validation (rdt uses the shipped policy of the matcher
-## unless POLICY is given; SEQUENCES: a few of them, for a first look)
+## unless POLICY is given; SEQUENCES: a few of them, for a first look) -> reports/internal_M[_TAG];
+## a run with SEQUENCES or POLICY and no TAG is tagged "first-look" / "policy", so that it does
+## not replace the full run's report
 POLICY ?=
 SEQUENCES ?=
-COMPARE_ARGS = $(if $(POLICY),--policy-weights $(POLICY)) $(if $(SEQUENCES),--sequences $(SEQUENCES)) \
-  $(if $(filter command line environment,$(origin DATA)),--data "$(DATA)")
+TAG ?=
+COMPARE_ARGS = $(if $(POLICY),--policy-weights $(POLICY)) $(if $(SEQUENCES),--sequences $(SEQUENCES)) $(DATA_ARG)
+CTAG = $(or $(TAG),$(if $(SEQUENCES),first-look,$(if $(POLICY),policy)))
 internal-comparison: $(STAMP)
-	$(PY) experiments/internal_comparison.py --matcher $(PMATCHER) $(COMPARE_ARGS)
+	$(PY) experiments/internal_comparison.py --matcher $(PMATCHER) $(COMPARE_ARGS) $(if $(CTAG),--tag $(CTAG))
 
 ## make ablation-interval [MATCHER=ncc] [POLICY=file.npz] [SEQUENCES=...] [DATA=root]: the
 ## paper's Table 4 (K = 20, 50, 100, 300)
 ablation-interval: $(STAMP)
-	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag K$$k $(COMPARE_ARGS) || exit 1; done
+	for k in 20 50 100 300; do $(PY) experiments/internal_comparison.py --matcher $(PMATCHER) --variants rdt ml --interval $$k --tag $(if $(CTAG),$(CTAG)_)K$$k $(COMPARE_ARGS) || exit 1; done
 
 ## make policy-seeds [MATCHER=xcorr_nano SEEDS="0 1 2 3 4" EPISODES=80 SEED_ARGS="key=value ..." SEED_TAG=T]:
-## the shipped policies' recipe once per seed (runs/policy-M[-T]-seedS; resumable: rerun to go
+## the shipped policies' recipe (lr=0.003 policy_extra=3 reward=iou policy_softmax=True
+## iou_steps=8; SEED_ARGS go after it, and a key given again wins) once per seed (runs/policy-M[-T]-seedS; resumable: rerun to go
 ## on), the seeds' policies stacked into one ensemble (runs/policy-M[-T]-ensemble.npz), then
 ## `rdt` on validation for every seed and for the ensemble (reports/internal_M_[T_]seedS, _ensemble);
 ## SEED_TAG names a variant of the recipe (its own runs and reports); SEED_EVAL: options of
@@ -120,7 +132,8 @@ ablation-interval: $(STAMP)
 ## give it with a SEED_TAG, or its reports replace the recipe's)
 SEEDS     ?= 0 1 2 3 4
 EPISODES  ?= 80
-SEED_ARGS ?= lr=0.003 policy_extra=3 reward=iou policy_softmax=True iou_steps=8
+SEED_RECIPE := lr=0.003 policy_extra=3 reward=iou policy_softmax=True iou_steps=8
+SEED_ARGS ?=
 SEED_TAG  ?=
 SEED_EVAL ?=
 SMATCHER  ?= $(or $(MATCHER),xcorr_nano)
@@ -128,7 +141,7 @@ SRUN      := runs/policy-$(SMATCHER)$(if $(SEED_TAG),-$(SEED_TAG))
 STAG      := $(if $(SEED_TAG),$(SEED_TAG)_)
 .PHONY: policy-seeds
 policy-seeds: $(STAMP)
-	for s in $(SEEDS); do $(PY) experiments/train_policy.py --workdir $(SRUN)-seed$$s matcher=$(SMATCHER) $(SEED_ARGS) episodes=$(EPISODES) seed=$$s || exit 1; done
+	for s in $(SEEDS); do $(PY) experiments/train_policy.py --workdir $(SRUN)-seed$$s matcher=$(SMATCHER) $(SEED_RECIPE) $(SEED_ARGS) episodes=$(EPISODES) seed=$$s || exit 1; done
 	$(PY) experiments/average_policy.py --ensemble --out $(SRUN)-ensemble.npz $(foreach s,$(SEEDS),$(SRUN)-seed$(s)/policy_$(SMATCHER).npz)
 	for s in $(SEEDS); do $(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-seed$$s/policy_$(SMATCHER).npz --tag $(STAG)seed$$s $(SEED_EVAL) || exit 1; done
 	$(PY) experiments/internal_comparison.py --matcher $(SMATCHER) --variants rdt --policy-weights $(SRUN)-ensemble.npz --tag $(STAG)ensemble $(SEED_EVAL)
@@ -191,8 +204,8 @@ peers-venv: $(PEERS_STAMP)
 peers: $(PEERS_STAMP)
 	$(PEERS_VENV)/bin/python experiments/peers.py --peers $(PEERS) --sequences $(PEERS_SEQ) --data $(DATA)
 
-## make bench [OURS='nanotrack-single ncc-ml'] [PEERS='csrt nanotrack'] [PROTOCOLS='ope tre sre']
-##            [BENCH_SEQ=VALIDATION|ALL|ATTRIBUTED|names] [FORCE=1]: OTB protocols, cached in
+## make bench [OURS=nanotrack-single] [PEERS='csrt nanotrack'] [PROTOCOLS='ope tre sre']
+##            [BENCH_SEQ=VALIDATION|ALL|ATTRIBUTED|names] [DATA=root] [FORCE=1]: OTB protocols, cached in
 ## results/bench/<tracker>/<protocol>/<sequence>.npz (a rerun computes only what is missing)
 OURS      ?= nanotrack-single
 # peers only when PEERS is given (make peers has its own default list)
@@ -201,10 +214,10 @@ PROTOCOLS ?= ope tre sre
 BENCH_SEQ ?= VALIDATION
 .PHONY: bench report
 bench: $(STAMP)
-	$(if $(OURS),$(PY) experiments/bench.py --ours $(OURS) --protocols $(PROTOCOLS) --sequences $(BENCH_SEQ) $(if $(FORCE),--force),)
-	$(if $(PEERS_B),$(MAKE) peers-venv && $(PEERS_VENV)/bin/python experiments/bench.py --peers $(PEERS_B) --protocols $(PROTOCOLS) --sequences $(BENCH_SEQ) $(if $(FORCE),--force),)
+	$(if $(OURS),$(PY) experiments/bench.py --ours $(OURS) --protocols $(PROTOCOLS) --sequences $(BENCH_SEQ) $(DATA_ARG) $(if $(FORCE),--force),)
+	$(if $(PEERS_B),$(MAKE) peers-venv && $(PEERS_VENV)/bin/python experiments/bench.py --peers $(PEERS_B) --protocols $(PROTOCOLS) --sequences $(BENCH_SEQ) $(DATA_ARG) $(if $(FORCE),--force),)
 
-## make report [EXTERNAL=dir-of-OTB-result-folders]: runs what the cache lacks, then writes
+## make report [EXTERNAL=dir-of-OTB-result-folders] [DATA=root]: runs what the cache lacks, then writes
 ## reports/REPORT.md with its figures. OPE for every tracker below; TRE and SRE for the
 ## *_DEEP ones (the others cost about an hour each on 2 CPU cores); per-attribute OPE on
 ## the sequences of ../shared/data/otb_attributes.csv for trackers not trained on them.
@@ -217,13 +230,14 @@ REPORT_PEERS_DEEP ?= nanotrack csrt kcf mosse medianflow
 EXTERNAL          ?=
 # a bench step that skips a run (one error line, exit 2) still lets the report be written: it marks what is missing
 report: $(STAMP) $(PEERS_STAMP)
-	-$(PY) experiments/bench.py --ours $(REPORT_OURS) --protocols ope --sequences $(REPORT_SEQ)
-	-$(PY) experiments/bench.py --ours $(REPORT_OURS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
-	-$(PY) experiments/bench.py --ours $(REPORT_OURS_ATTR) --protocols ope --sequences ATTRIBUTED
-	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences $(REPORT_SEQ)
-	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ)
-	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences ATTRIBUTED
-	$(PY) experiments/report.py --sequences $(REPORT_SEQ) --protocols ope tre sre \
+	@$(if $(EXTERNAL),test -d "$(EXTERNAL)" || { echo "make report: EXTERNAL=$(EXTERNAL) is not a folder"; exit 2; })
+	-$(PY) experiments/bench.py --ours $(REPORT_OURS) --protocols ope --sequences $(REPORT_SEQ) $(DATA_ARG)
+	-$(PY) experiments/bench.py --ours $(REPORT_OURS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ) $(DATA_ARG)
+	-$(PY) experiments/bench.py --ours $(REPORT_OURS_ATTR) --protocols ope --sequences ATTRIBUTED $(DATA_ARG)
+	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences $(REPORT_SEQ) $(DATA_ARG)
+	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS_DEEP) --protocols tre sre --sequences $(REPORT_SEQ) $(DATA_ARG)
+	-$(PEERS_VENV)/bin/python experiments/bench.py --peers $(REPORT_PEERS) --protocols ope --sequences ATTRIBUTED $(DATA_ARG)
+	$(PY) experiments/report.py --sequences $(REPORT_SEQ) --protocols ope tre sre $(DATA_ARG) \
 	  --trackers $(addprefix rdt-,$(REPORT_OURS)) $(addprefix cv2-,$(REPORT_PEERS)) \
 	  --attr-trackers $(addprefix rdt-,$(REPORT_OURS_ATTR)) $(addprefix cv2-,$(REPORT_PEERS)) \
 	  $(if $(EXTERNAL),--external $(EXTERNAL)) --out reports \

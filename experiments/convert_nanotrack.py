@@ -33,6 +33,7 @@ from rdt_jax.matchers import nanotrack as nt  # noqa: E402
 
 DEFAULT_ONNX = ROOT / ".." / "shared" / "peers" / "nanotrackv2"
 DEFAULT_OUT = ROOT / "rdt_jax" / "weights" / nt.WEIGHTS_FILE
+ONNX_FILES = ("backbone.onnx", "head.onnx")
 ACT_OPS = {"Relu": "relu", "HardSwish": "hswish"}
 
 
@@ -320,6 +321,10 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--check", action="store_true", help="compare with onnxruntime")
     a = ap.parse_args(argv)
+    missing = [f for f in ONNX_FILES if not (a.onnx_dir / f).is_file()]
+    if missing:
+        print(f"error: {a.onnx_dir} lacks {', '.join(missing)} (NanoTrack v2's ONNX files)", file=sys.stderr)
+        return 2
     flat, cfg = convert(a.onnx_dir)
     write_npz(flat, cfg, a.out)
     n = sum(v.size for v in flat.values())
@@ -329,4 +334,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -10,6 +10,7 @@ second one stops at once, from the last step); a bad setting is one ``error:`` l
 ``--ship`` copies the best-validation weights into ``rdt_jax/weights/`` if they beat NCC.
 """
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -117,6 +118,13 @@ def _run() -> None:
             print(f"error: bad --config file: {type(e).__name__}: {first}".rstrip(": "), file=sys.stderr)
         sys.exit(2)
     sys.argv[1:] = ["--help" if a == "-h" else a for a in sys.argv[1:]]   # as every other script
+    argv = sys.argv[1:]
+    given = [a.split("=", 1)[1] for a in argv if a.startswith("--config=")] + \
+        [argv[k + 1] for k, a in enumerate(argv[:-1]) if a == "--config"]
+    for path in given:          # config_flags' own message names no file ("config_config")
+        if not os.path.isfile(path.split(":", 1)[0]):
+            print(f"error: no config file {path.split(':', 1)[0]}", file=sys.stderr)
+            sys.exit(2)
     try:
         app.run(go, flags_parser=parse)
     except SystemExit as e:     # absl exits 1 after the help it was asked for

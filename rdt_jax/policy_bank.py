@@ -18,6 +18,7 @@ wanted, where online training takes a handful of steps per expensive rollout.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 from pathlib import Path
@@ -132,7 +133,11 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     from rdt_jax.train_policy import (bucket, host_rng, init_policy_params, load_canvases,
                                       matcher_params, policy_net, sample_batch, tracker_config)
 
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise InputError(f"rollouts must be a whole number >= 1 of chunks, got {rollouts!r}")
+    m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)   # a bad matcher: before any file
     work = Path(workdir)
+    fresh = not work.exists()
     work.mkdir(parents=True, exist_ok=True)
     have = {f.name for f in work.glob(CHUNKS)}
     todo = [i for i in range(rollouts) if f"bank_{i:05d}.npz" not in have]
@@ -147,7 +152,14 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
     meta.write_text(json.dumps(info, indent=2))
     if not todo:
         return {"chunks": len(have), "new_decisions": 0}
-    m = matcher_for(cfg.matcher, cfg.get("matcher_weights") or None)
+    try:
+        seqs = load_canvases(cfg, data_root, progress)
+    except Exception:
+        if fresh and not any(work.glob(CHUNKS)):     # a data error before any chunk: no folder left
+            meta.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                work.rmdir()
+        raise
     tcfg = tracker_config(cfg)
     net = policy_net(cfg)
     pp = init_policy_params(behaviour, net) if behaviour else None
@@ -155,7 +167,6 @@ def collect(cfg, workdir: str, data_root: str, rollouts: int, behaviour: Optiona
         pp = policy.init_policy(jax.random.PRNGKey(cfg.seed), net)
     mparams = jax.tree_util.tree_map(jnp.asarray, matcher_params(m, cfg.get("matcher_weights") or None))
     params = tracker.Params(mparams, pp)
-    seqs = load_canvases(cfg, data_root, progress)
     gts = {c.name: jnp.asarray(c.gt) for c in seqs}
     n_dec = 0
     with tqdm(total=rollouts, initial=done, desc=f"bank/{m.name}", unit="rollout",

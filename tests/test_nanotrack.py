@@ -261,3 +261,12 @@ def test_mismatched_file_names_it(tmp_path):
     np.savez(short, **arrays)
     with pytest.raises(nt.WeightsFileError, match="short.npz"):
         nt.load_nanotrack_params(short)
+
+
+def test_convert_script_names_missing_onnx_files(tmp_path, capsys):
+    from conftest import load_module
+    conv = load_module(Path(__file__).resolve().parents[1] / "experiments" / "convert_nanotrack.py")
+    (tmp_path / "head.onnx").write_bytes(b"")
+    assert conv.main([str(tmp_path), "--out", str(tmp_path / "w.npz")]) == 2
+    assert capsys.readouterr().err == f"error: {tmp_path} lacks backbone.onnx (NanoTrack v2's ONNX files)\n"
+    assert not (tmp_path / "w.npz").exists()

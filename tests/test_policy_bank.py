@@ -107,6 +107,21 @@ def test_fit_learns_what_the_peak_gets_wrong():
         policy_bank.fit(b, net, 1, holdout=["tr", "ho"], progress=False)
 
 
+def test_collect_refuses_bad_settings_before_writing_anything(tmp_path):
+    cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), [])
+    for n in (0, -1, 1.5):
+        with pytest.raises(InputError, match="rollouts must be a whole number >= 1"):
+            policy_bank.collect(cfg, str(tmp_path / "b0"), str(tmp_path), n, progress=False)
+    cfg.matcher = "bogus"
+    with pytest.raises(InputError, match="bogus"):
+        policy_bank.collect(cfg, str(tmp_path / "b1"), str(tmp_path), 1, progress=False)
+    cfg.matcher = "ncc"                             # no sequences there: no folder left behind
+    from rdt_jax.datasets import DatasetError
+    with pytest.raises(DatasetError, match="sequence path does not exist"):
+        policy_bank.collect(cfg, str(tmp_path / "b2"), str(tmp_path / "nodata"), 1, progress=False)
+    assert not any((tmp_path / d).exists() for d in ("b0", "b1", "b2"))
+
+
 def test_collect_resumes_and_fit_cli_writes_weights(tmp_path, monkeypatch, capsys):
     data = synthetic_sequences(tmp_path / "data")
     cfg = load_config(str(ROOT / "experiments/configs/policy_smoke.py"), ["policy_softmax=True"])

@@ -719,6 +719,9 @@ def test_script_help_exits_0(tmp_path):
                            capture_output=True, text=True, timeout=120, cwd=tmp_path)
         assert r.returncode == 0 and "--workdir" in r.stdout and not r.stderr, (flag, r.stderr[-500:])
     assert not list(tmp_path.iterdir())
+    r = subprocess.run([sys.executable, str(REPO / "experiments/train_matching.py"),
+                        f"--config={tmp_path / 'none.py'}"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr == f"error: no config file {tmp_path / 'none.py'}\n", r.stderr
 
 
 @pytest.mark.parametrize("matcher, kwargs, msg", [
