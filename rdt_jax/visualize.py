@@ -54,21 +54,28 @@ def fit_text(text: str, width: int, size: float, thickness: int, smallest: float
 
 def write_strip(seq, boxes, path: Path, gt=None, n: int = 6, height: int = 180, label: str = "") -> Path:
     """A row of ``n`` evenly spaced annotated frames (fewer for a shorter sequence, each
-    frame once), each ``height`` pixels high, drawn at that size."""
+    frame once; an unreadable one is left out), each ``height`` pixels high, drawn at that
+    size."""
     m = min(len(boxes), len(seq), len(gt) if gt is not None else len(boxes))
     if m < 1:
         raise ValueError("write_strip: no frame with a box to draw")
     idx = np.unique(np.linspace(0, m - 1, min(n, m)).round().astype(int))
-    tiles = []
+    tiles, drawn_idx = [], []
     for i in idx:
-        f = seq.frame(int(i))
+        try:
+            f = seq.frame(int(i))
+        except Exception:   # noqa: BLE001 - an unreadable frame is left out, as in write_video
+            continue
+        drawn_idx.append(i)
         tile = draw(f, boxes[i], gt[i] if gt is not None else None, f"#{i + 1}",
                     scale=height / f.shape[0])
         tiles.append(cv2.resize(tile, (tile.shape[1], height)) if tile.shape[0] != height else tile)
+    if not tiles:
+        raise OSError(f"cannot write the image {path}: none of the frames it shows can be read")
     strip = np.concatenate(tiles, axis=1)
     if label:
         bar = np.zeros((22, strip.shape[1], 3), np.uint8)
-        drawn = gt is not None and np.isfinite(np.asarray(gt, np.float64)[idx]).any()
+        drawn = gt is not None and np.isfinite(np.asarray(gt, np.float64)[drawn_idx]).any()
         text = label + ("  (red: tracker, green: ground truth)" if drawn else "  (red: tracker)")
         cv2.putText(bar, text, (4, 15), cv2.FONT_HERSHEY_SIMPLEX,
                     fit_text(text, strip.shape[1] - 8, 0.45, 1), (255, 255, 255), 1)

@@ -896,6 +896,26 @@ def test_write_strip(tmp_path):
     assert (inside == visualize.PRED).all(-1).mean() < 0.05           # a line, not a blob
 
 
+def test_write_strip_leaves_an_unreadable_frame_out(tmp_path):
+    """The demo tracked past a corrupt frame, then failed on it while drawing the strip."""
+    from rdt_jax.datasets import FrameError
+
+    class Broken(_ColourSeq):
+        def frame(self, i):
+            if i == 2:
+                raise FrameError(f"f{i}.jpg", "cannot decode image")
+            return super().frame(i)
+    boxes = np.tile([30.0, 20.0, 15.0, 15.0], (5, 1))
+    p = visualize.write_strip(Broken(5), boxes, tmp_path / "s.png", n=3, height=60)
+    assert cv2.imread(str(p)).shape == (60, 2 * 80, 3)          # frames 0 and 4; 2 left out
+
+    class Dead(_ColourSeq):
+        def frame(self, i):
+            raise FrameError(f"f{i}.jpg", "cannot decode image")
+    with pytest.raises(OSError, match="none of the frames it shows can be read"):
+        visualize.write_strip(Dead(5), boxes, tmp_path / "d.png", n=3, height=60)
+
+
 def test_write_strip_legend_names_green_only_where_ground_truth_is_drawn(tmp_path, monkeypatch):
     said = []
     real = cv2.putText
