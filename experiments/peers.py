@@ -216,6 +216,11 @@ def main(argv=None) -> int:
     ap.add_argument("--tag", default=None, help="summary_<tag>.json (default: by sequence set)")
     ap.add_argument("--force", action="store_true", help="recompute cached boxes")
     a = ap.parse_args(argv)
+    unknown = [k for k in a.peers if k.lower() not in KINDS]
+    if unknown:                     # a typo: said before any sequence is loaded
+        print(f"error: unknown peer(s) {', '.join(unknown)}; choose from {', '.join(KINDS)}",
+              file=sys.stderr)
+        return 2
     names = resolve_sequences(a.sequences)
     paths = [Path(a.data) / s for s in names]
     missing = [str(p) for p in paths if not p.is_dir()]
@@ -230,7 +235,7 @@ def main(argv=None) -> int:
     res, skipped = {}, {}
     for k in a.peers:
         k = k.lower()
-        ok, why = available(k) if k in KINDS else (False, f"{k}: unknown peer; choose from {', '.join(KINDS)}")
+        ok, why = available(k)
         if not ok:
             print(f"skipping {why}", flush=True)
             skipped[k] = why
@@ -241,7 +246,7 @@ def main(argv=None) -> int:
     lines = [f"| peer | AUC | P@20 | fps | sequences |", "|---|---|---|---|---|"]
     lines += [f"| {k} | {r['auc']:.3f} | {r['precision20']:.3f} | {r['fps']:.1f} | {len(r['sequences'])} |"
               for k, r in res.items()]
-    lines += [f"| {k} | skipped: not in this cv2 | | | |" for k in skipped]
+    lines += [f"| {k} | skipped: {why} | | | |" for k, why in skipped.items()]
     print("\n" + "\n".join(lines))
     if res:
         print("\nper-sequence AUC\n| sequence | " + " | ".join(res) + " |\n|---|" + "---|" * len(res))

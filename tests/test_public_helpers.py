@@ -727,3 +727,11 @@ def test_run_sequence_names_the_frame_of_a_size_change_and_leaves_its_time_out()
         r = evaluation.run_sequence(Sized(), Seq())
     assert len(rec) == 1
     assert len(r.times) == 4 and r.times.max() < 0.04          # 5 updates, the resized one out
+
+
+def test_peers_script_refuses_an_unknown_peer_before_loading_anything(tmp_path, capsys):
+    from conftest import load_module
+    peers = load_module(Path(__file__).resolve().parents[1] / "experiments" / "peers.py")
+    assert peers.main(["--peers", "csrt", "bogus", "--data", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: unknown peer(s) bogus; choose from csrt, kcf") and err.count("\n") == 1
