@@ -21,7 +21,7 @@ if str(ROOT) not in sys.path:
 from absl import app, flags  # noqa: E402
 from ml_collections import config_flags  # noqa: E402
 
-from experiments.common import one_line_errors  # noqa: E402
+from experiments.common import heavy_imports, one_line_errors  # noqa: E402
 
 config_flags.DEFINE_config_file(
     "config", str(ROOT / "experiments/configs/matching.py"), "training config (ConfigDict file)")
@@ -62,10 +62,8 @@ def main(argv):
     from absl import logging
     logging.set_verbosity(logging.WARNING)     # orbax's per-checkpoint INFO lines
     cfg = FLAGS.config
-    from rdt_jax import interrupts
-    with interrupts.deferred():     # a Ctrl-C during JAX's import is not lost in its gc hook
+    with heavy_imports():           # a Ctrl-C during JAX's import: "interrupted", exit 130
         from rdt_jax import train_matching
-        interrupts.check()          # ... but acted on here: "interrupted", exit 130
     from rdt_jax.errors import InputError
     missing = [k for k in ("matcher", "learning_rate", "batch_size", "num_steps") if k not in cfg]
     if missing:
@@ -121,9 +119,9 @@ def _run() -> None:
     argv = sys.argv[1:]
     given = [a.split("=", 1)[1] for a in argv if a.startswith("--config=")] + \
         [argv[k + 1] for k, a in enumerate(argv[:-1]) if a == "--config"]
-    for path in given:          # config_flags' own message names no file ("config_config")
-        if not os.path.isfile(path.split(":", 1)[0]):
-            print(f"error: no config file {path.split(':', 1)[0]}", file=sys.stderr)
+    for path in (g.split(":", 1)[0] for g in given):   # FILE[:preset]
+        if not os.path.isfile(path):      # config_flags' own message names no file ("config_config")
+            print(f"error: no config file {path}", file=sys.stderr)
             sys.exit(2)
     try:
         app.run(go, flags_parser=parse)

@@ -8,7 +8,7 @@ import json
 import os
 import sys
 
-from common import DEFAULT_DATA, ROOT, load_config, one_line_errors  # noqa: E402
+from common import DEFAULT_DATA, ROOT, heavy_imports, load_config, one_line_errors  # noqa: E402
 
 
 @one_line_errors
@@ -20,10 +20,8 @@ def main():
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args()
     cfg = load_config(a.config, a.overrides, want=("lr", "episodes", "batch", "pool_size"))
-    from rdt_jax import interrupts
-    with interrupts.deferred():     # a Ctrl-C during JAX's import is not lost in its gc hook
+    with heavy_imports():           # a Ctrl-C during JAX's import: "interrupted", exit 130
         from rdt_jax import train_policy
-        interrupts.check()          # ... but acted on here: "interrupted", exit 130
     work = a.workdir or str(ROOT / "runs" / f"policy-{cfg.matcher}")
     show = sys.stderr.isatty() or os.environ.get("RDT_PROGRESS") == "1"   # a log gets no bar frames
     res = train_policy.train(cfg, work, a.data, progress=show)

@@ -137,19 +137,19 @@ def _make_tracker(args, worker: bool = False):
     return trk
 
 
-def _warn_other_tracker(outdir: Path, protocol: str, trk, key: str, default_name: bool) -> None:
+def _warn_other_tracker(this: Path, trk, key: str, default_name: bool) -> None:
     """Warn before ``rdt eval`` replaces the results of another tracker (another matcher,
     variant, setting, seed, weights or revision: another fingerprint) kept under the same
     ``--output-dir/--name``, naming what differs. Every protocol's summary of the other
     tracker goes (``summary_tre.json`` beside a new ``summary.json`` would describe another
-    tracker), and so do its boxes files."""
+    tracker), and so do its boxes files. ``this``: the summary this run writes."""
     def read(f):
         try:
             old = json.loads(f.read_text())
         except (OSError, ValueError):
             return None
         return old if isinstance(old, dict) and old.get("fingerprint") not in (None, key) else None
-    this = outdir / ("summary.json" if protocol == "ope" else f"summary_{protocol}.json")
+    outdir = this.parent
     files = [this] + [f for f in sorted(outdir.glob("summary*.json")) if f != this]
     stale = {f: old for f in files if (old := read(f)) is not None}
     if not stale:
@@ -560,7 +560,7 @@ def cmd_eval(args) -> int:
         raise CLIError(f"cannot write the summary {summary_file}: it is a folder")
     cache = benchmark.ResultCache(args.output_dir)     # OUTPUT_DIR/NAME/PROTOCOL/SEQ.npz
     key = trk.fingerprint()
-    _warn_other_tracker(outdir, protocol, trk, key, args.name is None)
+    _warn_other_tracker(summary_file, trk, key, args.name is None)
     seqs, results, n_cached = [], [], 0
     failed, where = {}, {}
     from rdt_jax.datasets import DatasetError
@@ -715,6 +715,7 @@ def cmd_eval(args) -> int:
 
     curves = lambda key: [float(v) for v in agg.get(key, [])] \
         if np.all(np.isfinite(agg.get(key, []))) else []
+    done = {s.name for s in seqs}
     summary = {
         "protocol": protocol,
         "auc": num(agg.get("auc", float("nan"))),
@@ -734,10 +735,9 @@ def cmd_eval(args) -> int:
         # an interrupted run's summary covers what finished: the rest is named, to rerun
         "interrupted": interrupted,
         "not_run": [n for n in map(datasets.sequence_name, paths)
-                    if n not in {s.name for s in seqs} and n not in failed] if interrupted else [],
+                    if n not in done and n not in failed] if interrupted else [],
     }
-    out_json = summary_file
-    evaluation.write_json(out_json, summary)
+    evaluation.write_json(summary_file, summary)
     wide = max([16, *map(len, summary["sequences"])])
     cell = lambda v, w, f: f"{'n/a':>{w}}" if v is None else f"{v:{w}.{f}f}"
     print(f"{'sequence':<{wide}} {'runs':>4} {'AUC':>6} {'P@20':>6} {'fps':>7}")
@@ -755,7 +755,7 @@ def cmd_eval(args) -> int:
     if n_cached:
         print(f"({n_cached} of {len(results)} sequences from the cache in {args.output_dir}; "
               "--force recomputes)")
-    print(f"-> {out_json}")
+    print(f"-> {summary_file}")
     if failed:
         print(f"rdt: error: {len(failed)} of {len(paths)} sequences failed and are not in the mean: "
               f"{', '.join(failed)}", file=sys.stderr)

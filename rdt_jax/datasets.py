@@ -285,7 +285,8 @@ def _list_images(d: Path, warn: bool = True) -> list[Path]:
     if len(frames) == len(files) or 2 * len(frames) <= len(files):   # no numbering most follow
         return files
     if warn:
-        strays = [p.name for p in files if p not in set(frames)]
+        kept = set(frames)
+        strays = [p.name for p in files if p not in kept]
         more = f" and {len(strays) - 3} more" if len(strays) > 3 else ""
         warnings.warn(f"{d}: {len(strays)} image(s) outside the frames' numbering left out: "
                       f"{', '.join(strays[:3])}{more}", DatasetWarning, stacklevel=3)

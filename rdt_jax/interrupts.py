@@ -42,8 +42,7 @@ def deferred():
     """Within the block, the first SIGINT is acted on at the next ``check``; the handler
     before it is restored on exit. In a thread other than the main one (where signal
     handlers cannot be set), or where SIGINT is ignored, it changes nothing."""
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):   # e.g. a shell's `cmd &`
+    if inert():
         yield
         return
     old = signal.signal(signal.SIGINT, _on_sigint)
@@ -57,7 +56,9 @@ def deferred():
             _requested.clear()
 
 
-def _inert() -> bool:
+def inert() -> bool:
+    """Whether SIGINT's handler is not this code's to set: off the main thread (where it
+    cannot be set), or SIGINT ignored (a shell's ``cmd &``: it stays ignored)."""
     return (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGINT) is signal.SIG_IGN)
 
@@ -66,7 +67,7 @@ def hold() -> None:
     """Defer SIGINT as ``deferred`` does, over a span that is not one block (a script's
     module-level imports, up to its ``main``), until ``release``. A second call while it
     holds, a thread other than the main one and an ignored SIGINT change nothing."""
-    if _held or _inert():
+    if _held or inert():
         return
     _held.append(signal.signal(signal.SIGINT, _on_sigint))
     _requested.clear()

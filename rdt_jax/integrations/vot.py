@@ -91,8 +91,7 @@ def _log_target(setting: Optional[str]):
     own ``log=True`` prints to stdout, into the protocol), a path -> that file, else off."""
     if not setting or setting == "0":
         return False
-    path = "/dev/stderr" if setting == "1" else setting
-    return os.path.abspath(path) if path != "/dev/stderr" else path
+    return "/dev/stderr" if setting == "1" else os.path.abspath(setting)
 
 
 def _refusal(region, box) -> str:
@@ -226,9 +225,9 @@ def _exit_on_sigint() -> None:
     not do: libtrax retries its read of the next message when a signal interrupts it, and
     one raised inside JAX's garbage-collection hook is lost, so the server hung on."""
     import signal
-    import threading
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
+
+    from rdt_jax import interrupts
+    if interrupts.inert():
         return
 
     def stop(signum, frame):
@@ -267,19 +266,12 @@ def main(argv=None) -> int:
     warnings.formatwarning = lambda message, *a, **k: f"rdt: warning: {message}\n"
     try:
         return serve(log=_log_target(os.environ.get("RDT_TRAX_LOG")))
-    except (ImportError, InputError) as e:     # no trax; a bad RDT_MATCHER / RDT_VARIANT / RDT_WEIGHTS
+    except (ImportError, InputError) as e:     # a bad RDT_MATCHER / RDT_VARIANT / RDT_WEIGHTS
         print(f"rdt: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("rdt: interrupted", file=sys.stderr)
-        return 130
     finally:
         warnings.formatwarning = saved
 
 
 if __name__ == "__main__":
-    code = main()
-    if code == 130:             # XLA's threads can crash the teardown after an interrupt
-        from rdt_jax.cli import _exit_interrupted
-        _exit_interrupted()
-    sys.exit(code)
+    sys.exit(main())
